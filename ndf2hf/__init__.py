@@ -11,10 +11,11 @@ from .metrics import evaluate, mse
 from .ndf import NDF, measure_ndf, uniform_edges
 from .result import CallbackState, History, SynthesisResult
 from .schedules import SCHEDULES, make_schedule
+from .solvers import SOLVERS, synthesize
 
 __version__ = "0.1.0"
 
 __all__ = [
     "ANNEAL_STRATEGIES", "AnnealState", "anneal", "evaluate", "mse", "NDF", "measure_ndf",
-    "uniform_edges", "CallbackState", "History", "SynthesisResult", "SCHEDULES", "make_schedule",
+    "uniform_edges", "CallbackState", "History", "SynthesisResult", "SCHEDULES", "make_schedule", "SOLVERS", "synthesize",
 ]
