@@ -5,8 +5,8 @@ targets (:mod:`ndf2hf.targets`), losses (:mod:`ndf2hf.metrics`), the annealer
 (:mod:`ndf2hf.anneal`) and other solvers, dispatched by name through :func:`synthesize`.
 """
 
-from .anneal import STRATEGIES as ANNEAL_STRATEGIES
-from .anneal import AnnealState, anneal
+from .annealing import STRATEGIES as ANNEAL_STRATEGIES
+from .annealing import AnnealState, anneal
 from .metrics import evaluate, mse
 from .ndf import NDF, measure_ndf, uniform_edges
 from .result import CallbackState, History, SynthesisResult

@@ -375,6 +375,7 @@ def anneal_chunk(
     status = 0
     if best <= tol:
         return 1
+    next_rec = (it // record_every + 1) * record_every
 
     for _ in range(n_steps):
         p = rng_int(rng, n_points)
@@ -391,7 +392,7 @@ def anneal_chunk(
             best_d = -1e300
             for t in range(n_guide_theta):
                 gi = t * n_sectors + sec
-                d = tg[gi] - G[gi] / a_tot
+                d = tg[gi] * a_tot - G[gi]  # (target - measured) * total area
                 if d > best_d:
                     best_d = d
                     tb = t
@@ -492,7 +493,8 @@ def anneal_chunk(
             s1 = acc[A_S1]
             s2 = acc[A_S2]
             cur = loss_from_sums(a_tot, s1, s2, t2, scale)
-        if it % record_every == 0 and rpos < rec_iter.size:
+        if it == next_rec and rpos < rec_iter.size:
+            next_rec += record_every
             rec_iter[rpos] = it
             rec_cur[rpos] = cur
             rec_best[rpos] = best

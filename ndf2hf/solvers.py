@@ -8,7 +8,7 @@ and return a :class:`~ndf2hf.result.SynthesisResult`.
 
 from __future__ import annotations
 
-from .anneal import anneal
+from .annealing import anneal
 from .result import SynthesisResult
 
 SOLVERS = {

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from ndf2hf import kernels, measure_ndf
-from ndf2hf.anneal import Annealer, _guide_ndf, kernel_seed
+from ndf2hf.annealing import Annealer, _guide_ndf, kernel_seed
 from ndf2hf.geometry import facets
 from ndf2hf.ndf import histogram
 from ndf2hf.reference import Xoshiro256, anneal_reference

@@ -201,6 +201,8 @@ class Annealer:
         st.acc[kernels.A_CUR] = kernels.loss_from_sums(st.acc[0], st.acc[1], st.acc[2], self.t2, self.scale)
         st.acc[kernels.A_BEST] = st.acc[kernels.A_CUR]
         self.state = st
+        #: (iteration, accepted moves) at the last history record
+        self.last_record = (0, 0)
 
     # -- accessors -----------------------------------------------------------------------------
     @property
@@ -242,6 +244,8 @@ class Annealer:
         prev_it = np.concatenate([[it_before], it_arr[:-1]]) if k else it_arr
         prev_acc = np.concatenate([[acc_before], nacc[:-1]]) if k else nacc
         rate = (nacc - prev_acc) / np.maximum(it_arr - prev_it, 1)
+        if k:
+            self.last_record = (int(it_arr[-1]), int(nacc[-1]))
         return int(status), History(it_arr, cur, best, temp, rate.astype(np.float64))
 
 
@@ -313,6 +317,7 @@ def anneal(
         ann.state = resume.copy() if isinstance(resume, AnnealState) else AnnealState.from_arrays(resume)
         if ann.state.h.shape != ann.shape:
             raise ValueError(f"resume state has shape {ann.state.h.shape}, expected {ann.shape}")
+        ann.last_record = (ann.iteration, int(ann.state.cnt[kernels.C_ACC]))
     return run_annealer(ann, initial_loss=initial_loss, callback=callback,
                         time_budget_s=time_budget_s, record_points=record_points)
 
@@ -363,6 +368,13 @@ def run_annealer(ann: Annealer, *, initial_loss: float, callback=None, time_budg
         status_name, message = "interrupted", f"interrupted after {ann.iteration} iterations"
         logger.warning("annealing interrupted at iteration %d", ann.iteration)
     wall = time.perf_counter() - t_start
+    last_it, last_acc = ann.last_record
+    if last_it != ann.iteration:  # always end the curve on the final state
+        n_acc = int(ann.state.cnt[kernels.C_ACC])
+        parts.append(History(np.array([ann.iteration]), np.array([ann.current_loss]),
+                             np.array([ann.best_loss]),
+                             np.array([float(ann.schedule.temperature(ann.iteration, total))]),
+                             np.array([(n_acc - last_acc) / (ann.iteration - last_it)])))
     best_h = ann.state.best_h.copy()
     return SynthesisResult(
         heightfield=best_h,

@@ -1,0 +1,160 @@
+"""The annealer's API: determinism, stopping rules, callbacks, resume, errors."""
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+import ndf2hf
+import ndf2hf.annealing
+from ndf2hf import anneal, measure_ndf, mse
+from ndf2hf.annealing import point_sectors
+from ndf2hf.schedules import Constant, Geometric, Linear, Logarithmic
+
+
+@pytest.fixture(scope="module")
+def target():
+    return measure_ndf(np.random.default_rng(2024).random((8, 8)), theta_bins=9)
+
+
+class _HF:
+    def __init__(self, h):
+        self.h = h
+
+    def ndf(self, te, pe):
+        return measure_ndf(self.h, theta_edges=te, phi_edges=pe)
+
+
+@pytest.mark.parametrize("strategy", ["basic", "theta", "phi"])
+def test_same_seed_same_heightfield_bit_for_bit(strategy):
+    tgt = _HF(np.random.default_rng(1).random((8, 8)))
+    kw = dict(strategy=strategy, iterations=20_000, step_size=0.1, schedule=Geometric(10.0, 0.999))
+    a = anneal(tgt, rng=5, **kw)
+    b = anneal(tgt, rng=np.random.default_rng(5), **kw)
+    c = anneal(tgt, rng=6, **kw)
+    assert np.array_equal(a.heightfield, b.heightfield) and a.loss == b.loss
+    assert np.array_equal(a.history.mse, b.history.mse)
+    assert not np.array_equal(a.heightfield, c.heightfield)
+
+
+def test_chunking_does_not_change_the_result(target, monkeypatch):
+    kw = dict(strategy="theta", iterations=200_000, step_size=0.05, schedule=Geometric(5.0, 0.99995), rng=3)
+    a = anneal(target, **kw)
+    monkeypatch.setattr(ndf2hf.annealing, "CHUNK_SECONDS", 1e-5)
+    seen = []
+    b = anneal(target, callback=lambda s: seen.append(s.iteration), **kw)
+    assert len(seen) > 3  # really cut into more chunks
+    assert np.array_equal(a.heightfield, b.heightfield)
+    assert np.array_equal(a.history.iteration, b.history.iteration)
+
+
+def test_result_fields_and_loss_is_exact(target):
+    r = anneal(target, strategy="theta", iterations=5000, step_size=0.1, schedule=Geometric(1500, 0.999), rng=0)
+    assert isinstance(r, ndf2hf.SynthesisResult)
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        r.loss = 0.0
+    assert r.heightfield.shape == (8, 8) and r.heightfield.dtype == np.float64
+    assert r.n_iters == 5000 and 0 < r.n_accepted <= 5000
+    assert r.status == "max_iterations" and r.success
+    assert np.isclose(r.loss, mse(measure_ndf(r.heightfield), target), rtol=0, atol=0)
+    assert r.initial_loss > 1000  # flat start against a rough target, the paper's scale
+    assert r.loss < r.initial_loss
+    h = r.history
+    assert h.iteration[0] == 0 and h.iteration[-1] == 5000
+    assert np.all(np.diff(h.best_mse) <= 0) and np.all(np.diff(h.iteration) > 0)
+    assert np.isclose(h.best_mse[-1], r.loss, rtol=1e-9)
+    assert len(h) <= 2001
+    assert np.all((h.acceptance_rate >= 0) & (h.acceptance_rate <= 1))
+
+
+def test_stops_on_exact_match_and_tolerance():
+    flat = measure_ndf(np.zeros((4, 4)))
+    r = anneal(flat, iterations=1000, rng=0)
+    assert r.status == "converged" and r.n_iters == 0 and r.loss == 0.0
+    tgt = measure_ndf(np.random.default_rng(0).random((8, 8)))
+    r = anneal(tgt, strategy="theta", iterations=10**7, step_size=0.1, schedule=Constant(1e-3),
+               tolerance=5.0, rng=0)
+    assert r.status == "converged" and r.loss <= 5.0 + 1e-9 and r.n_iters < 10**7
+
+
+def test_callback_can_stop_and_sees_progress(target):
+    states = []
+
+    def cb(s):
+        states.append(s)
+        return s.iteration >= 16384
+
+    r = anneal(target, iterations=10**6, callback=cb, rng=0)
+    assert r.status == "callback" and r.n_iters == states[-1].iteration < 10**6
+    assert states[-1].best_loss <= states[0].loss
+
+
+def test_keyboard_interrupt_returns_best_so_far(target):
+    def cb(s):
+        raise KeyboardInterrupt
+
+    r = anneal(target, strategy="theta", iterations=10**6, callback=cb, rng=0)
+    assert r.status == "interrupted" and not r.success
+    assert r.n_iters > 0 and r.loss < r.initial_loss
+
+
+def test_resume_equals_uninterrupted(target):
+    kw = dict(strategy="phi", iterations=100_000, step_size=0.1, schedule=Geometric(50, 0.9999))
+    tgt = _HF(np.random.default_rng(2024).random((8, 8)))
+    full = anneal(tgt, rng=11, **kw)
+    part = anneal(tgt, rng=11, callback=lambda s: True, **kw)
+    assert 0 < part.n_iters < 100_000
+    rest = anneal(tgt, rng=999, resume=part.checkpoint.to_arrays(), **kw)  # rng ignored on resume
+    assert rest.n_iters == 100_000
+    assert np.array_equal(rest.heightfield, full.heightfield)
+
+
+@pytest.mark.parametrize("sched", [Linear(10.0, 0.0), Logarithmic(1.0), Constant(0.5)])
+def test_other_schedules_run(target, sched):
+    r = anneal(target, strategy="theta", iterations=20_000, step_size=0.05, schedule=sched, rng=0)
+    assert r.loss < r.initial_loss
+    assert np.allclose(r.history.temperature, sched.temperature(r.history.iteration, 20_000))
+
+
+def test_start_from_given_heightfield(target):
+    h0 = np.random.default_rng(3).random((8, 8))
+    r = anneal(target, x0=h0, iterations=0, rng=0)
+    assert np.array_equal(r.heightfield, h0) and r.n_iters == 0
+    assert np.isclose(r.initial_loss, mse(measure_ndf(h0), target))
+
+
+def test_phi_sectors_follow_figure_2():
+    sec = point_sectors((8, 8), 4).reshape(8, 8)
+    # right of centre and above (larger y) is sector 0; upper left 1; lower left 2; lower right 3
+    assert sec[7, 7] == 0 and sec[7, 0] == 1 and sec[0, 0] == 2 and sec[0, 7] == 3
+
+
+@pytest.mark.parametrize(
+    "kwargs,match",
+    [
+        ({"strategy": "nope"}, "choose one of"),
+        ({"step_size": 0.0}, "step_size"),
+        ({"iterations": -1}, "iterations"),
+        ({"tolerance": -1.0}, "tolerance"),
+        ({"schedule": "warm"}, "unknown schedule"),
+        ({"boundary": "wrap"}, "boundary"),
+        ({"resolution": 1}, "at least 2"),
+        ({"dx": 0.0}, "dx"),
+        ({"rng": "seed"}, "rng"),
+        ({"phi_sectors": 0}, "phi_sectors"),
+    ],
+)
+def test_bad_arguments_raise_before_work(target, kwargs, match):
+    with pytest.raises(ValueError, match=match):
+        anneal(target, **kwargs)
+
+
+def test_phi_strategy_needs_2d_target(target):
+    with pytest.raises(ValueError, match="theta x phi"):
+        anneal(target, strategy="phi")
+
+
+@pytest.mark.parametrize("kw,match", [({"t0": 0.0}, "t0"), ({"gamma": 1.5}, "gamma"), ({"gamma": 0.0}, "gamma")])
+def test_schedule_ranges(kw, match):
+    with pytest.raises(ValueError, match=match):
+        Geometric(**kw)
