@@ -102,8 +102,13 @@ class Logarithmic(Schedule):
 
 @dataclass(frozen=True)
 class Constant(Schedule):
+    """``T_k = t0``; ``t0 = 0`` is greedy descent (only non-worsening moves are accepted)."""
+
     name = "constant"
     code = 3
+
+    def __post_init__(self):
+        object.__setattr__(self, "t0", _check_t("t0", self.t0, allow_zero=True))
 
     def kernel_params(self, iterations):
         return np.array([self.t0, 0.0, 0.0])

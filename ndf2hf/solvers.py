@@ -9,12 +9,16 @@ and return a :class:`~ndf2hf.result.SynthesisResult`.
 from __future__ import annotations
 
 from .annealing import anneal
+from .hybrid import hybrid
+from .projection import project
 from .result import SynthesisResult
 
 SOLVERS = {
     "basic": anneal,
     "theta": anneal,
     "phi": anneal,
+    "projection": project,
+    "hybrid": hybrid,
 }
 
 

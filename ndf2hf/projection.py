@@ -1,0 +1,381 @@
+"""Projection solver: rank-match the facets to the target, then integrate back to a heightfield.
+
+Every triangle of the grid covers the same projected area (``dx^2 / 2``), so a surface whose NDF
+is the target is one whose triangles, counted equally, follow the target's *projected-area*
+distribution ``D(m) cos(theta_m)``. Each iteration
+
+1. **rank matching** (optimal transport of slopes): the current facets are sorted and given the
+   target's quantiles. Isotropic 1-D targets: by ``theta_m``, each facet keeping its azimuth.
+   Otherwise a 2-D (Knothe-Rosenblatt) assignment: facets sorted by ``phi_m`` get the target's
+   azimuth quantiles, then within every fine phi sector they are sorted by ``theta_m`` and get
+   that sector's conditional theta quantiles;
+2. **least-squares integration**: the heightfield whose edge differences are closest to the ones
+   the matched facets ask for (each grid edge is a side of two triangles, so its target difference
+   is their mean). Periodic: exact, by FFT. Open: the Neumann problem with every edge weighted
+   equally, exact by DCT-II.
+
+The target distribution is tabulated on a fine grid (``theta_res_deg``, ``phi_sectors_fine``) from
+``target.ndf`` (true-area frequencies times ``cos(theta)`` at the fine bin centre), piecewise uniform
+within fine bins; a table that cannot be refined is used at its own bins.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import time
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.fft
+
+from . import kernels
+from .annealing import normalize_rng, resolve_target
+from .geometry import check_boundary, check_dx, check_heightfield, facet_slopes
+from .metrics import mse
+from .ndf import NDF, PHI_RANGE, THETA_RANGE, uniform_edges
+from .result import CallbackState, History, SynthesisResult
+from .surfaces import gaussian_heightfield
+
+logger = logging.getLogger(__name__)
+
+_FFT_WORKERS = 2
+
+
+@dataclass(frozen=True)
+class SlopeDistribution:
+    """The target's projected-area distribution on a fine grid.
+
+    Attributes:
+        theta_edges: shape ``(T + 1,)`` degrees; phi_edges: shape ``(P + 1,)`` degrees.
+        weights: shape ``(T, P)``, non-negative, summing to 1 (projected area per bin).
+    """
+
+    theta_edges: np.ndarray
+    phi_edges: np.ndarray
+    weights: np.ndarray
+
+    @property
+    def is_1d(self) -> bool:
+        return self.weights.shape[1] == 1
+
+    def theta_quantiles(self, q: np.ndarray, p: int | None = None) -> np.ndarray:
+        """Theta (degrees) at quantiles ``q`` of the marginal (``p`` None) or of sector ``p``."""
+        w = self.weights.sum(axis=1) if p is None else self.weights[:, p]
+        return _quantiles(w, self.theta_edges, q)
+
+    def phi_quantiles(self, q: np.ndarray) -> np.ndarray:
+        return _quantiles(self.weights.sum(axis=0), self.phi_edges, q)
+
+
+def _quantiles(w: np.ndarray, edges: np.ndarray, q: np.ndarray) -> np.ndarray:
+    c = np.concatenate([[0.0], np.cumsum(w)])
+    c /= c[-1]
+    # piecewise uniform within bins; empty bins are skipped (flat CDF)
+    keep = np.concatenate([[True], np.diff(c) > 0])
+    return np.interp(q, c[keep], edges[keep])
+
+
+def slope_distribution(target, *, loss_ndf: NDF, isotropic: bool, theta_res_deg: float = 0.05,
+                       phi_sectors_fine: int = 72) -> SlopeDistribution:
+    """Tabulate ``target``'s projected-area distribution finely (see the module docstring)."""
+    te, pe = uniform_edges(max(1, int(round(90.0 / theta_res_deg))), 1 if isotropic else phi_sectors_fine)
+    try:
+        fine = target.ndf(te, pe) if hasattr(target, "ndf") else target.rebin(te, pe)
+    except ValueError:
+        fine = loss_ndf if not isotropic else loss_ndf.theta_marginal()
+        logger.info("target cannot be refined; matching at its own %s bins", fine.shape)
+    centres = np.radians(0.5 * (fine.theta_edges[:-1] + fine.theta_edges[1:]))
+    w = fine.values * np.cos(centres)[:, None]
+    return SlopeDistribution(np.asarray(fine.theta_edges), np.asarray(fine.phi_edges), w / w.sum())
+
+
+def facet_angles(sx: np.ndarray, sy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``theta_m`` (degrees) and ``phi_m`` (degrees, [0, 360)) of facets with slopes ``sx, sy``."""
+    theta = np.degrees(np.arctan(np.hypot(sx, sy)))
+    phi = np.degrees(np.arctan2(-sy, -sx)) % 360.0
+    return theta, phi
+
+
+def rank_match(sx: np.ndarray, sy: np.ndarray, dist: SlopeDistribution) -> tuple[np.ndarray, np.ndarray]:
+    """New facet slopes with exactly the target's quantiles, assigned in the current facets' order.
+
+    Args:
+        sx, sy: current slopes, shape ``(N,)``.
+    Returns:
+        ``(sx_new, sy_new)``, shape ``(N,)``: sorted, their ``theta_m`` are the target's theta
+        quantiles at ``(i + 0.5) / N`` (1-D) or per sector (2-D).
+    """
+    n = sx.size
+    theta, phi = facet_angles(sx, sy)
+    q = (np.arange(n) + 0.5) / n
+    theta_new = np.empty(n)
+    if dist.is_1d:
+        theta_new[np.argsort(theta, kind="stable")] = dist.theta_quantiles(q)
+        phi_new = phi
+    else:
+        order = np.argsort(phi, kind="stable")
+        phi_sorted = dist.phi_quantiles(q)  # non-decreasing, so each sector is a run of ranks
+        phi_new = np.empty(n)
+        phi_new[order] = phi_sorted
+        bounds = np.searchsorted(phi_sorted, dist.phi_edges[1:-1], side="left")
+        for p, (a, b) in enumerate(zip(np.concatenate([[0], bounds]), np.concatenate([bounds, [n]]))):
+            if b > a:
+                idx = order[a:b]
+                theta_new[idx[np.argsort(theta[idx], kind="stable")]] = dist.theta_quantiles(
+                    (np.arange(b - a) + 0.5) / (b - a), p)
+    t = np.tan(np.radians(theta_new))
+    ph = np.radians(phi_new)
+    return -t * np.cos(ph), -t * np.sin(ph)
+
+
+def rank_match_stretched(sx: np.ndarray, sy: np.ndarray, tan_quantile, alpha_x: float, alpha_y: float,
+                         n_sectors: int = 16) -> tuple[np.ndarray, np.ndarray]:
+    """Rank matching for stretch-invariant families (anisotropic Beckmann, GGX).
+
+    Their slope distribution is an isotropic unit-roughness one stretched by ``(alpha_x, alpha_y)``,
+    so in stretched slopes ``u = (s_x / alpha_x, s_y / alpha_y)`` it is isotropic: the azimuths of
+    ``u`` are rank-matched to a uniform distribution, then within each of ``n_sectors`` azimuth
+    sectors the lengths ``|u|`` are rank-matched to the unit-roughness ``tan(theta_m)`` quantiles
+    (``tan_quantile(q)``). Returns the new ``(s_x, s_y)``, shape ``(N,)``.
+    """
+    ux = sx / alpha_x
+    uy = sy / alpha_y
+    n = ux.size
+    r = np.hypot(ux, uy)
+    ang = np.arctan2(uy, ux)
+    order = np.argsort(ang, kind="stable")
+    ang_new = np.empty(n)
+    ang_new[order] = -np.pi + 2.0 * np.pi * (np.arange(n) + 0.5) / n
+    r_new = np.empty(n)
+    bounds = np.linspace(0, n, n_sectors + 1).round().astype(np.int64)  # sectors are runs of ranks
+    for a, b in zip(bounds[:-1], bounds[1:]):
+        if b > a:
+            idx = order[a:b]
+            r_new[idx[np.argsort(r[idx], kind="stable")]] = tan_quantile((np.arange(b - a) + 0.5) / (b - a))
+    return alpha_x * r_new * np.cos(ang_new), alpha_y * r_new * np.sin(ang_new)
+
+
+def edge_targets(sx: np.ndarray, sy: np.ndarray, shape, boundary: str, dx: float):
+    """Target edge differences from per-triangle slopes (triangle order of :mod:`ndf2hf.geometry`).
+
+    Returns ``(u, v)``: ``u[y, x]`` for ``h[y, x+1] - h[y, x]`` and ``v[y, x]`` for
+    ``h[y+1, x] - h[y, x]``; periodic shapes ``(ny, nx)``, open ``(ny, nx-1)`` and ``(ny-1, nx)``.
+    Each is the mean of the (one or two) triangles that have that edge as a side.
+    """
+    ny, nx = shape
+    if boundary == "periodic":
+        s = sx.reshape(ny, nx, 2) * dx
+        t = sy.reshape(ny, nx, 2) * dx
+        u = 0.5 * (s[:, :, 0] + np.roll(s[:, :, 1], 1, axis=0))  # T1 of (y, x), T2 of (y-1, x)
+        v = 0.5 * (np.roll(t[:, :, 0], 1, axis=1) + t[:, :, 1])  # T1 of (y, x-1), T2 of (y, x)
+        return u, v
+    s = sx.reshape(ny - 1, nx - 1, 2) * dx
+    t = sy.reshape(ny - 1, nx - 1, 2) * dx
+    u = np.zeros((ny, nx - 1))
+    cu = np.zeros((ny, nx - 1))
+    u[:-1] += s[:, :, 0]
+    cu[:-1] += 1
+    u[1:] += s[:, :, 1]
+    cu[1:] += 1
+    v = np.zeros((ny - 1, nx))
+    cv = np.zeros((ny - 1, nx))
+    v[:, 1:] += t[:, :, 0]
+    cv[:, 1:] += 1
+    v[:, :-1] += t[:, :, 1]
+    cv[:, :-1] += 1
+    return u / cu, v / cv
+
+
+def integrate(u: np.ndarray, v: np.ndarray, shape, boundary: str, mean: float = 0.0) -> np.ndarray:
+    """Least-squares heightfield for edge differences ``u`` (along x) and ``v`` (along y)."""
+    ny, nx = shape
+    if boundary == "periodic":
+        kx = np.exp(2j * np.pi * np.fft.fftfreq(nx)) - 1.0
+        ky = np.exp(2j * np.pi * np.fft.fftfreq(ny)) - 1.0
+        U = scipy.fft.fft2(u, workers=_FFT_WORKERS)
+        V = scipy.fft.fft2(v, workers=_FFT_WORKERS)
+        num = np.conj(kx)[None, :] * U + np.conj(ky)[:, None] * V
+        den = (np.abs(kx) ** 2)[None, :] + (np.abs(ky) ** 2)[:, None]
+        den[0, 0] = 1.0
+        H = num / den
+        H[0, 0] = 0.0
+        return scipy.fft.ifft2(H, workers=_FFT_WORKERS).real + mean
+    # open: normal equations Dx^T Dx h + Dy^T Dy h = Dx^T u + Dy^T v (Neumann Laplacian), DCT-II
+    rhs = np.zeros(shape)
+    rhs[:, 1:] += u
+    rhs[:, :-1] -= u
+    rhs[1:, :] += v
+    rhs[:-1, :] -= v
+    R = scipy.fft.dctn(rhs, type=2, norm="ortho", workers=_FFT_WORKERS)
+    lx = 2.0 - 2.0 * np.cos(np.pi * np.arange(nx) / nx)
+    ly = 2.0 - 2.0 * np.cos(np.pi * np.arange(ny) / ny)
+    den = lx[None, :] + ly[:, None]
+    den[0, 0] = 1.0
+    H = R / den
+    H[0, 0] = 0.0
+    return scipy.fft.idctn(H, type=2, norm="ortho", workers=_FFT_WORKERS) + mean
+
+
+def _measure_loss(h, target_ndf: NDF, boundary: str, dx: float) -> float:
+    hist = kernels.measure_hist(h, boundary == "periodic", dx, np.ascontiguousarray(target_ndf.theta_edges),
+                                np.ascontiguousarray(target_ndf.phi_edges))
+    return mse(NDF(target_ndf.theta_edges, target_ndf.phi_edges, hist), target_ndf)
+
+
+def starting_surface(shape, *, rng, correlation_length: float, dx: float, alpha_x: float = 0.5,
+                     alpha_y: float = 0.5) -> np.ndarray:
+    """A Gaussian random surface (Beckmann slopes ``alpha_x``, ``alpha_y``) with the given correlation
+    length in cells: the projection's start. Its texture survives the projection, which keeps the
+    facets' rank order."""
+    return gaussian_heightfield(shape, rng=rng, alpha=alpha_x, alpha_y=alpha_y,
+                                correlation_length=correlation_length, dx=dx)
+
+
+def project(
+    target,
+    *,
+    strategy: str = "projection",
+    resolution: int | tuple[int, int] = 256,
+    x0=None,
+    iterations: int = 100,
+    projection_iters: int | None = None,
+    rtol: float = 1e-3,
+    patience: int = 3,
+    correlation_length: float = 4.0,
+    relaxation: float = 1.0,
+    theta_res_deg: float = 0.05,
+    phi_sectors_fine: int = 72,
+    stretched_sectors: int = 16,
+    boundary: str = "periodic",
+    dx: float = 1.0,
+    theta_bins: int = 9,
+    phi_bins: int = 1,
+    theta_edges=None,
+    phi_edges=None,
+    tolerance: float = 0.0,
+    rng=None,
+    callback=None,
+    time_budget_s: float | None = None,
+    record_points: int = 2000,
+    **unused,
+) -> SynthesisResult:
+    """Synthesise by alternating rank matching and least-squares integration.
+
+    Args:
+        target: an NDF or a target object (see :func:`ndf2hf.annealing.anneal`).
+        iterations / projection_iters: maximum projection iterations (``projection_iters`` wins).
+        rtol, patience: stop when the binned loss has improved by less than ``rtol`` (relative)
+            for ``patience`` iterations in a row.
+        correlation_length: of the Gaussian random starting surface, in cells (surface character:
+            the projection keeps the start's rank order, hence its texture); ignored with ``x0``.
+        relaxation: ``h <- h + relaxation * (P(h) - h)``; 1 is plain alternating projection.
+        Other arguments as for :func:`ndf2hf.annealing.anneal`. Annealing-only options
+        (``step_size``, ``schedule``, ``phi_sectors``) are accepted and ignored.
+
+    Returns:
+        :class:`~ndf2hf.result.SynthesisResult` whose ``history`` has one record per iteration
+        (``temperature`` 0, ``acceptance_rate`` 1) and whose heightfield is the best iterate.
+    """
+    boundary = check_boundary(boundary)
+    dx = check_dx(dx)
+    n_max = int(projection_iters if projection_iters is not None else iterations)
+    if n_max < 0:
+        raise ValueError(f"projection iterations must be non-negative, got {n_max}")
+    if not (0.0 < relaxation <= 2.0):
+        raise ValueError(f"relaxation must be in (0, 2], got {relaxation!r}")
+    if not (correlation_length > 0 and math.isfinite(correlation_length)):
+        raise ValueError(f"correlation_length must be positive, got {correlation_length!r}")
+    rng = normalize_rng(rng)
+    loss_ndf = resolve_target(target, theta_bins=theta_bins, phi_bins=phi_bins,
+                              theta_edges=theta_edges, phi_edges=phi_edges)
+    if x0 is None:
+        shape = (int(resolution), int(resolution)) if np.isscalar(resolution) else tuple(int(r) for r in resolution)
+        if min(shape) < 2:
+            raise ValueError(f"resolution must be at least 2 points per side, got {resolution!r}")
+        ax, ay = getattr(target, "alpha_x", 0.5), getattr(target, "alpha_y", 0.5)
+        h = starting_surface(shape, rng=rng, correlation_length=correlation_length, dx=dx, alpha_x=ax, alpha_y=ay)
+    else:
+        h = check_heightfield(x0, name="starting heightfield").copy()
+    shape = h.shape
+    n_tri = 2 * (shape[0] * shape[1] if boundary == "periodic" else (shape[0] - 1) * (shape[1] - 1))
+    if hasattr(target, "alpha_x") and hasattr(target, "alpha_y") and not (
+            target.alpha_x == target.alpha_y and loss_ndf.phi_bins == 1):
+        mode = "stretched"
+        unit = type(target)(1.0)
+        unit_dist = slope_distribution(unit, loss_ndf=loss_ndf, isotropic=True, theta_res_deg=theta_res_deg)
+        def tan_q(q):
+            return np.tan(np.radians(unit_dist.theta_quantiles(q)))
+
+        def match(sx, sy):
+            return rank_match_stretched(sx, sy, tan_q, target.alpha_x, target.alpha_y, stretched_sectors)
+    else:
+        mode = "theta" if loss_ndf.phi_bins == 1 else "polar"
+        dist = slope_distribution(target, loss_ndf=loss_ndf, isotropic=mode == "theta",
+                                  theta_res_deg=theta_res_deg, phi_sectors_fine=phi_sectors_fine)
+
+        def match(sx, sy):
+            return rank_match(sx, sy, dist)
+
+    t_start = time.perf_counter()
+    loss = _measure_loss(h, loss_ndf, boundary, dx)
+    initial = loss
+    best, best_h = loss, h.copy()
+    its, losses, bests = [0], [loss], [loss]
+    status, message = "max_iterations", f"reached {n_max} projection iterations"
+    stall = 0
+    k = 0
+    try:
+        while k < n_max:
+            if best <= tolerance:
+                status, message = "converged", f"loss {best:.6g} <= tolerance {tolerance:g}"
+                break
+            sx, sy = facet_slopes(h, boundary=boundary, dx=dx)
+            mx, my = match(sx, sy)
+            u, v = edge_targets(mx, my, shape, boundary, dx)
+            hp = integrate(u, v, shape, boundary, mean=float(h.mean()))
+            h = hp if relaxation == 1.0 else h + relaxation * (hp - h)
+            k += 1
+            loss = _measure_loss(h, loss_ndf, boundary, dx)
+            stall = stall + 1 if loss > best * (1.0 - rtol) else 0
+            if loss < best:
+                best, best_h = loss, h.copy()
+            its.append(k)
+            losses.append(loss)
+            bests.append(best)
+            elapsed = time.perf_counter() - t_start
+            logger.debug("projection %d: mse %.6g", k, loss)
+            if callback is not None and callback(CallbackState(k, n_max, loss, best, 0.0, k, elapsed, "projection")):
+                status, message = "callback", f"stopped by callback after {k} projection iterations"
+                break
+            if stall >= patience:
+                status, message = "converged", f"loss stalled (rtol {rtol:g}) after {k} projection iterations"
+                break
+            if time_budget_s is not None and elapsed >= time_budget_s:
+                status, message = "time_budget", f"time budget {time_budget_s:g} s used after {k} iterations"
+                break
+    except KeyboardInterrupt:
+        status, message = "interrupted", f"interrupted after {k} projection iterations"
+    wall = time.perf_counter() - t_start
+    n = len(its)
+    step = max(1, math.ceil(n / record_points))
+    sel = np.unique(np.concatenate([np.arange(0, n, step), [n - 1]]))
+    hist = History(np.asarray(its)[sel], np.asarray(losses)[sel], np.asarray(bests)[sel],
+                   np.zeros(sel.size), np.ones(sel.size))
+    return SynthesisResult(
+        heightfield=best_h, loss=float(mse_exact(best_h, loss_ndf, boundary, dx)), initial_loss=float(initial),
+        n_iters=k, n_accepted=k, history=hist, message=message, success=status != "interrupted",
+        status=status, wall_time_s=wall, strategy=strategy,
+        info={"matching": mode},
+    )
+
+
+def mse_exact(h, loss_ndf: NDF, boundary: str, dx: float) -> float:
+    from .ndf import measure_ndf
+
+    return mse(measure_ndf(h, theta_edges=loss_ndf.theta_edges, phi_edges=loss_ndf.phi_edges,
+                           boundary=boundary, dx=dx), loss_ndf)
+
+
+__all__ = ["project", "rank_match", "edge_targets", "integrate", "slope_distribution", "SlopeDistribution",
+           "THETA_RANGE", "PHI_RANGE"]
