@@ -271,6 +271,11 @@ def anneal(
     time_budget_s: float | None = None,
     record_points: int = 2000,
     resume: AnnealState | dict | None = None,
+    chains: int = 1,
+    chain_mode: str = "independent",
+    swap_every: int = 10_000,
+    ladder_ratio: float = 10.0,
+    workers: int | None = None,
 ) -> SynthesisResult:
     """Synthesise a heightfield whose NDF matches ``target`` by simulated annealing.
 
@@ -291,6 +296,12 @@ def anneal(
         time_budget_s: stop after about this many seconds.
         record_points: the history holds about this many records.
         resume: an :class:`AnnealState` (or its arrays) to continue from instead of starting.
+        chains: number of chains run in parallel threads (see :mod:`ndf2hf.parallel`); the best
+            chain's heightfield is returned.
+        chain_mode: ``"independent"`` or ``"tempering"`` (parallel tempering: chains on a
+            temperature ladder up to ``ladder_ratio`` times hotter swap temperatures every
+            ``swap_every`` moves).
+        workers: threads (default: one per chain, at most the number of cores).
 
     Returns:
         :class:`~ndf2hf.result.SynthesisResult`; ``checkpoint`` holds the final
@@ -307,11 +318,29 @@ def anneal(
     if record_points < 1:
         raise ValueError("record_points must be positive")
     rng = normalize_rng(rng)
-    seed = kernel_seed(rng)
-    ann = Annealer(target, x0, strategy=strategy, step_size=step_size, schedule=schedule,
-                   iterations=iterations, tolerance=tolerance, boundary=boundary, dx=dx,
-                   theta_bins=theta_bins, phi_bins=phi_bins, theta_edges=theta_edges,
-                   phi_edges=phi_edges, phi_sectors=phi_sectors, seed=seed)
+    if isinstance(chains, bool) or int(chains) != chains or chains < 1:
+        raise ValueError(f"chains must be a positive integer, got {chains!r}")
+    if not (math.isfinite(ladder_ratio) and ladder_ratio >= 1.0):
+        raise ValueError(f"ladder_ratio must be >= 1, got {ladder_ratio!r}")
+    if isinstance(swap_every, bool) or int(swap_every) != swap_every or swap_every < 1:
+        raise ValueError(f"swap_every must be a positive integer, got {swap_every!r}")
+    from .parallel import CHAIN_MODES, run_chains
+
+    if chain_mode not in CHAIN_MODES:
+        raise ValueError(f"unknown chain_mode {chain_mode!r}; choose one of {list(CHAIN_MODES)}")
+    opts = dict(strategy=strategy, step_size=step_size, schedule=schedule, iterations=iterations,
+                tolerance=tolerance, boundary=boundary, dx=dx, theta_bins=theta_bins, phi_bins=phi_bins,
+                theta_edges=theta_edges, phi_edges=phi_edges, phi_sectors=phi_sectors)
+    if chains > 1:
+        if resume is not None:
+            raise ValueError("resume is not supported with chains > 1")
+        anns = [Annealer(target, x0, seed=kernel_seed(rng), **opts) for _ in range(int(chains))]
+        swap_rng = np.random.default_rng(rng.integers(0, 2**63))
+        return run_chains(anns, mode=chain_mode, swap_every=swap_every, ladder_ratio=ladder_ratio,
+                          rng=swap_rng, initial_loss=anns[0].exact_loss(anns[0].state.h),
+                          callback=callback, time_budget_s=time_budget_s, record_points=record_points,
+                          workers=workers)
+    ann = Annealer(target, x0, seed=kernel_seed(rng), **opts)
     initial_loss = ann.exact_loss(ann.state.h)
     if resume is not None:
         ann.state = resume.copy() if isinstance(resume, AnnealState) else AnnealState.from_arrays(resume)

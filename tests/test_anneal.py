@@ -158,3 +158,33 @@ def test_phi_strategy_needs_2d_target(target):
 def test_schedule_ranges(kw, match):
     with pytest.raises(ValueError, match=match):
         Geometric(**kw)
+
+
+@pytest.mark.parametrize("mode", ["independent", "tempering"])
+def test_parallel_chains_are_deterministic_and_return_the_best(mode):
+    tgt = _HF(np.random.default_rng(1).random((8, 8)))
+    kw = dict(strategy="basic", iterations=200_000, step_size=0.1, schedule=Geometric(1.0, 0.99995),
+              chains=2, chain_mode=mode, swap_every=5000)
+    a = anneal(tgt, rng=3, **kw)
+    b = anneal(tgt, rng=3, **kw)
+    assert np.array_equal(a.heightfield, b.heightfield)
+    assert a.info["chain_best_mse"] == b.info["chain_best_mse"]
+    assert a.loss == min(a.info["chain_best_mse"]) and a.info["chains"] == 2
+    assert a.info["total_moves"] == 400_000 and a.n_iters == 200_000
+    if mode == "tempering":
+        assert a.info["swap_attempts"] > 0 and a.info["swaps_accepted"] == b.info["swaps_accepted"]
+
+
+def test_independent_chain_zero_is_the_single_chain_run():
+    tgt = _HF(np.random.default_rng(1).random((8, 8)))
+    kw = dict(strategy="theta", iterations=50_000, step_size=0.1, schedule=Geometric(1.0, 0.9999))
+    single = anneal(tgt, rng=8, **kw)
+    multi = anneal(tgt, rng=8, chains=2, **kw)
+    assert multi.info["chain_best_mse"][0] == single.loss
+
+
+def test_chain_options_are_checked():
+    with pytest.raises(ValueError, match="chain_mode"):
+        anneal(measure_ndf(np.zeros((3, 3))), chains=2, chain_mode="swarm")
+    with pytest.raises(ValueError, match="chains"):
+        anneal(measure_ndf(np.zeros((3, 3))), chains=0)
