@@ -1,0 +1,36 @@
+# ndf2hf — quick start:  make run  (install + demo sweep + report)   make test  (the test suite)
+VENV ?= .venv
+PY := $(VENV)/bin/python
+export MLFLOW_DISABLE_TELEMETRY := true
+
+.PHONY: venv run test test-fast ui bench clean-runs
+
+venv: $(VENV)/.installed
+
+$(VENV)/.installed: pyproject.toml
+	python3 -m venv $(VENV)
+	$(VENV)/bin/pip install -q --upgrade pip
+	$(VENV)/bin/pip install -q -e '.[dev]'
+	touch $@
+
+# The main job end to end on the embedded default (local sqlite store ./mlflow.db, no server):
+# the seed paper's four experiments and our tuned preset, then a report in ./report/.
+run: venv
+	$(PY) -m pipelines.synthesize -m experiment=paper_basic,paper_theta,paper_phi,paper_final,tuned
+	$(PY) -m pipelines.report report.out=report
+
+test: venv
+	$(PY) -m pytest -q
+
+test-fast: venv
+	$(PY) -m pytest -q -m "not slow"
+
+ui: venv
+	$(VENV)/bin/mlflow ui --backend-store-uri sqlite:///$(CURDIR)/mlflow.db --host 127.0.0.1 --port 5000
+
+bench: venv
+	$(PY) benchmarks/bench_anneal.py
+	$(PY) benchmarks/bench_solvers.py
+
+clean-runs:
+	rm -rf mlflow.db mlruns mlartifacts outputs multirun report

@@ -1,0 +1,393 @@
+"""Structured config schemas of the pipelines, registered in Hydra's ConfigStore.
+
+Every config group has a base dataclass (``StrategyConf``, ``ScheduleConf``, ``TargetConf``) with a
+``name`` and one subclass per option adding that option's keys. The YAML files in ``conf/`` extend
+these schemas (``defaults: [/schema/<group>/<option>@_here_, _self_]``), so Hydra checks types at
+composition time (``resolution=abc`` is rejected naming the key) and ``OmegaConf.to_object`` runs the
+range checks in each ``__post_init__`` (raising :class:`ValueError` naming the full key and what is
+allowed). Every pipeline calls ``OmegaConf.to_object(cfg)`` first.
+
+Schemas are stored under the group ``schema/...`` so they do not appear as options of the real groups.
+
+To add a strategy (e.g. ``projection``): subclass :class:`StrategyConf` with its options as fields
+(they are passed to :func:`ndf2hf.synthesize` as keyword arguments), add it to
+:data:`STRATEGY_SCHEMAS`, and write ``conf/strategy/projection.yaml``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, fields
+from pathlib import Path
+from typing import Any, Dict, Optional
+
+from hydra.core.config_store import ConfigStore
+from omegaconf import MISSING
+
+#: The folder holding ``conf/``: the default MLflow store is ``sqlite:///<PROJECT_ROOT>/mlflow.db``.
+PROJECT_ROOT = Path(__file__).resolve().parent.parent
+CONF_DIR = PROJECT_ROOT / "conf"
+
+BOUNDARIES = ("open", "periodic")
+
+# Generous upper bounds: they catch typos (an extra zero or three), not real experiments.
+MAX_RESOLUTION = 4096
+MAX_BINS = 3600
+
+
+# --- checks -------------------------------------------------------------------------------------
+def _check_int(key: str, value, *, lo: int, hi: int | None = None, what: str = "") -> None:
+    """Raise ValueError unless ``lo <= value (<= hi)``; the message names ``key`` and the range."""
+    if isinstance(value, bool) or not isinstance(value, int) or value < lo or (hi is not None and value > hi):
+        allowed = f"an integer >= {lo}" if hi is None else f"an integer from {lo} to {hi}"
+        raise ValueError(f"{key} must be {allowed}{what}, got {value!r}")
+
+
+def _check_float(key: str, value, *, positive: bool = False, nonneg: bool = False,
+                 upper: float | None = None, upper_closed: bool = True, what: str = "") -> None:
+    """Raise ValueError unless ``value`` is a finite number in the stated range."""
+    ok = isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
+    if ok and positive and not value > 0:
+        ok = False
+    if ok and nonneg and not value >= 0:
+        ok = False
+    if ok and upper is not None and not (value <= upper if upper_closed else value < upper):
+        ok = False
+    if not ok:
+        if positive and upper is not None:
+            allowed = f"a number in (0, {upper:g}{']' if upper_closed else ')'}"
+        elif positive:
+            allowed = "a positive finite number"
+        elif nonneg:
+            allowed = "a non-negative finite number"
+        else:
+            allowed = "a finite number"
+        raise ValueError(f"{key} must be {allowed}{what}, got {value!r}")
+
+
+def _check_choice(key: str, value, choices) -> None:
+    if value not in choices:
+        raise ValueError(f"{key} must be one of {list(choices)}, got {value!r}")
+
+
+# --- strategy -----------------------------------------------------------------------------------
+@dataclass
+class StrategyConf:
+    """A solver of :data:`ndf2hf.SOLVERS` by ``name``; subclasses add the solver's own options."""
+
+    name: str = MISSING
+
+    def __post_init__(self):
+        from ndf2hf import SOLVERS
+
+        _check_choice("strategy.name", self.name, sorted(SOLVERS))
+
+    def options(self) -> dict[str, Any]:
+        """The keyword options for :func:`ndf2hf.synthesize` (every field but ``name``)."""
+        return {f.name: getattr(self, f.name) for f in fields(self) if f.name != "name"}
+
+
+@dataclass
+class BasicStrategyConf(StrategyConf):
+    """Paper 2.2: a random point changes by a uniform amount."""
+
+    name: str = "basic"
+
+
+@dataclass
+class ThetaStrategyConf(StrategyConf):
+    """Paper 2.3: steer a facet toward the most under-filled theta bin."""
+
+    name: str = "theta"
+
+
+@dataclass
+class PhiStrategyConf(StrategyConf):
+    """Paper 2.4: as theta, within the phi sector of the point around the centre."""
+
+    name: str = "phi"
+    phi_sectors: int = 4
+
+    def __post_init__(self):
+        super().__post_init__()
+        _check_int("strategy.phi_sectors", self.phi_sectors, lo=1, hi=360,
+                   what=" (sectors around the centre)")
+
+
+#: Option name -> schema. The YAML ``conf/strategy/<name>.yaml`` extends ``schema/strategy/<name>``.
+STRATEGY_SCHEMAS: dict[str, type[StrategyConf]] = {
+    "basic": BasicStrategyConf,
+    "theta": ThetaStrategyConf,
+    "phi": PhiStrategyConf,
+}
+
+
+# --- schedule -----------------------------------------------------------------------------------
+@dataclass
+class ScheduleConf:
+    """A temperature schedule of :data:`ndf2hf.SCHEDULES`; ``t0`` is the starting temperature."""
+
+    name: str = MISSING
+    t0: float = 1000.0
+
+    def __post_init__(self):
+        from ndf2hf import SCHEDULES
+
+        _check_choice("schedule.name", self.name, sorted(SCHEDULES))
+        _check_float("schedule.t0", self.t0, positive=True, what=" (the starting temperature)")
+
+    def params(self) -> dict[str, Any]:
+        """The keyword parameters for :func:`ndf2hf.make_schedule` (every field but ``name``)."""
+        return {f.name: getattr(self, f.name) for f in fields(self) if f.name != "name"}
+
+
+@dataclass
+class GeometricScheduleConf(ScheduleConf):
+    """``T_k = t0 * gamma**k``."""
+
+    name: str = "geometric"
+    gamma: float = 0.99
+
+    def __post_init__(self):
+        super().__post_init__()
+        _check_float("schedule.gamma", self.gamma, positive=True, upper=1.0,
+                     what=" (the factor applied to the temperature every iteration)")
+
+
+@dataclass
+class LinearScheduleConf(ScheduleConf):
+    """``T_k = t0 + (t_end - t0) * k / iterations``."""
+
+    name: str = "linear"
+    t_end: float = 0.0
+
+    def __post_init__(self):
+        super().__post_init__()
+        _check_float("schedule.t_end", self.t_end, nonneg=True, what=" (the final temperature)")
+
+
+@dataclass
+class LogarithmicScheduleConf(ScheduleConf):
+    """``T_k = t0 * ln 2 / ln(k + 2)``."""
+
+    name: str = "logarithmic"
+
+
+@dataclass
+class ConstantScheduleConf(ScheduleConf):
+    """``T_k = t0``."""
+
+    name: str = "constant"
+
+
+SCHEDULE_SCHEMAS: dict[str, type[ScheduleConf]] = {
+    "geometric": GeometricScheduleConf,
+    "linear": LinearScheduleConf,
+    "logarithmic": LogarithmicScheduleConf,
+    "constant": ConstantScheduleConf,
+}
+
+
+# --- target -------------------------------------------------------------------------------------
+@dataclass
+class TargetConf:
+    """A target kind of :data:`ndf2hf.targets.TARGETS`; subclasses add its parameters."""
+
+    name: str = MISSING
+
+    def __post_init__(self):
+        from ndf2hf.targets import TARGETS
+
+        _check_choice("target.name", self.name, sorted(TARGETS))
+
+
+@dataclass
+class HeightfieldTargetConf(TargetConf):
+    """The NDF measured on a heightfield: read from ``path`` (``.npy`` or grayscale ``.png``) or,
+    with ``path: null``, made by ``generator`` (the default: the paper's random 8x8 surface).
+
+    ``boundary`` and ``dx`` (of the target's triangulation) follow the top-level keys when null.
+    ``amplitude`` is passed to generators that take it (``uniform``, ``sinusoid``);
+    ``generator_options`` holds any other generator parameters (e.g. ``correlation_length``).
+    """
+
+    name: str = "heightfield"
+    path: Optional[str] = None
+    height_scale: float = 1.0
+    generator: str = "uniform"
+    generator_resolution: int = 8
+    generator_seed: int = 2024
+    amplitude: float = 1.0
+    generator_options: Dict[str, Any] = field(default_factory=dict)
+    boundary: Optional[str] = None
+    dx: Optional[float] = None
+
+    def __post_init__(self):
+        super().__post_init__()
+        from ndf2hf.surfaces import GENERATORS
+
+        if self.path is not None:
+            if not isinstance(self.path, str) or not self.path.strip():
+                raise ValueError(f"target.path must be a .npy or .png file (or null to generate), got {self.path!r}")
+            _check_float("target.height_scale", self.height_scale, positive=True)
+        else:
+            _check_choice("target.generator", self.generator, sorted(GENERATORS))
+            _check_int("target.generator_resolution", self.generator_resolution, lo=2, hi=MAX_RESOLUTION,
+                       what=" (points per side of the generated target)")
+            _check_int("target.generator_seed", self.generator_seed, lo=0)
+            _check_float("target.amplitude", self.amplitude, positive=True)
+        if self.boundary is not None:
+            _check_choice("target.boundary", self.boundary, BOUNDARIES)
+        if self.dx is not None:
+            _check_float("target.dx", self.dx, positive=True, what=" (grid spacing)")
+
+
+@dataclass
+class MicrofacetTargetConf(TargetConf):
+    """Analytic roughness ``alpha`` along x (columns), ``alpha_y`` along y (rows; null = ``alpha``)."""
+
+    alpha: float = 0.5
+    alpha_y: Optional[float] = None
+
+    def __post_init__(self):
+        super().__post_init__()
+        _check_float("target.alpha", self.alpha, positive=True, what=" (roughness along x)")
+        if self.alpha_y is not None:
+            _check_float("target.alpha_y", self.alpha_y, positive=True, what=" (roughness along y) or null")
+
+
+@dataclass
+class BeckmannTargetConf(MicrofacetTargetConf):
+    name: str = "beckmann"
+
+
+@dataclass
+class GGXTargetConf(MicrofacetTargetConf):
+    name: str = "ggx"
+
+
+@dataclass
+class TabulatedTargetConf(TargetConf):
+    """A table in the contract's CSV columns (``theta_lo_deg, theta_hi_deg, phi_lo_deg, phi_hi_deg,
+    value``); the loss bins (``ndf.*``) must equal the table's or coarsen it."""
+
+    name: str = "tabulated"
+    path: str = MISSING
+
+    def __post_init__(self):
+        super().__post_init__()
+        if not isinstance(self.path, str) or not self.path.strip():
+            raise ValueError(f"target.path must be a CSV file, got {self.path!r}")
+
+
+TARGET_SCHEMAS: dict[str, type[TargetConf]] = {
+    "heightfield": HeightfieldTargetConf,
+    "beckmann": BeckmannTargetConf,
+    "ggx": GGXTargetConf,
+    "tabulated": TabulatedTargetConf,
+}
+
+
+# --- top level ----------------------------------------------------------------------------------
+@dataclass
+class NDFConf:
+    """Loss binning: ``theta_bins`` uniform bins over [0, 90] deg times ``phi_bins`` over [0, 360);
+    held-out metrics use ``heldout_factor`` times finer bins."""
+
+    theta_bins: int = 9
+    phi_bins: int = 1
+    heldout_factor: int = 4
+
+    def __post_init__(self):
+        _check_int("ndf.theta_bins", self.theta_bins, lo=1, hi=MAX_BINS)
+        _check_int("ndf.phi_bins", self.phi_bins, lo=1, hi=MAX_BINS)
+        _check_int("ndf.heldout_factor", self.heldout_factor, lo=2, hi=64)
+
+
+@dataclass
+class MLflowConf:
+    """Where runs go. ``tracking_uri: null`` means ``sqlite:///<project root>/mlflow.db``."""
+
+    tracking_uri: Optional[str] = None
+    experiment: str = "ndf2hf"
+
+    def __post_init__(self):
+        if self.tracking_uri is not None and (not isinstance(self.tracking_uri, str) or not self.tracking_uri.strip()):
+            raise ValueError(f"mlflow.tracking_uri must be a tracking URI or null, got {self.tracking_uri!r}")
+        if not isinstance(self.experiment, str) or not self.experiment.strip():
+            raise ValueError(f"mlflow.experiment must be a non-empty name, got {self.experiment!r}")
+
+
+@dataclass
+class SynthesizeConfig:
+    """The config of ``python -m pipelines.synthesize`` (``conf/config.yaml``)."""
+
+    strategy: StrategyConf = MISSING
+    schedule: ScheduleConf = MISSING
+    target: TargetConf = MISSING
+    resolution: int = 8
+    iterations: int = 1000
+    step_size: float = 0.5
+    seed: int = 0
+    boundary: str = "open"
+    dx: float = 1.0
+    tolerance: float = 0.0
+    time_budget_s: Optional[float] = None
+    ndf: NDFConf = field(default_factory=NDFConf)
+    mlflow: MLflowConf = field(default_factory=MLflowConf)
+    progress: bool = True
+    record_points: int = 2000
+
+    def __post_init__(self):
+        _check_int("resolution", self.resolution, lo=2, hi=MAX_RESOLUTION, what=" (points per side)")
+        _check_int("iterations", self.iterations, lo=0, what=" (moves to make)")
+        _check_float("step_size", self.step_size, positive=True, what=" (the maximum height change per move)")
+        _check_int("seed", self.seed, lo=0)
+        _check_choice("boundary", self.boundary, BOUNDARIES)
+        _check_float("dx", self.dx, positive=True, what=" (grid spacing)")
+        _check_float("tolerance", self.tolerance, nonneg=True, what=" (stop once the MSE is at most this)")
+        if self.time_budget_s is not None:
+            _check_float("time_budget_s", self.time_budget_s, positive=True, what=" (seconds) or null")
+        _check_int("record_points", self.record_points, lo=1, hi=100_000)
+
+
+# --- report -------------------------------------------------------------------------------------
+@dataclass
+class ReportOptions:
+    """``out``: output folder; ``filter``: an MLflow filter string (``params.strategy.name = 'phi'``,
+    ...) ANDed with the selection of synthesis runs; ``sweep_id``: only that sweep's runs;
+    ``threshold``: the MSE for the time-to-threshold column."""
+
+    out: str = "report"
+    filter: str = ""
+    sweep_id: Optional[str] = None
+    threshold: float = 1.0
+    max_curves: int = 200
+
+    def __post_init__(self):
+        if not isinstance(self.out, str) or not self.out.strip():
+            raise ValueError(f"report.out must be a folder path, got {self.out!r}")
+        _check_float("report.threshold", self.threshold, positive=True, what=" (an MSE level)")
+        _check_int("report.max_curves", self.max_curves, lo=1)
+
+
+@dataclass
+class ReportConfig:
+    """The config of ``python -m pipelines.report`` (``conf/report.yaml``)."""
+
+    mlflow: MLflowConf = field(default_factory=MLflowConf)
+    report: ReportOptions = field(default_factory=ReportOptions)
+
+
+def register_configs() -> None:
+    """Store every schema in Hydra's ConfigStore (idempotent)."""
+    cs = ConfigStore.instance()
+    cs.store(name="synthesize_schema", node=SynthesizeConfig)
+    cs.store(name="report_schema", node=ReportConfig)
+    for group, schemas in (("strategy", STRATEGY_SCHEMAS), ("schedule", SCHEDULE_SCHEMAS),
+                           ("target", TARGET_SCHEMAS)):
+        for name, node in schemas.items():
+            cs.store(group=f"schema/{group}", name=name, node=node)
+
+
+register_configs()

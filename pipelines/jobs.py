@@ -1,0 +1,272 @@
+"""From a composed config to validated core objects, and one-line errors for bad input.
+
+:func:`prepare` turns a :class:`~pipelines.config.SynthesizeConfig` into a :class:`Job` (the target
+object, its binned NDF, the schedule, the strategy options) so that every problem with the input
+shows up *before* any MLflow run starts, as a :class:`ConfigError` whose message names the key or
+file and what is allowed.
+
+:class:`SweepValidationCallback` (a Hydra callback, in ``conf/config.yaml``) does the same for every
+job of a basic-sweeper multirun in the parent process, before any job is launched.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+import os
+import sys
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from hydra.errors import CompactHydraException, HydraException
+from hydra.experimental.callback import Callback
+from omegaconf import DictConfig, OmegaConf
+from omegaconf.errors import MissingMandatoryValue, OmegaConfBaseException
+
+from .config import HeightfieldTargetConf, SynthesizeConfig, TabulatedTargetConf
+
+logger = logging.getLogger(__name__)
+
+PROG = "ndf2hf-synthesize"
+
+
+class ConfigError(CompactHydraException, ValueError):
+    """Invalid input: the message (one line) names the key or file and what is allowed.
+
+    A :class:`hydra.errors.CompactHydraException`, so Hydra reports it without a traceback when it
+    ends a multirun job."""
+
+
+def _one_line(msg: str) -> str:
+    return " ".join(str(msg).split())
+
+
+def describe_error(exc: BaseException) -> str:
+    """A one-line description of a config, value or file error."""
+    if isinstance(exc, MissingMandatoryValue):
+        key = getattr(exc, "full_key", None)
+        if key:
+            return f"{key} is required (it has no default): set {key}=..."
+    if isinstance(exc, OmegaConfBaseException):
+        msg = getattr(exc, "msg", None) or str(exc).splitlines()[0]
+        key = getattr(exc, "full_key", None)
+        msg = msg.splitlines()[0] if msg else type(exc).__name__
+        if key and key not in msg:
+            msg = f"{key}: {msg}"
+        return _one_line(msg)
+    if isinstance(exc, OSError) and exc.filename is not None:
+        return _one_line(f"{exc.filename}: {exc.strerror or exc}")
+    return _one_line(str(exc) or type(exc).__name__)
+
+
+def load_config(cfg: DictConfig) -> SynthesizeConfig:
+    """``OmegaConf.to_object(cfg)`` (running every range check), errors as :class:`ConfigError`."""
+    try:
+        conf = OmegaConf.to_object(cfg)
+    except (ValueError, TypeError, OSError, OmegaConfBaseException) as e:
+        raise ConfigError(describe_error(e)) from None
+    if not isinstance(conf, SynthesizeConfig):
+        raise ConfigError(f"expected the synthesize config, got {type(conf).__name__}")
+    return conf
+
+
+@dataclass(frozen=True)
+class Job:
+    """Everything a synthesis run needs, built and validated from its config.
+
+    Attributes:
+        conf: the config object.
+        target: the target object (``.ndf(theta_edges, phi_edges)``), passed as is to the solver.
+        target_ndf: its NDF in the loss bins.
+        theta_edges, phi_edges: the loss bins (degrees).
+        schedule: the :class:`ndf2hf.schedules.Schedule`.
+        strategy: the strategy name.
+        strategy_options: the strategy's own keyword options for :func:`ndf2hf.synthesize`.
+        target_heightfield: the heightfield a ``heightfield`` target was measured on, else None.
+    """
+
+    conf: SynthesizeConfig
+    target: Any
+    target_ndf: Any
+    theta_edges: np.ndarray
+    phi_edges: np.ndarray
+    schedule: Any
+    strategy: str
+    strategy_options: dict
+    target_heightfield: np.ndarray | None
+
+    def synthesize_kwargs(self) -> dict:
+        """Keyword arguments of :func:`ndf2hf.synthesize` besides ``target``, ``callback`` and ``rng``."""
+        c = self.conf
+        return dict(
+            strategy=self.strategy,
+            resolution=c.resolution,
+            iterations=c.iterations,
+            step_size=c.step_size,
+            schedule=self.schedule,
+            tolerance=c.tolerance,
+            boundary=c.boundary,
+            dx=c.dx,
+            theta_bins=c.ndf.theta_bins,
+            phi_bins=c.ndf.phi_bins,
+            time_budget_s=c.time_budget_s,
+            record_points=c.record_points,
+            **self.strategy_options,
+        )
+
+
+def target_params(conf: SynthesizeConfig) -> tuple[str, dict, str]:
+    """``(kind, params for make_target, key to name in errors)`` for the config's target."""
+    t = conf.target
+    if isinstance(t, HeightfieldTargetConf):
+        boundary = t.boundary if t.boundary is not None else conf.boundary
+        dx = t.dx if t.dx is not None else conf.dx
+        if t.path is not None:
+            path = os.path.abspath(os.path.expanduser(t.path))
+            return "heightfield", {"path": path, "height_scale": t.height_scale, "boundary": boundary, "dx": dx}, "target.path"
+        from ndf2hf.surfaces import generator_params
+
+        allowed = generator_params(t.generator)
+        params: dict[str, Any] = {"generator": t.generator, "resolution": t.generator_resolution,
+                                  "seed": t.generator_seed, "boundary": boundary, "dx": dx}
+        if "amplitude" in allowed:
+            params["amplitude"] = t.amplitude
+        elif t.amplitude != 1.0:
+            raise ConfigError(
+                f"target.amplitude is not a parameter of generator {t.generator!r} (it takes "
+                f"{sorted(allowed)}; set those under target.generator_options)"
+            )
+        reserved = sorted(set(t.generator_options) & {"generator", "resolution", "seed", "amplitude", "boundary", "dx"})
+        if reserved:
+            raise ConfigError(
+                f"target.generator_options must not set {reserved}: use target.generator, "
+                "target.generator_resolution, target.generator_seed, target.amplitude, target.boundary, target.dx"
+            )
+        unknown = sorted(set(t.generator_options) - set(allowed))
+        if unknown:
+            raise ConfigError(
+                f"target.generator_options: {unknown} are not parameters of generator {t.generator!r}; "
+                f"allowed: {sorted(set(allowed) - {'amplitude', 'dx'})}"
+            )
+        params.update(t.generator_options)
+        return "heightfield", params, "target.generator"
+    if isinstance(t, TabulatedTargetConf):
+        return "tabulated", {"path": os.path.abspath(os.path.expanduser(t.path))}, "target.path"
+    params = {k: v for k, v in dataclasses.asdict(t).items() if k != "name"}
+    return t.name, params, "target"
+
+
+def prepare(conf: SynthesizeConfig) -> Job:
+    """Build and check the target, its binned NDF, the schedule and the strategy options.
+
+    Raises:
+        ConfigError: naming the key or file and what is allowed.
+    """
+    import ndf2hf
+    from ndf2hf.targets import make_target
+
+    kind, params, key = target_params(conf)
+    try:
+        target = make_target(kind, **params)
+    except (ValueError, TypeError, OSError) as e:
+        raise ConfigError(f"{key}: {describe_error(e)}") from None
+    try:
+        theta_edges, phi_edges = ndf2hf.uniform_edges(conf.ndf.theta_bins, conf.ndf.phi_bins)
+    except ValueError as e:
+        raise ConfigError(f"ndf: {describe_error(e)}") from None
+    try:
+        target_ndf = target.ndf(theta_edges, phi_edges)
+    except ValueError as e:
+        raise ConfigError(f"ndf.theta_bins/ndf.phi_bins do not fit the target: {describe_error(e)}") from None
+    options = conf.strategy.options()
+    if "phi_sectors" in options:
+        sectors = np.linspace(0.0, 360.0, int(options["phi_sectors"]) + 1)
+        try:
+            target.ndf(theta_edges, sectors)
+        except ValueError as e:
+            raise ConfigError(f"strategy.phi_sectors does not fit the target: {describe_error(e)}") from None
+    try:
+        schedule = ndf2hf.make_schedule(conf.schedule.name, **conf.schedule.params())
+    except ValueError as e:
+        raise ConfigError(f"schedule: {describe_error(e)}") from None
+    try:
+        ndf2hf.solvers.check_solver(conf.strategy.name)
+    except ValueError as e:
+        raise ConfigError(f"strategy.name: {describe_error(e)}") from None
+    h_target = getattr(target, "heightfield", None)
+    return Job(
+        conf=conf, target=target, target_ndf=target_ndf, theta_edges=theta_edges, phi_edges=phi_edges,
+        schedule=schedule, strategy=conf.strategy.name, strategy_options=options,
+        target_heightfield=None if h_target is None else np.asarray(h_target, dtype=np.float64),
+    )
+
+
+def prepare_from_dictconfig(cfg: DictConfig) -> Job:
+    """:func:`load_config` then :func:`prepare`."""
+    return prepare(load_config(cfg))
+
+
+# --- sweep pre-validation -----------------------------------------------------------------------
+BASIC_SWEEPER = "hydra._internal.core_plugins.basic_sweeper.BasicSweeper"
+
+
+def sweep_job_overrides(config: DictConfig) -> list[list[str]] | None:
+    """The task overrides of every job of a basic-sweeper multirun, or None for other sweepers."""
+    from hydra._internal.core_plugins.basic_sweeper import BasicSweeper
+    from hydra.core.global_hydra import GlobalHydra
+    from hydra.core.override_parser.overrides_parser import OverridesParser
+
+    if OmegaConf.select(config, "hydra.sweeper._target_") != BASIC_SWEEPER:
+        return None
+    args = []
+    params = OmegaConf.select(config, "hydra.sweeper.params")
+    if params:
+        args += [f"{k}={v}" for k, v in params.items()]
+    args += list(OmegaConf.to_container(config.hydra.overrides.task))
+    gh = GlobalHydra.instance()
+    loader = gh.config_loader() if gh.is_initialized() else None
+    parsed = OverridesParser.create(config_loader=loader).parse_overrides(args)
+    return [job for batch in BasicSweeper.split_arguments(parsed, None) for job in batch]
+
+
+class SweepValidationCallback(Callback):
+    """Hydra callback: in a basic-sweeper multirun, compose and :func:`prepare` every job in the
+    parent before any is launched (so before any MLflow run starts); on the first invalid one,
+    write one line to stderr and exit 2. A composition error (e.g. an unknown group option) is
+    reported with Hydra's own message (listing the options), exit status 1.
+
+    Listed before :class:`pipelines.tracking.TrackingCallback` in ``conf/config.yaml``: Hydra calls
+    the callbacks in that order.
+    """
+
+    def on_multirun_start(self, config: DictConfig, config_name: str | None = None, **kwargs) -> None:
+        from hydra import compose
+
+        try:
+            jobs = sweep_job_overrides(config)
+        except Exception as e:  # let the sweeper report bad sweep syntax itself
+            logger.debug("sweep pre-validation skipped: %s", e)
+            return
+        if not jobs:
+            return
+        for num, overrides in enumerate(jobs):
+            try:
+                cfg = compose(config_name=config_name, overrides=list(overrides))
+            except HydraException as e:  # e.g. an unknown group option: Hydra's own message
+                sys.stderr.write(f"{e}\n")
+                if isinstance(e.__cause__, OmegaConfBaseException):
+                    sys.stderr.write(f"{e.__cause__}\n")
+                sys.stderr.flush()
+                sys.exit(1)
+            except Exception as e:  # noqa: BLE001 - leave anything else to the sweeper
+                logger.debug("sweep pre-validation of job %d skipped: %s", num, e)
+                return
+            try:
+                prepare_from_dictconfig(cfg)
+            except ConfigError as e:
+                job = " ".join(overrides) or "(no overrides)"
+                sys.stderr.write(f"{PROG}: error: sweep job #{num} ({job}): {e}\n")
+                sys.stderr.flush()
+                sys.exit(2)
+        logger.debug("validated %d sweep jobs", len(jobs))

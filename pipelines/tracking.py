@@ -1,0 +1,427 @@
+"""Everything that talks to MLflow: store setup, runs, batched curves, artifacts, sweep parents.
+
+This is the only module that imports :mod:`mlflow`, and it does so lazily (the import costs about
+2 s), so that configuration errors are reported before it.
+
+Store: the default tracking URI is ``sqlite:///<project root>/mlflow.db``; for a sqlite store the
+artifacts of a new experiment go to ``mlruns/`` beside the database file. A brand-new sqlite file
+must be created by one process only: :class:`TrackingCallback` creates it (and the experiment) in
+the parent process of a multirun before any job starts; a single run creates it itself.
+
+Sweeps: :class:`TrackingCallback` opens a parent run (tag ``ndf2hf.kind=sweep``, ``sweep_id``) in
+``on_multirun_start`` and writes ``mlflow_sweep.json`` (sweep id, parent run id, store) into the
+sweep folder; every job of the sweep reads it and tags its run ``mlflow.parentRunId`` and
+``sweep_id``. ``on_multirun_end`` (or, when a job failed and Hydra stops early, an ``atexit`` hook)
+logs ``n_jobs``, ``n_failed`` and ``best_mse`` on the parent and ends it FINISHED or FAILED.
+"""
+
+from __future__ import annotations
+
+import atexit
+import getpass
+import json
+import logging
+import math
+import os
+import secrets
+import shlex
+import subprocess
+import time
+from pathlib import Path
+from typing import Any, Iterable, Mapping
+
+from hydra.experimental.callback import Callback
+from omegaconf import DictConfig, OmegaConf
+
+from .config import PROJECT_ROOT
+
+os.environ.setdefault("MLFLOW_DISABLE_TELEMETRY", "true")
+
+logger = logging.getLogger(__name__)
+
+#: Tag naming what a run is: ``synthesize`` (one heightfield), ``sweep`` (a parent), ``report``.
+KIND_TAG = "ndf2hf.kind"
+SWEEP_FILE = "mlflow_sweep.json"
+#: MLflow accepts at most 1000 metrics and 100 params or tags per ``log_batch`` call.
+MAX_BATCH_METRICS = 1000
+MAX_BATCH_PARAMS = 100
+MAX_CURVE_POINTS = 2000
+
+
+def _mlflow():
+    import mlflow  # noqa: PLC0415 - deliberately lazy
+
+    for name in ("alembic", "mlflow.store.db.utils"):
+        logging.getLogger(name).setLevel(logging.WARNING)
+    return mlflow
+
+
+def client(uri: str):
+    """An ``MlflowClient`` for ``uri``."""
+    return _mlflow().MlflowClient(tracking_uri=uri)
+
+
+# --- store --------------------------------------------------------------------------------------
+def default_tracking_uri() -> str:
+    """``sqlite:///<project root>/mlflow.db`` (the project root holds ``conf/``)."""
+    return f"sqlite:///{PROJECT_ROOT / 'mlflow.db'}"
+
+
+def resolve_tracking_uri(uri: str | None) -> str:
+    """``uri`` or the default; a bare path becomes a ``sqlite:///`` URI of that absolute path."""
+    if uri is None or not str(uri).strip():
+        return default_tracking_uri()
+    uri = str(uri).strip()
+    if "://" not in uri and uri.endswith(".db"):
+        return f"sqlite:///{Path(uri).expanduser().resolve()}"
+    return uri
+
+
+def sqlite_path(uri: str) -> Path | None:
+    """The database file of a ``sqlite:///`` URI (None for other stores or in-memory sqlite)."""
+    if not uri.startswith("sqlite:///"):
+        return None
+    path = uri[len("sqlite:///"):].split("?", 1)[0]
+    if not path or path == ":memory:":
+        return None
+    return Path(path)
+
+
+def ensure_store(uri: str, experiment: str) -> str:
+    """Create the store (a sqlite file and its tables) and the experiment if missing; return the
+    experiment id. Safe to call when both exist, and when another process just created them."""
+    mlflow = _mlflow()
+    db = sqlite_path(uri)
+    artifact_location = None
+    if db is not None:
+        db = db if db.is_absolute() else Path.cwd() / db
+        db.parent.mkdir(parents=True, exist_ok=True)
+        artifact_location = (db.parent / "mlruns").resolve().as_uri()
+    c = mlflow.MlflowClient(tracking_uri=uri)
+    exp = c.get_experiment_by_name(experiment)
+    if exp is not None:
+        if exp.lifecycle_stage == "deleted":
+            raise ValueError(
+                f"mlflow.experiment {experiment!r} is deleted in {uri}; restore it or choose another name"
+            )
+        return exp.experiment_id
+    try:
+        return c.create_experiment(experiment, artifact_location=artifact_location,
+                                   tags={KIND_TAG: "experiment"})
+    except mlflow.exceptions.MlflowException:
+        exp = c.get_experiment_by_name(experiment)  # created concurrently
+        if exp is None:
+            raise
+        return exp.experiment_id
+
+
+def experiment_id(uri: str, experiment: str) -> str | None:
+    """The id of an existing experiment, or None (does not create anything but the client)."""
+    db = sqlite_path(uri)
+    if db is not None and not db.exists():
+        return None
+    exp = client(uri).get_experiment_by_name(experiment)
+    return None if exp is None or exp.lifecycle_stage == "deleted" else exp.experiment_id
+
+
+# --- params and tags ----------------------------------------------------------------------------
+def flatten(d: Mapping, prefix: str = "") -> dict[str, str]:
+    """Nested mapping -> ``{"a.b": "value"}``; None is ``"None"``, lists and empty dicts are their
+    JSON text."""
+    out: dict[str, str] = {}
+    for k, v in d.items():
+        key = f"{prefix}{k}"
+        if isinstance(v, Mapping) and v:
+            out.update(flatten(v, key + "."))
+        elif isinstance(v, Mapping):
+            out[key] = "{}"
+        elif isinstance(v, (list, tuple)):
+            out[key] = json.dumps(list(v))
+        else:
+            out[key] = str(v)
+    return out
+
+
+def git_info(cwd: Path = PROJECT_ROOT) -> dict[str, str]:
+    """``git_commit`` and ``git_dirty`` ("true"/"false") of the project, empty if git is unavailable."""
+    try:
+        commit = subprocess.run(["git", "rev-parse", "HEAD"], cwd=cwd, capture_output=True,
+                                text=True, timeout=10, check=True).stdout.strip()
+        status = subprocess.run(["git", "status", "--porcelain"], cwd=cwd,
+                                capture_output=True, text=True, timeout=10, check=True).stdout
+    except (OSError, subprocess.SubprocessError):
+        return {}
+    return {"git_commit": commit, "git_dirty": "true" if status.strip() else "false"}
+
+
+def command_line(module: str, overrides: Iterable[str], *, multirun: bool = False) -> str:
+    """``python -m <module> [-m] <overrides>``, each override shell-quoted."""
+    parts = ["python", "-m", module] + (["-m"] if multirun else []) + [shlex.quote(str(o)) for o in overrides]
+    return " ".join(parts)
+
+
+def _base_tags(source: str) -> dict[str, str]:
+    tags = {"mlflow.source.type": "LOCAL", "mlflow.source.name": source}
+    try:
+        tags["mlflow.user"] = getpass.getuser()
+    except Exception:  # noqa: BLE001 - no user name is fine
+        pass
+    git = git_info()
+    tags.update(git)
+    if "git_commit" in git:
+        tags["mlflow.source.git.commit"] = git["git_commit"]
+    return tags
+
+
+# --- runs ---------------------------------------------------------------------------------------
+def start_run(c, experiment_id: str, *, run_name: str, tags: Mapping[str, str],
+              params: Mapping[str, str] | None = None, source: str = "pipelines.synthesize") -> str:
+    """Create a run (status RUNNING) with tags and params; return its id."""
+    from mlflow.entities import Param
+
+    all_tags = {**_base_tags(source), **{k: str(v) for k, v in tags.items()}}
+    run = c.create_run(experiment_id, run_name=run_name, tags=all_tags)
+    run_id = run.info.run_id
+    items = [Param(k, v[:6000]) for k, v in (params or {}).items()]
+    for i in range(0, len(items), MAX_BATCH_PARAMS):
+        c.log_batch(run_id, params=items[i:i + MAX_BATCH_PARAMS])
+    return run_id
+
+
+def set_tags(c, run_id: str, tags: Mapping[str, Any]) -> None:
+    from mlflow.entities import RunTag
+
+    items = [RunTag(k, str(v)[:8000]) for k, v in tags.items()]
+    for i in range(0, len(items), MAX_BATCH_PARAMS):
+        c.log_batch(run_id, tags=items[i:i + MAX_BATCH_PARAMS])
+
+
+def log_metrics(c, run_id: str, metrics: Mapping[str, float], *, step: int = 0) -> None:
+    """Summary metrics in one batch (non-numeric values are skipped)."""
+    from mlflow.entities import Metric
+
+    ts = int(time.time() * 1000)
+    items = []
+    for k, v in metrics.items():
+        try:
+            items.append(Metric(k, float(v), ts, int(step)))
+        except (TypeError, ValueError):
+            logger.debug("metric %s=%r is not a number; not logged", k, v)
+    for i in range(0, len(items), MAX_BATCH_METRICS):
+        c.log_batch(run_id, metrics=items[i:i + MAX_BATCH_METRICS])
+
+
+def thin_indices(steps, max_points: int = MAX_CURVE_POINTS):
+    """Indices of at most ``max_points`` records, first and last kept, one per distinct step (the
+    last record of a step wins)."""
+    import numpy as np
+
+    steps = np.asarray(steps)
+    if steps.size == 0:
+        return np.zeros(0, dtype=np.int64)
+    last_of_step = np.r_[steps[1:] != steps[:-1], True]
+    idx = np.nonzero(last_of_step)[0]
+    if idx.size > max_points:
+        pick = np.unique(np.rint(np.linspace(0, idx.size - 1, max_points)).astype(np.int64))
+        idx = idx[pick]
+    return idx
+
+
+def log_curves(c, run_id: str, history, *, start_ms: int | None = None, wall_time_s: float | None = None,
+               max_points: int = MAX_CURVE_POINTS) -> int:
+    """Log the curves ``mse``, ``temperature`` and ``acceptance_rate`` of a
+    :class:`ndf2hf.result.History` against step = iteration, thinned to ``max_points`` records,
+    with ``log_batch`` (at most 1000 values a call).
+
+    Timestamps spread the records linearly in iteration over ``[start_ms, start_ms + wall_time_s]``
+    (the records carry no time of their own). Returns the number of metric values logged.
+    """
+    import numpy as np
+    from mlflow.entities import Metric
+
+    it = np.asarray(history.iteration, dtype=np.int64)
+    if it.size == 0:
+        return 0
+    idx = thin_indices(it, max_points)
+    start_ms = int(time.time() * 1000) if start_ms is None else int(start_ms)
+    span = float(it[-1]) or 1.0
+    ts = start_ms + np.rint((it[idx] / span) * 1000.0 * float(wall_time_s or 0.0)).astype(np.int64)
+    items = []
+    for key in ("mse", "temperature", "acceptance_rate"):
+        vals = np.asarray(getattr(history, key), dtype=np.float64)[idx]
+        items.extend(Metric(key, float(v), int(t), int(s)) for v, t, s in zip(vals, ts, it[idx]))
+    for i in range(0, len(items), MAX_BATCH_METRICS):
+        c.log_batch(run_id, metrics=items[i:i + MAX_BATCH_METRICS])
+    return len(items)
+
+
+def log_artifacts(c, run_id: str, paths: Iterable[os.PathLike | str], artifact_path: str | None = None) -> None:
+    """Log files (at the artifact root unless ``artifact_path``); missing files are skipped."""
+    for p in paths:
+        p = Path(p)
+        if p.is_file():
+            c.log_artifact(run_id, str(p), artifact_path=artifact_path)
+
+
+def end_run(c, run_id: str, status: str = "FINISHED") -> None:
+    """Set the run's final status: FINISHED, FAILED or KILLED."""
+    c.set_terminated(run_id, status=status)
+
+
+# --- sweeps -------------------------------------------------------------------------------------
+def read_sweep_info(sweep_dir: os.PathLike | str) -> dict | None:
+    """The parent-run record a :class:`TrackingCallback` wrote into ``sweep_dir``, or None."""
+    path = Path(sweep_dir) / SWEEP_FILE
+    try:
+        return json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return None
+
+
+def new_sweep_id() -> str:
+    """A readable, unique sweep id: ``YYYYmmdd-HHMMSS-xxxxxx``."""
+    return time.strftime("%Y%m%d-%H%M%S") + "-" + secrets.token_hex(3)
+
+
+#: Sweeps whose parent run is open in this process (parent run id -> info), closed at exit.
+_OPEN_SWEEPS: dict[str, dict] = {}
+
+
+def finish_sweep(info: dict, *, failed: bool = False) -> str:
+    """Summarise the children of a sweep on its parent run and end it; returns the status."""
+    run_id = info["parent_run_id"]
+    if _OPEN_SWEEPS.pop(run_id, None) is None:
+        return "already finished"
+    c = client(info["tracking_uri"])
+    children = c.search_runs(
+        [info["experiment_id"]],
+        filter_string=f"tags.sweep_id = '{info['sweep_id']}' and tags.`{KIND_TAG}` = 'synthesize'",
+        max_results=50000,
+    )
+    n_failed = sum(r.info.status != "FINISHED" for r in children)
+    best = [(r.data.metrics["best_mse"], r.info.run_id) for r in children
+            if r.info.status == "FINISHED" and math.isfinite(r.data.metrics.get("best_mse", math.nan))]
+    metrics = {"n_jobs": len(children), "n_failed": n_failed}
+    if best:
+        metrics["best_mse"] = min(best)[0]
+        set_tags(c, run_id, {"best_run_id": min(best)[1]})
+    log_metrics(c, run_id, metrics)
+    log_artifacts(c, run_id, [Path(info["sweep_dir"]) / "multirun.yaml"])
+    status = "FAILED" if (failed or n_failed) else "FINISHED"
+    end_run(c, run_id, status)
+    logger.info("sweep %s: %d jobs, %d failed; parent run %s %s", info["sweep_id"], len(children),
+                n_failed, run_id, status)
+    return status
+
+
+def _finish_open_sweeps_at_exit() -> None:
+    for info in list(_OPEN_SWEEPS.values()):
+        try:
+            finish_sweep(info, failed=True)
+        except Exception as e:  # noqa: BLE001 - at exit, report and go on
+            logger.warning("could not close the parent run of sweep %s: %s", info.get("sweep_id"), e)
+
+
+atexit.register(_finish_open_sweeps_at_exit)
+
+
+class TrackingCallback(Callback):
+    """Hydra callback: the MLflow store and a parent run per multirun (see the module docstring).
+
+    Keeps no MLflow objects on the instance: Hydra's joblib launcher pickles the callbacks into
+    its worker processes.
+    """
+
+    def on_multirun_start(self, config: DictConfig, **kwargs: Any) -> None:
+        uri = resolve_tracking_uri(OmegaConf.select(config, "mlflow.tracking_uri"))
+        experiment = OmegaConf.select(config, "mlflow.experiment") or "ndf2hf"
+        exp_id = ensure_store(uri, experiment)
+        sweep_dir = Path(str(config.hydra.sweep.dir)).resolve()
+        sweep_dir.mkdir(parents=True, exist_ok=True)
+        sweep_id = new_sweep_id()
+        overrides = [str(o) for o in OmegaConf.to_container(config.hydra.overrides.task)]
+        launcher = str(OmegaConf.select(config, "hydra.launcher._target_") or "").rsplit(".", 1)[-1]
+        c = client(uri)
+        run_id = start_run(
+            c, exp_id, run_name=f"sweep {sweep_id}",
+            tags={
+                KIND_TAG: "sweep", "sweep_id": sweep_id, "launcher": launcher,
+                "command": command_line("pipelines.synthesize", overrides, multirun=True),
+                "sweep_dir": str(sweep_dir),
+                "mlflow.note.content": "Sweep `" + " ".join(overrides) + "`; its jobs are the child runs.",
+            },
+            params={f"sweep.{k}": v for k, v in _override_pairs(overrides).items()},
+        )
+        info = {"sweep_id": sweep_id, "parent_run_id": run_id, "tracking_uri": uri,
+                "experiment": experiment, "experiment_id": exp_id, "sweep_dir": str(sweep_dir)}
+        (sweep_dir / SWEEP_FILE).write_text(json.dumps(info, indent=2), encoding="utf-8")
+        _OPEN_SWEEPS[run_id] = info
+        logger.info("sweep %s: parent run %s in %s (experiment %s)", sweep_id, run_id, uri, experiment)
+
+    def on_multirun_end(self, config: DictConfig, **kwargs: Any) -> None:
+        info = read_sweep_info(Path(str(config.hydra.sweep.dir)))
+        if info is not None and info.get("parent_run_id") in _OPEN_SWEEPS:
+            finish_sweep(_OPEN_SWEEPS[info["parent_run_id"]])
+
+
+def _override_pairs(overrides: Iterable[str]) -> dict[str, str]:
+    out = {}
+    for o in overrides:
+        key, sep, value = o.partition("=")
+        if sep:
+            out[key.lstrip("+~")] = value
+    return out
+
+
+# --- reading back (for the report) --------------------------------------------------------------
+def search_runs(uri: str, experiment: str, filter_string: str = ""):
+    """Runs of ``experiment`` matching ``filter_string`` as a pandas DataFrame (``run_id``,
+    ``status``, ``start_time``, ``metrics.*``, ``params.*``, ``tags.*``), newest first.
+
+    Raises:
+        LookupError: the experiment does not exist.
+    """
+    mlflow = _mlflow()
+    exp_id = experiment_id(uri, experiment)
+    if exp_id is None:
+        raise LookupError(f"mlflow.experiment {experiment!r} does not exist in {uri}")
+    # mlflow.search_runs reads the process-wide tracking URI: point it at ``uri`` for the call
+    previous = mlflow.get_tracking_uri() if mlflow.is_tracking_uri_set() else None
+    mlflow.set_tracking_uri(uri)
+    try:
+        return mlflow.search_runs(experiment_ids=[exp_id], filter_string=filter_string or "",
+                                  output_format="pandas", max_results=100000,
+                                  order_by=["attributes.start_time DESC"])
+    finally:
+        mlflow.set_tracking_uri(previous)
+
+
+def metric_history(uri: str, run_id: str, key: str = "mse"):
+    """``(steps, values)`` of a metric, sorted by step (numpy arrays)."""
+    import numpy as np
+
+    hist = client(uri).get_metric_history(run_id, key)
+    hist = sorted(hist, key=lambda m: (m.step, m.timestamp))
+    return (np.array([m.step for m in hist], dtype=np.int64), np.array([m.value for m in hist], dtype=np.float64))
+
+
+def download_artifact(uri: str, run_id: str, path: str, dst: os.PathLike | str) -> Path:
+    """Download one artifact of a run into ``dst``; returns the local path."""
+    Path(dst).mkdir(parents=True, exist_ok=True)
+    return Path(client(uri).download_artifacts(run_id, path, str(dst)))
+
+
+def log_report(uri: str, experiment: str, files: Iterable[Path], *, params: Mapping[str, str],
+               tags: Mapping[str, str]) -> str:
+    """A run named ``report`` (tag ``ndf2hf.kind=report``) holding ``files`` at its root."""
+    c = client(uri)
+    exp_id = ensure_store(uri, experiment)
+    run_id = start_run(c, exp_id, run_name="report", tags={KIND_TAG: "report", **tags},
+                       params=params, source="pipelines.report")
+    try:
+        log_artifacts(c, run_id, files)
+    except BaseException:
+        end_run(c, run_id, "FAILED")
+        raise
+    end_run(c, run_id, "FINISHED")
+    return run_id
