@@ -361,6 +361,7 @@ def run_annealer(ann: Annealer, *, initial_loss: float, callback=None, time_budg
         parts.append(History(np.array([0]), np.array([ann.current_loss]), np.array([ann.best_loss]),
                              np.array([float(ann.schedule.temperature(0, total))]), np.array([0.0])))
     chunk = max(record_every, 1 << 14)
+    ann.run(0, record_every)  # loads the compiled kernel (numba's cache) outside the timed part
     t_start = time.perf_counter()
     status_name, message = "max_iterations", f"reached {total} iterations"
     if ann.best_loss <= ann.tolerance:

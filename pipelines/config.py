@@ -88,21 +88,88 @@ class StrategyConf:
 
 
 @dataclass
-class BasicStrategyConf(StrategyConf):
+class AnnealStrategyConf(StrategyConf):
+    """Options shared by the annealing strategies: parallel chains (``ndf2hf.parallel``)."""
+
+    chains: int = 1
+    chain_mode: str = "independent"
+    swap_every: int = 10000
+    ladder_ratio: float = 10.0
+
+    def __post_init__(self):
+        super().__post_init__()
+        _check_int("strategy.chains", self.chains, lo=1, hi=64, what=" (parallel annealing chains)")
+        _check_choice("strategy.chain_mode", self.chain_mode, ["independent", "tempering"])
+        _check_int("strategy.swap_every", self.swap_every, lo=1, what=" (moves between tempering swaps)")
+        _check_float("strategy.ladder_ratio", self.ladder_ratio, positive=True,
+                     what=" (hottest / coldest chain temperature, >= 1)")
+        if self.ladder_ratio < 1:
+            raise ValueError(f"strategy.ladder_ratio must be >= 1, got {self.ladder_ratio!r}")
+
+
+@dataclass
+class BasicStrategyConf(AnnealStrategyConf):
     """Paper 2.2: a random point changes by a uniform amount."""
 
     name: str = "basic"
 
 
 @dataclass
-class ThetaStrategyConf(StrategyConf):
+class ThetaStrategyConf(AnnealStrategyConf):
     """Paper 2.3: steer a facet toward the most under-filled theta bin."""
 
     name: str = "theta"
 
 
 @dataclass
-class PhiStrategyConf(StrategyConf):
+class ProjectionStrategyConf(StrategyConf):
+    """Rank matching + least-squares integration (``ndf2hf.projection``)."""
+
+    name: str = "projection"
+    projection_iters: int = 100
+    rtol: float = 1e-3
+    patience: int = 3
+    correlation_length: float = 4.0
+    relaxation: float = 1.0
+    stretched_sectors: int = 16
+
+    def __post_init__(self):
+        super().__post_init__()
+        _check_int("strategy.projection_iters", self.projection_iters, lo=0)
+        _check_float("strategy.rtol", self.rtol, nonneg=True)
+        _check_int("strategy.patience", self.patience, lo=1)
+        _check_float("strategy.correlation_length", self.correlation_length, positive=True,
+                     what=" (of the starting surface, in cells)")
+        _check_float("strategy.relaxation", self.relaxation, positive=True, upper=2.0)
+        _check_int("strategy.stretched_sectors", self.stretched_sectors, lo=1, hi=3600)
+
+
+@dataclass
+class HybridStrategyConf(ProjectionStrategyConf):
+    """Projection, then a guarded annealing polish of ``iterations`` moves (``ndf2hf.hybrid``)."""
+
+    name: str = "hybrid"
+    projection_iters: int = 60
+    polish_strategy: str = "basic"
+    polish_refine: int = 2
+    guard_patience: int = 2
+    guard_every: Optional[int] = None
+    polish_step: Optional[float] = None
+
+    def __post_init__(self):
+        super().__post_init__()
+        _check_choice("strategy.polish_strategy", self.polish_strategy, ["basic", "theta"])
+        _check_int("strategy.polish_refine", self.polish_refine, lo=1, hi=3,
+                   what=" (polish bins per loss bin; below the held-out factor)")
+        _check_int("strategy.guard_patience", self.guard_patience, lo=1)
+        if self.guard_every is not None:
+            _check_int("strategy.guard_every", self.guard_every, lo=1)
+        if self.polish_step is not None:
+            _check_float("strategy.polish_step", self.polish_step, positive=True)
+
+
+@dataclass
+class PhiStrategyConf(AnnealStrategyConf):
     """Paper 2.4: as theta, within the phi sector of the point around the centre."""
 
     name: str = "phi"
@@ -119,6 +186,8 @@ STRATEGY_SCHEMAS: dict[str, type[StrategyConf]] = {
     "basic": BasicStrategyConf,
     "theta": ThetaStrategyConf,
     "phi": PhiStrategyConf,
+    "projection": ProjectionStrategyConf,
+    "hybrid": HybridStrategyConf,
 }
 
 

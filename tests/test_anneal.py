@@ -188,3 +188,16 @@ def test_chain_options_are_checked():
         anneal(measure_ndf(np.zeros((3, 3))), chains=2, chain_mode="swarm")
     with pytest.raises(ValueError, match="chains"):
         anneal(measure_ndf(np.zeros((3, 3))), chains=0)
+
+
+def test_tuned_settings_beat_the_paper_final_settings_by_orders_of_magnitude():
+    """The `tuned` preset's values (conf/experiment/tuned.yaml) against paper_final's, same budget."""
+    tuned, paper = [], []
+    for s in range(5):
+        tgt = measure_ndf(np.random.default_rng(500 + s).random((8, 8)))
+        tuned.append(anneal(tgt, strategy="basic", iterations=5000, step_size=0.2,
+                            schedule=Geometric(0.1, 0.9975), rng=s))
+        paper.append(anneal(_HF(np.random.default_rng(500 + s).random((8, 8))), strategy="phi",
+                            iterations=5000, step_size=0.1, schedule=Geometric(1500.0, 0.999), rng=s))
+    assert max(r.loss / r.initial_loss for r in tuned) < 1e-6
+    assert min(r.loss / r.initial_loss for r in paper) > 1e-5

@@ -45,10 +45,19 @@ def test_defaults_are_the_documented_ones():
     assert t.boundary is None and t.dx is None
 
 
+CHAINS = {"chains": 1, "chain_mode": "independent", "swap_every": 10000, "ladder_ratio": 10.0}
+PROJ = {"projection_iters": 100, "rtol": 1e-3, "patience": 3, "correlation_length": 4.0, "relaxation": 1.0,
+        "stretched_sectors": 16}
+
+
 @pytest.mark.parametrize("name, cls, options", [
-    ("basic", C.BasicStrategyConf, {}),
-    ("theta", C.ThetaStrategyConf, {}),
-    ("phi", C.PhiStrategyConf, {"phi_sectors": 4}),
+    ("basic", C.BasicStrategyConf, CHAINS),
+    ("theta", C.ThetaStrategyConf, CHAINS),
+    ("phi", C.PhiStrategyConf, {**CHAINS, "phi_sectors": 4}),
+    ("projection", C.ProjectionStrategyConf, PROJ),
+    ("hybrid", C.HybridStrategyConf, {**PROJ, "projection_iters": 60, "polish_strategy": "basic",
+                                      "polish_refine": 2, "guard_patience": 2, "guard_every": None,
+                                      "polish_step": None}),
 ])
 def test_strategy_options(name, cls, options):
     c = conf_of(f"strategy={name}")
@@ -112,7 +121,7 @@ def test_tabulated_target_and_heightfield_file(tmp_path):
     ("paper_theta", dict(strategy="theta", iterations=1000, t0=1000.0, gamma=0.99, step_size=0.5)),
     ("paper_phi", dict(strategy="phi", iterations=1000, t0=1000.0, gamma=0.999, step_size=0.5)),
     ("paper_final", dict(strategy="phi", iterations=5000, t0=1500.0, gamma=0.999, step_size=0.1)),
-    ("tuned", dict(strategy="theta", iterations=5000, t0=1.0, gamma=0.999, step_size=0.05)),
+    ("tuned", dict(strategy="basic", iterations=5000, t0=0.1, gamma=0.9975, step_size=0.2)),
 ])
 def test_experiment_presets(preset, expected):
     c = conf_of(f"experiment={preset}")

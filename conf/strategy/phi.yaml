@@ -4,4 +4,6 @@ defaults:
   - _self_
 
 name: phi
+chains: 1                 # parallel annealing chains (threads); the best chain wins
+chain_mode: independent   # independent | tempering (parallel tempering)
 phi_sectors: 4   # sectors around the heightfield's centre (figure 2 of the paper)
