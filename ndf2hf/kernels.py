@@ -390,12 +390,12 @@ def anneal_chunk(
             sec = point_sector[p] if strategy == 2 else 0
             tb = 0
             best_d = -1e300
-            for t in range(n_guide_theta):
+            for t in range(n_guide_theta):  # first argmax, written without branches
                 gi = t * n_sectors + sec
                 d = tg[gi] * a_tot - G[gi]  # (target - measured) * total area
-                if d > best_d:
-                    best_d = d
-                    tb = t
+                better = d > best_d
+                tb = t if better else tb
+                best_d = d if better else best_d
             j = rng_int(rng, n)
             fsx, fsy = tri_slopes(h, t_cy[j], t_cx[j], t_k[j], periodic, dx)
             gdotc = fsx * t_dsx[j] + fsy * t_dsy[j]
