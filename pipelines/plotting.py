@@ -104,8 +104,16 @@ def plot_heightfield(h, *, title: str = "heightfield", dx: float = 1.0) -> Figur
     return fig
 
 
+#: Larger heightfields are drawn as their corner of this many points per side (a crop keeps the
+#: real facets; striding would alias them), which also keeps plot_surface fast at 1024^2.
+MAX_SURFACE_POINTS = 96
+
+
 def _surface(ax, h, title: str, dx: float, zlim=None) -> None:
     h = np.asarray(h, dtype=np.float64)
+    if max(h.shape) > MAX_SURFACE_POINTS:
+        title = f"{title}\n({min(h.shape[0], MAX_SURFACE_POINTS)}x{min(h.shape[1], MAX_SURFACE_POINTS)} corner of {h.shape[0]}x{h.shape[1]})"
+        h = h[:MAX_SURFACE_POINTS, :MAX_SURFACE_POINTS]
     ny, nx = h.shape
     X, Y = np.meshgrid(np.arange(nx) * dx, np.arange(ny) * dx)
     lo, hi = float(h.min()), float(h.max())
@@ -115,8 +123,9 @@ def _surface(ax, h, title: str, dx: float, zlim=None) -> None:
     if ny > 1 and nx > 1:
         quad[:-1, :-1] = 0.25 * (h[:-1, :-1] + h[1:, :-1] + h[:-1, 1:] + h[1:, 1:])
     colors = plt.get_cmap(HEIGHT_CMAP)(norm(quad))
-    ax.plot_surface(X, Y, h, facecolors=colors, rstride=1, cstride=1, linewidth=0.2,
-                    edgecolor="k", antialiased=True, shade=False)
+    edges = max(ny, nx) <= 32
+    ax.plot_surface(X, Y, h, facecolors=colors, rstride=1, cstride=1, linewidth=0.2 if edges else 0.0,
+                    edgecolor="k" if edges else None, antialiased=True, shade=not edges)
     ax.set_xlabel("x")
     ax.set_ylabel("y")
     ax.set_zlabel("height")
