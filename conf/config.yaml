@@ -28,6 +28,10 @@ mlflow:
   experiment: ndf2hf
 progress: true              # a throttled one-line progress on stderr
 record_points: 2000         # points of the logged curves
+checkpoint_every_s: 60      # log a resumable checkpoint (checkpoint.npz) this often (null: only at a stop)
+resume: null                # an MLflow run id: continue that run's checkpoint (same overrides) to the same result
+debug:
+  fail_at_iteration: null   # testing hook: raise once this many moves are made
 
 hydra:
   job:

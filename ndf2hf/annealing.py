@@ -387,6 +387,7 @@ def run_annealer(ann: Annealer, *, initial_loss: float, callback=None, time_budg
                 best_loss=ann.best_loss,
                 temperature=float(ann.schedule.temperature(ann.iteration, total)),
                 n_accepted=int(ann.state.cnt[kernels.C_ACC]), elapsed_s=elapsed, phase=phase,
+                snapshot=ann.state.to_arrays,
             )
             logger.debug("iteration %d/%d best mse %.6g", state.iteration, total, state.best_loss)
             if callback is not None and callback(state):

@@ -345,7 +345,9 @@ def project(
             bests.append(best)
             elapsed = time.perf_counter() - t_start
             logger.debug("projection %d: mse %.6g", k, loss)
-            if callback is not None and callback(CallbackState(k, n_max, loss, best, 0.0, k, elapsed, "projection")):
+            snap = (lambda b=best_h: {"best_h": b.copy()})
+            if callback is not None and callback(CallbackState(k, n_max, loss, best, 0.0, k, elapsed, "projection",
+                                                               snapshot=snap)):
                 status, message = "callback", f"stopped by callback after {k} projection iterations"
                 break
             if stall >= patience:

@@ -56,6 +56,9 @@ class CallbackState:
     n_accepted: int
     elapsed_s: float
     phase: str = "anneal"
+    #: ``snapshot()`` returns the solver's resumable state now (a dict of arrays; for the
+    #: annealer the :class:`~ndf2hf.annealing.AnnealState` arrays, always with ``best_h``), or None.
+    snapshot: object | None = field(default=None, repr=False, compare=False)
 
 
 @dataclass(frozen=True)

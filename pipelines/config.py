@@ -388,6 +388,18 @@ class MLflowConf:
 
 
 @dataclass
+class DebugConf:
+    """Fault injection for testing the fault handling: ``fail_at_iteration`` makes the run raise
+    once the solver has made at least that many moves (null: never)."""
+
+    fail_at_iteration: Optional[int] = None
+
+    def __post_init__(self):
+        if self.fail_at_iteration is not None:
+            _check_int("debug.fail_at_iteration", self.fail_at_iteration, lo=0)
+
+
+@dataclass
 class SynthesizeConfig:
     """The config of ``python -m pipelines.synthesize`` (``conf/config.yaml``)."""
 
@@ -406,8 +418,16 @@ class SynthesizeConfig:
     mlflow: MLflowConf = field(default_factory=MLflowConf)
     progress: bool = True
     record_points: int = 2000
+    checkpoint_every_s: Optional[float] = 60.0
+    resume: Optional[str] = None
+    debug: DebugConf = field(default_factory=DebugConf)
 
     def __post_init__(self):
+        if self.checkpoint_every_s is not None:
+            _check_float("checkpoint_every_s", self.checkpoint_every_s, positive=True,
+                         what=" (seconds between checkpoints) or null")
+        if self.resume is not None and (not isinstance(self.resume, str) or not self.resume.strip()):
+            raise ValueError(f"resume must be an MLflow run id or null, got {self.resume!r}")
         _check_int("resolution", self.resolution, lo=2, hi=MAX_RESOLUTION, what=" (points per side)")
         _check_int("iterations", self.iterations, lo=0, what=" (moves to make)")
         _check_float("step_size", self.step_size, positive=True, what=" (the maximum height change per move)")

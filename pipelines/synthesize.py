@@ -45,6 +45,66 @@ EXIT_CONFIG = 2
 EXIT_INTERRUPTED = 130
 
 
+class Monitor:
+    """The core's ``callback(state)`` for a run: progress, periodic checkpoints, a coarse curve.
+
+    Keeps the last state's ``snapshot`` so that, should the run fail or be killed, the best
+    heightfield and a checkpoint can still be logged.
+    """
+
+    def __init__(self, progress, art: Path, client, run_id: str, every_s: float | None,
+                 fail_at: int | None = None):
+        self.progress, self.art, self.client, self.run_id = progress, art, client, run_id
+        self.every_s, self.fail_at = every_s, fail_at
+        self.last_state = None
+        self.curve: list[tuple[int, float, float]] = []
+        self._last_ckpt = time.monotonic()
+        self.n_checkpoints = 0
+
+    def __call__(self, state):
+        self.last_state = state
+        self.curve.append((int(state.iteration), float(state.loss), float(state.best_loss)))
+        if self.progress is not None:
+            self.progress(state)
+        if self.fail_at is not None and state.iteration >= self.fail_at:
+            raise RuntimeError(f"debug.fail_at_iteration={self.fail_at} reached at iteration {state.iteration}")
+        if (self.every_s is not None and state.snapshot is not None
+                and time.monotonic() - self._last_ckpt >= self.every_s):
+            self.checkpoint(state.snapshot(), state.iteration)
+        return None
+
+    def checkpoint(self, arrays: dict, iteration: int) -> Path:
+        """Write ``checkpoint.npz`` (the solver state) and log it, replacing the previous one."""
+        import numpy as np
+
+        from . import tracking
+
+        path = self.art / "checkpoint.npz"
+        tmp = self.art / "checkpoint.tmp.npz"
+        np.savez(tmp, iteration=np.int64(iteration), **arrays)
+        tmp.replace(path)
+        tracking.log_artifacts(self.client, self.run_id, [path])
+        self._last_ckpt = time.monotonic()
+        self.n_checkpoints += 1
+        return path
+
+    def salvage(self) -> None:
+        """After a failure: log the best heightfield, a checkpoint and the coarse curve so far."""
+        import numpy as np
+
+        from . import tracking
+
+        st = self.last_state
+        if st is not None and st.snapshot is not None:
+            arrays = st.snapshot()
+            np.save(self.art / "heightfield.npy", np.asarray(arrays["best_h"], dtype=np.float64))
+            if "rng" in arrays:
+                self.checkpoint(arrays, st.iteration)
+        if self.curve:
+            it, cur, best = (np.array(v) for v in zip(*self.curve))
+            tracking.log_series(self.client, self.run_id, {"mse": cur, "best_mse_so_far": best}, it)
+
+
 class Progress:
     """``callback(state)`` for the core: a one-line progress report on ``stream``, at most once per
     ``interval`` seconds (``\\r``-rewritten on a terminal; plain lines, less often, otherwise)."""
@@ -199,6 +259,7 @@ def run(job: Job, cfg: DictConfig) -> float:
         tags["experiment_preset"] = choices["experiment"]
     if sweep is not None:
         tags.update({"sweep_id": sweep["sweep_id"], "mlflow.parentRunId": sweep["parent_run_id"], "job_num": num})
+    resume_state = load_resume(client, c, resolved) if c.resume else None
     run_id = tracking.start_run(client, exp_id, run_name=run_name(job, num), tags=tags,
                                 params=tracking.flatten(resolved))
     logger.info("MLflow run %s (experiment %s, %s)", run_id, c.mlflow.experiment, uri)
@@ -208,9 +269,17 @@ def run(job: Job, cfg: DictConfig) -> float:
     (art / "config.yaml").write_text(OmegaConf.to_yaml(cfg, resolve=True), encoding="utf-8")
     label = f"[job {num}]" if num is not None else f"[{job.strategy}]"
     progress = Progress(label) if c.progress else None
+    monitor = Monitor(progress, art, client, run_id, c.checkpoint_every_s, c.debug.fail_at_iteration)
+    if resume_state is not None:
+        tracking.set_tags(client, run_id, {"resumed_from": c.resume,
+                                           "resumed_at_iteration": int(resume_state["iteration"])})
+    old_term = _install_sigterm()
     try:
         start_ms = int(time.time() * 1000)
-        result = ndf2hf.synthesize(job.target, rng=c.seed, callback=progress, **job.synthesize_kwargs())
+        kwargs = job.synthesize_kwargs()
+        if resume_state is not None:
+            kwargs["resume"] = {k: v for k, v in resume_state.items() if k != "iteration"}
+        result = ndf2hf.synthesize(job.target, rng=c.seed, callback=monitor, **kwargs)
         if progress is not None:
             progress.finish(result)
         tracking.log_curves(client, run_id, result.history, start_ms=start_ms, wall_time_s=result.wall_time_s)
@@ -218,16 +287,26 @@ def run(job: Job, cfg: DictConfig) -> float:
         metrics.update(write_artifacts(art, job, result))
         tracking.log_metrics(client, run_id, metrics)
         tracking.set_tags(client, run_id, {"stop_status": result.status, "stop_message": result.message})
+        if result.checkpoint is not None and result.status not in ("converged", "max_iterations"):
+            monitor.checkpoint(result.checkpoint.to_arrays(), result.n_iters)  # resumable
         _log_files(client, run_id, art, out_dir)
     except BaseException as e:
-        status = "KILLED" if isinstance(e, KeyboardInterrupt) else "FAILED"
+        status = "KILLED" if isinstance(e, (KeyboardInterrupt, SystemExit)) else "FAILED"
         try:
             (art / "error.txt").write_text("".join(traceback.format_exception(e)), encoding="utf-8")
             tracking.set_tags(client, run_id, {"error": f"{type(e).__name__}: {e}"[:5000]})
-            _log_files(client, run_id, art, out_dir)
+            try:
+                monitor.salvage()
+            finally:
+                _log_files(client, run_id, art, out_dir)
         finally:
             tracking.end_run(client, run_id, status)
+            _restore_sigterm(old_term)
+        if multirun and status == "FAILED" and not isinstance(e, MemoryError):
+            logger.error("job %s failed (%s: %s); run %s FAILED; the sweep goes on", num, type(e).__name__, e, run_id)
+            return math.nan
         raise
+    _restore_sigterm(old_term)
     if result.status == "interrupted":
         tracking.end_run(client, run_id, "KILLED")
         logger.warning("interrupted: logged the best heightfield so far (MSE %.6g); run %s KILLED",
@@ -240,6 +319,67 @@ def run(job: Job, cfg: DictConfig) -> float:
     logger.info("best MSE %.6g (initial %.6g) after %d iterations in %.2f s (%s)", result.loss,
                 result.initial_loss, result.n_iters, result.wall_time_s, result.message)
     return float(result.loss)
+
+
+#: Config keys that may differ between a run and its resumption.
+RESUME_FREE_KEYS = ("resume", "mlflow.", "progress", "checkpoint_every_s", "time_budget_s", "debug.")
+
+
+def load_resume(client, c, resolved: dict) -> dict:
+    """The checkpoint of run ``c.resume`` as arrays, after checking it can be continued here:
+    an annealing strategy with one chain, and the same config except :data:`RESUME_FREE_KEYS`."""
+    import numpy as np
+
+    from . import tracking
+
+    if c.strategy.name not in ("basic", "theta", "phi") or getattr(c.strategy, "chains", 1) != 1:
+        raise ConfigError("resume: only annealing runs (strategy basic, theta or phi) with strategy.chains=1 "
+                          "can be resumed")
+    try:
+        old = client.get_run(c.resume)
+    except Exception as e:  # noqa: BLE001 - mlflow raises several kinds
+        raise ConfigError(f"resume: no MLflow run {c.resume!r} in {tracking.resolve_tracking_uri(c.mlflow.tracking_uri)} "
+                          f"({type(e).__name__})") from None
+    mine = tracking.flatten(resolved)
+    diff = sorted(k for k in set(mine) | set(old.data.params)
+                  if not k.startswith(RESUME_FREE_KEYS) and mine.get(k) != old.data.params.get(k))
+    if diff:
+        shown = ", ".join(f"{k}={old.data.params.get(k)!r} there, {mine.get(k)!r} here" for k in diff[:5])
+        raise ConfigError(f"resume: the config differs from run {c.resume}'s: {shown}; resume with the same "
+                          f"overrides (see its tag 'command')")
+    import tempfile
+
+    with tempfile.TemporaryDirectory() as d:
+        try:
+            path = tracking.download_artifact(tracking.resolve_tracking_uri(c.mlflow.tracking_uri), c.resume,
+                                              "checkpoint.npz", d)
+        except Exception:  # noqa: BLE001
+            raise ConfigError(f"resume: run {c.resume} has no checkpoint.npz artifact (it finished, or "
+                              "checkpoint_every_s was null and it stopped before writing one)") from None
+        with np.load(path, allow_pickle=False) as z:
+            return {k: z[k].copy() for k in z.files}
+
+
+def _install_sigterm():
+    """SIGTERM (a scheduler's or ``kill``'s) ends the run like Ctrl-C: best so far logged, KILLED."""
+    import signal
+    import threading
+
+    if threading.current_thread() is not threading.main_thread():
+        return None
+
+    def handler(signum, frame):
+        raise KeyboardInterrupt("SIGTERM")
+
+    return signal.signal(signal.SIGTERM, handler)
+
+
+def _restore_sigterm(old) -> None:
+    import signal
+    import threading
+
+    if old is not None and threading.current_thread() is threading.main_thread():
+        signal.signal(signal.SIGTERM, old)
 
 
 def _log_files(client, run_id: str, art: Path, out_dir: Path) -> None:
@@ -257,13 +397,13 @@ def task(cfg: DictConfig) -> float:
     """The Hydra task: validate, then :func:`run`."""
     try:
         job = prepare_from_dictconfig(cfg)
+        return run(job, cfg)  # raises ConfigError only before its MLflow run starts (resume checks)
     except ConfigError as e:
         if HydraConfig.get().mode == RunMode.MULTIRUN:
             raise  # Hydra reports the failed job (compactly) at the end of the sweep
         sys.stderr.write(f"{PROG}: error: {e}\n")
         sys.stderr.flush()
         sys.exit(EXIT_CONFIG)
-    return run(job, cfg)
 
 
 def main() -> None:

@@ -255,6 +255,21 @@ def log_curves(c, run_id: str, history, *, start_ms: int | None = None, wall_tim
     return len(items)
 
 
+def log_series(c, run_id: str, series: Mapping[str, Any], steps) -> int:
+    """Log named value arrays against ``steps`` (e.g. the coarse curve of a failed run), batched."""
+    import numpy as np
+    from mlflow.entities import Metric
+
+    steps = np.asarray(steps, dtype=np.int64)
+    idx = thin_indices(steps, MAX_CURVE_POINTS) if steps.size else np.zeros(0, dtype=np.int64)
+    now = int(time.time() * 1000)
+    items = [Metric(k, float(v), now, int(s)) for k, vals in series.items()
+             for v, s in zip(np.asarray(vals, dtype=np.float64)[idx], steps[idx]) if np.isfinite(v)]
+    for i in range(0, len(items), MAX_BATCH_METRICS):
+        c.log_batch(run_id, metrics=items[i:i + MAX_BATCH_METRICS])
+    return len(items)
+
+
 def log_artifacts(c, run_id: str, paths: Iterable[os.PathLike | str], artifact_path: str | None = None) -> None:
     """Log files (at the artifact root unless ``artifact_path``); missing files are skipped."""
     for p in paths:
