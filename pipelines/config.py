@@ -468,11 +468,52 @@ class ReportConfig:
     report: ReportOptions = field(default_factory=ReportOptions)
 
 
+# --- tune ---------------------------------------------------------------------------------------
+@dataclass
+class TuneOptions:
+    """The Optuna study of ``python -m pipelines.tune``: ``n_trials`` trials (TPE sampler seeded
+    with ``sampler_seed``), each the mean ``best_mse`` over ``seeds`` of the synthesis config with
+    the trial's ``schedule`` (one of ``schedules``), ``schedule.t0`` in ``t0`` (log), ``gamma`` in
+    ``gamma`` (geometric only) and ``step_size`` in ``step_size`` (log)."""
+
+    n_trials: int = 30
+    sampler_seed: int = 0
+    seeds: list = field(default_factory=lambda: [0, 1, 2])
+    schedules: list = field(default_factory=lambda: ["geometric", "logarithmic", "linear", "constant"])
+    t0: list = field(default_factory=lambda: [1e-3, 1e4])
+    gamma: list = field(default_factory=lambda: [0.99, 0.99999])
+    step_size: list = field(default_factory=lambda: [0.01, 1.0])
+
+    def __post_init__(self):
+        _check_int("tune.n_trials", self.n_trials, lo=1)
+        if not self.seeds or not all(isinstance(x, int) and x >= 0 for x in self.seeds):
+            raise ValueError(f"tune.seeds must be a non-empty list of non-negative integers, got {self.seeds!r}")
+        from ndf2hf import SCHEDULES
+
+        bad = [x for x in self.schedules if x not in SCHEDULES]
+        if not self.schedules or bad:
+            raise ValueError(f"tune.schedules must be a non-empty subset of {sorted(SCHEDULES)}, got {self.schedules!r}")
+        for key, lo_min, hi_max in (("t0", 0.0, math.inf), ("gamma", 0.0, 1.0), ("step_size", 0.0, math.inf)):
+            r = getattr(self, key)
+            if (len(r) != 2 or not all(isinstance(v, (int, float)) for v in r)
+                    or not (lo_min < r[0] <= r[1] <= hi_max)):
+                raise ValueError(f"tune.{key} must be a range [low, high] with {lo_min:g} < low <= high"
+                                 f"{' <= 1' if key == 'gamma' else ''}, got {r!r}")
+
+
+@dataclass
+class TuneConfig(SynthesizeConfig):
+    """``python -m pipelines.tune``: a synthesis config (the base of every trial) plus ``tune``."""
+
+    tune: TuneOptions = field(default_factory=TuneOptions)
+
+
 def register_configs() -> None:
     """Store every schema in Hydra's ConfigStore (idempotent)."""
     cs = ConfigStore.instance()
     cs.store(name="synthesize_schema", node=SynthesizeConfig)
     cs.store(name="report_schema", node=ReportConfig)
+    cs.store(name="tune_schema", node=TuneConfig)
     for group, schemas in (("strategy", STRATEGY_SCHEMAS), ("schedule", SCHEDULE_SCHEMAS),
                            ("target", TARGET_SCHEMAS)):
         for name, node in schemas.items():
