@@ -3,7 +3,7 @@ VENV ?= .venv
 PY := $(VENV)/bin/python
 export MLFLOW_DISABLE_TELEMETRY := true
 
-.PHONY: venv run test test-fast ui bench clean-runs
+.PHONY: venv run test test-fast ui server bench clean-runs
 
 venv: $(VENV)/.installed
 
@@ -27,6 +27,11 @@ test-fast: venv
 
 ui: venv
 	$(VENV)/bin/mlflow ui --backend-store-uri sqlite:///$(CURDIR)/mlflow.db --host 127.0.0.1 --port 5000
+
+# A shared tracking server on http://127.0.0.1:5000 (sqlite file and artifacts in ./tracking-server/);
+# runs log to it with mlflow.tracking_uri=http://127.0.0.1:5000. Options: scripts/tracking_server.sh --help
+server: venv
+	PYTHON=$(abspath $(PY)) scripts/tracking_server.sh
 
 bench: venv
 	$(PY) benchmarks/bench_anneal.py

@@ -133,3 +133,20 @@ def test_projection_matches_a_heightfield_target():
 def test_projection_bad_options(kw, match):
     with pytest.raises(ValueError, match=match):
         synthesize(GGXTarget(0.5), strategy="projection", resolution=16, **kw)
+
+
+def test_tabulated_2d_target_file_drives_the_projection(tmp_path):
+    """A theta x phi table (CSV) of an anisotropic lobe: the projection matches it per phi sector."""
+    from ndf2hf.targets import TabulatedTarget
+
+    table = BeckmannTarget(0.2, alpha_y=0.5).ndf(*uniform_edges(18, 8))
+    table.to_csv(tmp_path / "aniso.csv")
+    tgt = TabulatedTarget.from_csv(tmp_path / "aniso.csv")
+    r = synthesize(tgt, strategy="projection", resolution=96, iterations=30, theta_bins=18, phi_bins=8, rng=0,
+                   boundary="periodic")
+    assert r.info["matching"] == "polar"
+    m = measure_ndf(r.heightfield, theta_bins=18, phi_bins=8, boundary="periodic")
+    assert mse(m, table) < 0.02 * r.initial_loss
+    sx, sy = facet_slopes(r.heightfield, boundary="periodic")
+    # the table's anisotropy, along y (smeared by its 45-degree phi bins, within which azimuths are uniform)
+    assert np.std(sy) > 1.5 * np.std(sx)
