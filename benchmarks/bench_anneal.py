@@ -88,6 +88,17 @@ def main():
                    schedule=Geometric(1500.0, 0.999), rng=seed)
         print(f"| ndf2hf seed {seed} | {r.wall_time_s:.4f} | {r.initial_loss:.1f} | {r.loss:.3g} | {r.loss / r.initial_loss:.2e} |")
 
+    print("\nPast the paper on its own problem: the same 8x8 targets, more moves, a temperature scaled to "
+          "the moves (basic, T0 0.1 cooled geometrically to 1e-9, step 0.2), 10 random targets:\n")
+    print("| moves | wall time per run (s, max) | best / initial (max) | best / initial (median) |")
+    print("|---:|---:|---:|---:|")
+    targets = [measure_ndf(np.random.default_rng(100 + s).random((8, 8))) for s in range(10)]
+    for n in (5000, 100_000, 1_000_000):
+        rs = [anneal(t, strategy="basic", iterations=n, step_size=0.2,
+                     schedule=Geometric(0.1, (1e-9 / 0.1) ** (1.0 / n)), rng=i) for i, t in enumerate(targets)]
+        ratios = [r.loss / r.initial_loss for r in rs]
+        print(f"| {n:,} | {max(r.wall_time_s for r in rs):.3f} | {max(ratios):.2e} | {np.median(ratios):.2e} |")
+
 
 if __name__ == "__main__":
     main()
