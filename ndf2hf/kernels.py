@@ -157,34 +157,8 @@ def slope_bin(sx, sy, theta_edges, n_theta, t_lo, t_inv_w, phi_edges, n_phi, p_i
 
 
 @njit(cache=True)
-def measure_hist(h, periodic, dx, theta_edges, phi_edges):
-    """Area histogram over theta x phi bins, shape ``(T, P)`` (not normalised)."""
-    ny, nx = h.shape
-    n_theta = theta_edges.size - 1
-    n_phi = phi_edges.size - 1
-    t_lo = theta_edges[0]
-    t_inv_w = n_theta / (theta_edges[-1] - theta_edges[0])
-    p_inv_w = n_phi / 360.0
-    ncy = ny if periodic else ny - 1
-    ncx = nx if periodic else nx - 1
-    area_scale = 0.5 * dx * dx
-    out = np.zeros(n_theta * n_phi)
-    for cy in range(ncy):
-        for cx in range(ncx):
-            for k in range(2):
-                sx, sy = tri_slopes(h, cy, cx, k, periodic, dx)
-                b = slope_bin(sx, sy, theta_edges, n_theta, t_lo, t_inv_w, phi_edges, n_phi, p_inv_w)
-                out[b] += area_scale * math.sqrt(1.0 + sx * sx + sy * sy)
-    return out.reshape((n_theta, n_phi))
-
-
-# --------------------------------------------------------------------------------------------
-# annealing state
-# --------------------------------------------------------------------------------------------
-@njit(cache=True)
-def init_state(h, periodic, dx, theta_edges, phi_edges, tri_kbin, tri_area, loss_group, L, tl,
-               guide_group, G, acc):
-    """Fill the per-triangle cache, the loss and guide bin areas and the loss sums from ``h``."""
+def facet_bins(h, periodic, dx, theta_edges, phi_edges, tri_kbin, tri_area):
+    """Kernel bin (``t * P + p``) and true area of every triangle, into ``tri_kbin``/``tri_area``."""
     ny, nx = h.shape
     n_theta = theta_edges.size - 1
     n_phi = phi_edges.size - 1
@@ -202,6 +176,32 @@ def init_state(h, periodic, dx, theta_edges, phi_edges, tri_kbin, tri_area, loss
                 tri_kbin[t] = slope_bin(sx, sy, theta_edges, n_theta, t_lo, t_inv_w, phi_edges,
                                         n_phi, p_inv_w)
                 tri_area[t] = area_scale * math.sqrt(1.0 + sx * sx + sy * sy)
+
+
+@njit(cache=True)
+def measure_hist(h, periodic, dx, theta_edges, phi_edges):
+    """Area histogram over theta x phi bins, shape ``(T, P)`` (not normalised)."""
+    ny, nx = h.shape
+    n_tri = 2 * (ny * nx if periodic else (ny - 1) * (nx - 1))
+    kb = np.empty(n_tri, dtype=np.int64)
+    area = np.empty(n_tri)
+    facet_bins(h, periodic, dx, theta_edges, phi_edges, kb, area)
+    n_theta = theta_edges.size - 1
+    n_phi = phi_edges.size - 1
+    out = np.zeros(n_theta * n_phi)
+    for t in range(n_tri):
+        out[kb[t]] += area[t]
+    return out.reshape((n_theta, n_phi))
+
+
+# --------------------------------------------------------------------------------------------
+# annealing state
+# --------------------------------------------------------------------------------------------
+@njit(cache=True)
+def init_state(h, periodic, dx, theta_edges, phi_edges, tri_kbin, tri_area, loss_group, L, tl,
+               guide_group, G, acc):
+    """Fill the per-triangle cache, the loss and guide bin areas and the loss sums from ``h``."""
+    facet_bins(h, periodic, dx, theta_edges, phi_edges, tri_kbin, tri_area)
     rebuild_bins(tri_kbin, tri_area, loss_group, L, guide_group, G)
     resync_sums(L, tl, acc)
 
