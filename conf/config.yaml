@@ -32,6 +32,15 @@ checkpoint_every_s: 60      # log a resumable checkpoint (checkpoint.npz) this o
 resume: null                # an MLflow run id: continue that run's checkpoint (same overrides) to the same result
 debug:
   fail_at_iteration: null   # testing hook: raise once this many moves are made
+analysis:                   # measured on every result besides its NDF
+  masking: true             # ray-cast masking vs the target's Smith G1 (periodic runs): g1_rmse, masking.png/.csv
+  masking_theta_step: 5.0   # incidences 0..85 deg in these steps
+  masking_phi: [0.0, 45.0, 90.0]
+  masking_samples: null     # ray-cast points (null: ndf2hf.masking's default)
+  render: auto              # Mitsuba 3 appearance (pip install -e .[render]): auto | on | off
+  render_spp: 32
+  render_pixels: 64
+  mesh: ply                 # heightfield mesh artifact: ply | obj | none
 
 hydra:
   job:

@@ -388,6 +388,39 @@ class MLflowConf:
 
 
 @dataclass
+class AnalysisConf:
+    """What each run measures on its heightfield besides the NDF (``ndf2hf.masking``,
+    ``pipelines.render``, ``ndf2hf.mesh``).
+
+    ``masking``: ray-cast masking against the target's Smith G1 (periodic runs only) on incidences
+    0..85 degrees every ``masking_theta_step`` at azimuths ``masking_phi``, with ``masking_samples``
+    points (null: the module's default). ``render``: ``auto`` (if Mitsuba is installed), ``on``
+    (required) or ``off``; ``render_spp`` samples per pixel, ``render_pixels`` per side.
+    ``mesh``: export the heightfield as ``ply``, ``obj`` or ``none``.
+    """
+
+    masking: bool = True
+    masking_theta_step: float = 5.0
+    masking_phi: list = field(default_factory=lambda: [0.0, 45.0, 90.0])
+    masking_samples: Optional[int] = None
+    render: str = "auto"
+    render_spp: int = 32
+    render_pixels: int = 64
+    mesh: str = "ply"
+
+    def __post_init__(self):
+        _check_float("analysis.masking_theta_step", self.masking_theta_step, positive=True, upper=85.0)
+        if not self.masking_phi or not all(isinstance(v, (int, float)) for v in self.masking_phi):
+            raise ValueError(f"analysis.masking_phi must be a non-empty list of azimuths in degrees, got {self.masking_phi!r}")
+        if self.masking_samples is not None:
+            _check_int("analysis.masking_samples", self.masking_samples, lo=1)
+        _check_choice("analysis.render", self.render, ["auto", "on", "off"])
+        _check_int("analysis.render_spp", self.render_spp, lo=1, hi=4096)
+        _check_int("analysis.render_pixels", self.render_pixels, lo=4, hi=2048)
+        _check_choice("analysis.mesh", self.mesh, ["ply", "obj", "none"])
+
+
+@dataclass
 class DebugConf:
     """Fault injection for testing the fault handling: ``fail_at_iteration`` makes the run raise
     once the solver has made at least that many moves (null: never)."""
@@ -421,6 +454,7 @@ class SynthesizeConfig:
     checkpoint_every_s: Optional[float] = 60.0
     resume: Optional[str] = None
     debug: DebugConf = field(default_factory=DebugConf)
+    analysis: AnalysisConf = field(default_factory=AnalysisConf)
 
     def __post_init__(self):
         if self.checkpoint_every_s is not None:
@@ -508,12 +542,31 @@ class TuneConfig(SynthesizeConfig):
     tune: TuneOptions = field(default_factory=TuneOptions)
 
 
+@dataclass
+class AmbiguityConfig:
+    """``python -m pipelines.ambiguity``: ``common`` synthesis overrides shared by every surface,
+    and one override list per surface in ``surfaces`` (at least 2)."""
+
+    common: list = field(default_factory=list)
+    surfaces: list = field(default_factory=list)
+    mlflow: MLflowConf = field(default_factory=MLflowConf)
+
+    def __post_init__(self):
+        if not all(isinstance(o, str) for o in self.common):
+            raise ValueError(f"common must be a list of synthesis overrides (strings), got {self.common!r}")
+        if len(self.surfaces) < 2 or not all(isinstance(s, list) and all(isinstance(o, str) for o in s)
+                                             for s in self.surfaces):
+            raise ValueError("surfaces must be a list of at least 2 override lists, e.g. "
+                             "[[strategy=projection, seed=0], [strategy=projection, seed=1]]")
+
+
 def register_configs() -> None:
     """Store every schema in Hydra's ConfigStore (idempotent)."""
     cs = ConfigStore.instance()
     cs.store(name="synthesize_schema", node=SynthesizeConfig)
     cs.store(name="report_schema", node=ReportConfig)
     cs.store(name="tune_schema", node=TuneConfig)
+    cs.store(name="ambiguity_schema", node=AmbiguityConfig)
     for group, schemas in (("strategy", STRATEGY_SCHEMAS), ("schedule", SCHEDULE_SCHEMAS),
                            ("target", TARGET_SCHEMAS)):
         for name, node in schemas.items():

@@ -216,3 +216,64 @@ def plot_grid_3d(fields: Sequence[tuple[np.ndarray, str]], *, dx: float = 1.0, n
     for i, (h, t) in enumerate(fields):
         _surface(fig.add_subplot(nrows, ncols, i + 1, projection="3d"), h, t, dx)
     return fig
+
+
+def plot_masking(curves: dict, *, title: str = "masking: measured G1 against Smith") -> Figure:
+    """Measured masking (ray cast on the heightfield, markers) against the target's Smith G1
+    (lines), one colour per incidence azimuth; ``curves`` from :func:`ndf2hf.masking.masking_curves`."""
+    n_t, n_p = curves["shape"]
+    theta = np.asarray(curves["theta"]).reshape(n_t, n_p)
+    phi = np.asarray(curves["phi"]).reshape(n_t, n_p)
+    meas = np.asarray(curves["measured"]).reshape(n_t, n_p)
+    smith = np.asarray(curves["smith"]).reshape(n_t, n_p)
+    fig, ax = plt.subplots(figsize=(7, 4.4))
+    palette = plt.get_cmap("tab10")
+    for j in range(n_p):
+        c = palette(j % 10)
+        ax.plot(theta[:, j], smith[:, j], "-", color=c, label=f"Smith, phi {phi[0, j]:g} deg")
+        ax.plot(theta[:, j], meas[:, j], "o", color=c, ms=4, mfc="none", label=f"measured, phi {phi[0, j]:g} deg")
+    ax.set_xlabel("incidence theta_i (deg)")
+    ax.set_ylabel("G1 (visible fraction of projected area)")
+    ax.set_ylim(min(0.0, float(np.nanmin(meas)) - 0.02), 1.02)
+    ax.set_title(f"{title}  (RMS difference {curves['g1_rmse']:.3g})")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7, ncol=2)
+    return fig
+
+
+def plot_masking_overlay(named: Sequence[tuple[str, dict]], *, phi_index: int = 0) -> Figure:
+    """Several surfaces' measured G1 at one azimuth, over the (common) Smith G1."""
+    fig, ax = plt.subplots(figsize=(7, 4.4))
+    palette = plt.get_cmap("tab10")
+    for i, (name, c) in enumerate(named):
+        n_t, n_p = c["shape"]
+        th = np.asarray(c["theta"]).reshape(n_t, n_p)[:, phi_index]
+        if i == 0:
+            ax.plot(th, np.asarray(c["smith"]).reshape(n_t, n_p)[:, phi_index], "k-", lw=2, label="Smith G1 of the target")
+        ax.plot(th, np.asarray(c["measured"]).reshape(n_t, n_p)[:, phi_index], "o-", ms=3, color=palette(i % 10),
+                label=name)
+    ax.set_xlabel("incidence theta_i (deg)")
+    ax.set_ylabel("G1")
+    ax.set_title("masking of surfaces with the same NDF")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    return fig
+
+
+def plot_appearance(data: dict) -> Figure:
+    """Rendered heightfield (top) beside the target's ``roughconductor`` (bottom) for a few light /
+    view pairs; ``data`` from :func:`pipelines.render.appearance_figure_data`."""
+    n = len(data["heightfield"])
+    fig, axes = plt.subplots(2, n, figsize=(3.0 * n, 6.2), squeeze=False)
+    for j in range(n):
+        for i, (key, name) in enumerate((("heightfield", "heightfield"), ("reference", "roughconductor"))):
+            ax = axes[i, j]
+            ax.imshow(data[key][j], cmap="gray", vmin=0.0, vmax=data["vmax"], origin="upper")
+            ax.set_xticks([])
+            ax.set_yticks([])
+            mean = data[f"{key}_mean"][j]
+            ax.set_title(f"{name}\nmean {mean:.3g}" + (f"  ({data['rel_diff'][j]:+.1%})" if i == 0 else ""),
+                         fontsize=8)
+        axes[1, j].set_xlabel(data["labels"][j], fontsize=7)
+    fig.suptitle("rendered appearance: heightfield mesh (smooth conductor) vs microfacet BRDF")
+    return fig

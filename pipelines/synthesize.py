@@ -208,6 +208,71 @@ def write_artifacts(out: Path, job: Job, result) -> dict[str, float]:
     metrics["autocorrelation_length"] = autocorrelation_length(h, dx=c.dx)
     metrics["height_rms"] = height_rms(h)
     metrics["height_min"], metrics["height_max"] = png_lo, png_hi
+    metrics.update(analyse(out, job, h))
+    return metrics
+
+
+_SAID: set[str] = set()
+
+
+def _say_once(key: str, msg: str, *args) -> None:
+    if key not in _SAID:
+        _SAID.add(key)
+        logger.info(msg, *args)
+
+
+#: Mitsuba 3's scalar variant crashed here (segfault) on meshes above about 2^20 triangles; keep
+#: the 3 x 3 tiling below that and render a single copy of larger heightfields (their borders
+#: are then a small fraction of the view).
+MAX_RENDER_TRIANGLES = 1_000_000
+
+
+def render_tiles(h) -> int:
+    return 3 if 2 * 9 * h.size <= MAX_RENDER_TRIANGLES else 1
+
+
+def analyse(out: Path, job: Job, h) -> dict[str, float]:
+    """Masking against Smith G1, rendered appearance and the mesh export (``analysis.*``); writes
+    ``masking.csv``/``.png``, ``brdf.csv``, ``appearance.png`` and ``heightfield.<ply|obj>``."""
+    import numpy as np
+
+    from . import plotting
+
+    c = job.conf
+    a = c.analysis
+    metrics: dict[str, float] = {}
+    if a.mesh != "none":
+        from ndf2hf.mesh import export_mesh
+
+        export_mesh(h, out / f"heightfield.{a.mesh}", dx=c.dx, boundary=c.boundary)
+    if a.masking and c.boundary != "periodic":
+        _say_once("masking", "masking is measured on periodic heightfields only (boundary=%s): skipped", c.boundary)
+    elif a.masking:
+        from ndf2hf.masking import masking_curves, masking_curves_to_csv
+
+        theta = np.arange(0.0, 85.0 + 1e-9, a.masking_theta_step)
+        curves = masking_curves(h, job.target, theta_deg=theta, phi_deg=a.masking_phi, dx=c.dx,
+                                n_samples=a.masking_samples, rng=c.seed)
+        masking_curves_to_csv(curves, out / "masking.csv")
+        plotting.save(plotting.plot_masking(curves), out / "masking.png")
+        metrics["g1_rmse"] = curves["g1_rmse"]
+        metrics["g1_max_abs"] = curves["g1_max_abs"]
+    if a.render != "off":
+        from . import render
+
+        if not render.mitsuba_available():
+            if a.render == "on":
+                raise RuntimeError("analysis.render=on but Mitsuba 3 is not installed: pip install -e '.[render]'")
+            _say_once("render", "Mitsuba 3 is not installed: rendered appearance skipped (pip install -e '.[render]')")
+        elif getattr(job.target, "name", None) not in ("beckmann", "ggx"):
+            _say_once("render-target", "rendered appearance needs a beckmann or ggx target: skipped")
+        else:
+            pairs = render.render_pairs(h, job.target, dx=c.dx, boundary=c.boundary, spp=a.render_spp,
+                                        pixels=a.render_pixels, seed=c.seed, tiles=render_tiles(h))
+            table = render.brdf_table(pairs)
+            table.to_csv(out / "brdf.csv", index=False)
+            plotting.save(plotting.plot_appearance(render.appearance_figure_data(pairs=pairs)), out / "appearance.png")
+            metrics["brdf_rel_error"] = render.brdf_rel_error(table)
     return metrics
 
 

@@ -26,6 +26,7 @@ import os
 import secrets
 import shlex
 import subprocess
+import sys
 import time
 from pathlib import Path
 from typing import Any, Iterable, Mapping
@@ -313,7 +314,13 @@ def finish_sweep(info: dict, *, failed: bool = False) -> str:
         filter_string=f"tags.sweep_id = '{info['sweep_id']}' and tags.`{KIND_TAG}` = 'synthesize'",
         max_results=50000,
     )
-    n_failed = sum(r.info.status != "FINISHED" for r in children)
+    failed_runs = [r for r in children if r.info.status != "FINISHED"]
+    n_failed = len(failed_runs)
+    if failed_runs:
+        listing = ", ".join(f"job {r.data.tags.get('job_num', '?')} (run {r.info.run_id}, {r.info.status})"
+                            for r in sorted(failed_runs, key=lambda r: str(r.data.tags.get("job_num", ""))))
+        logger.error("sweep %s: %d of %d jobs did not finish: %s", info["sweep_id"], n_failed, len(children), listing)
+        set_tags(c, run_id, {"failed_jobs": listing[:5000]})
     best = [(r.data.metrics["best_mse"], r.info.run_id) for r in children
             if r.info.status == "FINISHED" and math.isfinite(r.data.metrics.get("best_mse", math.nan))]
     metrics = {"n_jobs": len(children), "n_failed": n_failed}
@@ -376,7 +383,8 @@ class TrackingCallback(Callback):
     def on_multirun_end(self, config: DictConfig, **kwargs: Any) -> None:
         info = read_sweep_info(Path(str(config.hydra.sweep.dir)))
         if info is not None and info.get("parent_run_id") in _OPEN_SWEEPS:
-            finish_sweep(_OPEN_SWEEPS[info["parent_run_id"]])
+            if finish_sweep(_OPEN_SWEEPS[info["parent_run_id"]]) == "FAILED":
+                sys.exit(1)  # the other jobs ran; the listing of failed ones is logged above
 
 
 def _override_pairs(overrides: Iterable[str]) -> dict[str, str]:

@@ -71,6 +71,7 @@ def test_a_failing_run_ends_failed_and_keeps_its_best_heightfield(store):
 
 def test_a_sweep_goes_on_after_a_failed_job_and_reports_it(store):
     p = store.synthesize("iterations=100,300000", "debug.fail_at_iteration=20000", multirun=True)
+    assert p.returncode == 1 and "did not finish: job 1" in p.stdout + p.stderr
     runs = store.runs()
     kids = [r for r in runs if r.data.tags.get("ndf2hf.kind") == "synthesize"]
     parent = [r for r in runs if r.data.tags.get("ndf2hf.kind") == "sweep"]

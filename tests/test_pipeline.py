@@ -213,8 +213,9 @@ main()
 def test_failed_job_ends_failed_and_so_does_its_sweep(store):
     args = ["-m", "strategy=basic,theta", "iterations=100", "progress=false", *store.cli_args()]
     p = store.run_code(FAILING_SOLVER, *args)
-    assert p.returncode != 0
-    assert "injected failure" in p.stderr
+    assert p.returncode != 0  # the other jobs ran, then the sweep reports failure
+    assert "injected failure" in p.stdout + p.stderr
+    assert "did not finish: job 1" in p.stdout + p.stderr
     runs = {r.data.tags.get("strategy", r.data.tags.get("ndf2hf.kind")): r for r in store.runs()}
     assert runs["basic"].info.status == "FINISHED"
     failed = runs["theta"]

@@ -1,0 +1,222 @@
+"""``python -m pipelines.ambiguity [overrides]``: one NDF, several surfaces, how different they are.
+
+For one target NDF, synthesise K surfaces that differ in seed, strategy and correlation length
+(``surfaces``: one list of synthesis overrides per surface, on top of ``common``), check that all
+match the NDF (held-out metrics), and measure how far apart they are:
+
+- height statistics: autocorrelation length and height RMS;
+- masking: each surface's ray-cast G1 against the target's Smith G1 (``g1_rmse``) and, between
+  every pair, the RMS difference of their measured G1 curves;
+- rendered appearance (Mitsuba 3, when installed): each surface's ``brdf_rel_error`` against the
+  target's ``roughconductor`` and, between every pair, the mean relative difference of their
+  rendered radiances over the light / view grid.
+
+MLflow: one parent run ``ambiguity <id>`` (tag ``ndf2hf.kind=ambiguity``) with a figure of the
+surfaces side by side, the masking overlay, and the tables (``ambiguity.md``, ``surfaces.csv``,
+``pairs.csv``); every surface is a child run with everything a synthesis run logs (tag
+``ndf2hf.kind=synthesize``, so the report pipeline includes them).
+"""
+
+from __future__ import annotations
+
+import itertools
+import logging
+import math
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import hydra
+from hydra import compose
+from hydra.core.hydra_config import HydraConfig
+from omegaconf import DictConfig, OmegaConf
+
+from . import config as _config  # noqa: F401 - registers the schemas
+from .jobs import ConfigError, describe_error, load_config, prepare
+
+logger = logging.getLogger(__name__)
+PROG = "ndf2hf-ambiguity"
+
+
+def _jobs(cfg: DictConfig):
+    """Compose and validate every surface's synthesis config (before any MLflow run)."""
+    jobs = []
+    for i, ov in enumerate(cfg.surfaces):
+        overrides = [*map(str, cfg.common), *map(str, ov)]
+        try:
+            scfg = compose(config_name="config", overrides=overrides)
+            job = prepare(load_config(scfg))
+        except ConfigError as e:
+            raise ConfigError(f"surfaces[{i}]: {e}") from None
+        except Exception as e:  # noqa: BLE001 - Hydra / OmegaConf composition errors
+            raise ConfigError(f"surfaces[{i}] ({' '.join(overrides)}): {describe_error(e)}") from None
+        if job.conf.boundary != "periodic":
+            raise ConfigError(f"surfaces[{i}]: boundary must be periodic (masking and rendering tile the surface)")
+        jobs.append((overrides, scfg, job))
+    if len(jobs) < 2:
+        raise ConfigError(f"surfaces: need at least 2 surfaces to compare, got {len(jobs)}")
+    return jobs
+
+
+def _pairwise(names, values, fn):
+    rows = []
+    for (i, a), (j, b) in itertools.combinations(enumerate(values), 2):
+        rows.append({"a": names[i], "b": names[j], "value": fn(a, b)})
+    return rows
+
+
+def explore(cfg: DictConfig) -> dict:
+    try:
+        OmegaConf.to_object(cfg)  # the schema's checks
+    except Exception as e:  # noqa: BLE001
+        raise ConfigError(describe_error(e)) from None
+    import numpy as np
+    import pandas as pd
+
+    import ndf2hf
+    from ndf2hf.masking import masking_curves
+    from ndf2hf.surfaces import autocorrelation_length, height_rms
+
+    from . import plotting, render, tracking
+    from .synthesize import render_tiles, summary_metrics, write_artifacts
+
+    jobs = _jobs(cfg)
+    c0 = jobs[0][2].conf
+    uri = tracking.resolve_tracking_uri(cfg.mlflow.tracking_uri)
+    exp_id = tracking.ensure_store(uri, cfg.mlflow.experiment)
+    client = tracking.client(uri)
+    amb_id = time.strftime("%Y%m%d-%H%M%S")
+    task_overrides = [str(o) for o in HydraConfig.get().overrides.task]
+    parent = tracking.start_run(
+        client, exp_id, run_name=f"ambiguity {amb_id}", source="pipelines.ambiguity",
+        tags={tracking.KIND_TAG: "ambiguity", "ambiguity_id": amb_id, "target": c0.target.name,
+              "command": tracking.command_line("pipelines.ambiguity", task_overrides)},
+        params={"common": " ".join(map(str, cfg.common)), "n_surfaces": str(len(jobs)),
+                **{f"surface{i}": " ".join(map(str, ov)) for i, ov in enumerate(cfg.surfaces)}},
+    )
+    names, rows, hs, curves, brdfs = [], [], [], [], []
+    status = "FAILED"
+    try:
+        with tempfile.TemporaryDirectory() as tmpd:
+            tmp = Path(tmpd)
+            for i, (overrides, scfg, job) in enumerate(jobs):
+                c = job.conf
+                name = f"S{i} {job.strategy} seed{c.seed}" + (
+                    f" L{job.strategy_options['correlation_length']:g}" if "correlation_length" in job.strategy_options else "")
+                logger.info("ambiguity %s: surface %d/%d: %s", amb_id, i + 1, len(jobs), " ".join(overrides))
+                run_id = tracking.start_run(
+                    client, exp_id, run_name=f"ambiguity {amb_id} {name}", source="pipelines.ambiguity",
+                    tags={tracking.KIND_TAG: "synthesize", "mlflow.parentRunId": parent, "ambiguity_id": amb_id,
+                          "strategy": job.strategy, "target": c.target.name, "schedule": c.schedule.name,
+                          "command": tracking.command_line("pipelines.synthesize", overrides)},
+                    params=tracking.flatten(OmegaConf.to_container(scfg, resolve=True)),
+                )
+                result = ndf2hf.synthesize(job.target, rng=c.seed, **job.synthesize_kwargs())
+                art = tmp / f"s{i}"
+                tracking.log_curves(client, run_id, result.history, wall_time_s=result.wall_time_s)
+                m = summary_metrics(result)
+                m.update(write_artifacts(art, job, result))
+                tracking.log_metrics(client, run_id, m)
+                tracking.log_artifacts(client, run_id, sorted(p for p in art.iterdir() if p.is_file()))
+                tracking.end_run(client, run_id, "FINISHED")
+                h = result.heightfield
+                cur = masking_curves(h, job.target, theta_deg=np.arange(0.0, 85.0 + 1e-9, 5.0),
+                                     phi_deg=c.analysis.masking_phi, dx=c.dx,
+                                     n_samples=c.analysis.masking_samples, rng=c.seed)
+                br = None
+                if render.mitsuba_available() and getattr(job.target, "name", "") in ("beckmann", "ggx"):
+                    br = render.brdf_grid(h, job.target, dx=c.dx, boundary=c.boundary, spp=c.analysis.render_spp,
+                                          pixels=c.analysis.render_pixels, seed=c.seed, tiles=render_tiles(h))
+                names.append(name)
+                hs.append(h)
+                curves.append(cur)
+                brdfs.append(br)
+                rows.append({
+                    "surface": name, "run_id": run_id, "strategy": job.strategy, "seed": c.seed,
+                    "correlation_length_option": job.strategy_options.get("correlation_length", math.nan),
+                    "best_mse": m["best_mse"], "heldout_rel_error": m.get("heldout_rel_error", math.nan),
+                    "wasserstein_theta_deg": m.get("wasserstein_theta_deg", math.nan),
+                    "autocorrelation_length": autocorrelation_length(h, dx=c.dx), "height_rms": height_rms(h),
+                    "g1_rmse_vs_smith": cur["g1_rmse"],
+                    "brdf_rel_error": render.brdf_rel_error(br) if br is not None else math.nan,
+                    "wall_time_s": m["wall_time_s"],
+                })
+            surf = pd.DataFrame(rows)
+            g1_pairs = _pairwise(names, curves, lambda a, b: float(np.sqrt(np.mean((a["measured"] - b["measured"]) ** 2))))
+            pairs = pd.DataFrame([{**r, "g1_rmse_between": r.pop("value")} for r in g1_pairs])
+            if all(b is not None for b in brdfs):
+                app = _pairwise(names, brdfs, lambda a, b: float(np.mean(
+                    np.abs(np.asarray(a["heightfield"]) - np.asarray(b["heightfield"]))
+                    / np.maximum(0.5 * (np.asarray(a["heightfield"]) + np.asarray(b["heightfield"])), 1e-12))))
+                pairs["appearance_rel_diff_between"] = [r["value"] for r in app]
+            out = tmp / "parent"
+            out.mkdir()
+            surf.to_csv(out / "surfaces.csv", index=False)
+            pairs.to_csv(out / "pairs.csv", index=False)
+            plotting.save(plotting.plot_grid_3d([(h, n) for h, n in zip(hs, names)], dx=c0.dx, ncols=min(4, len(hs))),
+                          out / "surfaces.png")
+            plotting.save(plotting.plot_masking_overlay(list(zip(names, curves))), out / "masking_overlay.png")
+            md = ambiguity_markdown(surf, pairs, c0)
+            (out / "ambiguity.md").write_text(md, encoding="utf-8")
+            summary = {
+                "n_surfaces": len(hs),
+                "max_heldout_rel_error": float(surf["heldout_rel_error"].max()),
+                "max_g1_rmse_vs_smith": float(surf["g1_rmse_vs_smith"].max()),
+                "max_g1_rmse_between": float(pairs["g1_rmse_between"].max()),
+                "autocorrelation_length_min": float(surf["autocorrelation_length"].min()),
+                "autocorrelation_length_max": float(surf["autocorrelation_length"].max()),
+                "height_rms_min": float(surf["height_rms"].min()),
+                "height_rms_max": float(surf["height_rms"].max()),
+            }
+            if "appearance_rel_diff_between" in pairs:
+                summary["max_appearance_rel_diff_between"] = float(pairs["appearance_rel_diff_between"].max())
+                summary["max_brdf_rel_error"] = float(surf["brdf_rel_error"].max())
+            tracking.log_metrics(client, parent, summary)
+            tracking.log_artifacts(client, parent, sorted(out.iterdir()))
+            status = "FINISHED"
+            return {"parent_run_id": parent, "markdown": md, "summary": summary}
+    finally:
+        tracking.end_run(client, parent, status)
+
+
+def ambiguity_markdown(surf, pairs, c0) -> str:
+    """The tables as Markdown (surfaces, then pairs)."""
+    def table(df, cols):
+        lines = ["| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
+        for _, r in df.iterrows():
+            cells = []
+            for k in cols:
+                v = r[k]
+                cells.append(f"{v:.4g}" if isinstance(v, float) else str(v))
+            lines.append("| " + " | ".join(cells) + " |")
+        return "\n".join(lines)
+
+    scols = ["surface", "run_id", "best_mse", "heldout_rel_error", "wasserstein_theta_deg",
+             "autocorrelation_length", "height_rms", "g1_rmse_vs_smith", "brdf_rel_error", "wall_time_s"]
+    pcols = [c for c in ("a", "b", "g1_rmse_between", "appearance_rel_diff_between") if c in pairs]
+    return (f"# Ambiguity: {len(surf)} surfaces, target {c0.target.name}, {c0.resolution}x{c0.resolution}\n\n"
+            "## Surfaces\n\n" + table(surf, scols) + "\n\n## Between surfaces\n\n" + table(pairs, pcols) + "\n")
+
+
+@hydra.main(config_path=str(_config.CONF_DIR), config_name="ambiguity", version_base="1.3")
+def task(cfg: DictConfig) -> None:
+    try:
+        out = explore(cfg)
+    except ConfigError as e:
+        sys.stderr.write(f"{PROG}: error: {e}\n")
+        sys.exit(2)
+    sys.stdout.write(out["markdown"])
+    sys.stdout.write(f"\nMLflow parent run {out['parent_run_id']}\n")
+    sys.stdout.flush()
+
+
+def main() -> None:
+    """Console script ``ndf2hf-ambiguity``."""
+    task()
+
+
+if __name__ == "__main__":
+    from pipelines.ambiguity import main as _main
+
+    _main()

@@ -1,0 +1,191 @@
+"""Launcher presets (conf/hydra/launcher/) and concurrent writers on one MLflow store.
+
+- `parallel` (joblib, 2 worker processes) and `slurm` (submitit) compose; `ray_local` composes
+  when the optional `ray` extra is installed.
+- A 4-job `hydra/launcher=parallel` sweep on a fresh sqlite store runs in 2 processes and leaves
+  4 complete runs under one parent.
+- A 2-job `hydra/launcher=submitit_local` sweep (the Slurm launcher's code path, without Slurm).
+- 8 processes writing to one sqlite store at the same instant lose no run and no metric point.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+from hydra import compose, initialize_config_dir
+
+from pipeline_support import Store
+from pipelines import config as C
+from pipelines.synthesize import ARTIFACTS
+
+LAUNCHERS = C.CONF_DIR / "hydra" / "launcher"
+
+
+def compose_hydra(*overrides: str):
+    with initialize_config_dir(config_dir=str(C.CONF_DIR), version_base="1.3"):
+        return compose(config_name="config", overrides=list(overrides), return_hydra_config=True)
+
+
+@pytest.fixture
+def store(tmp_path) -> Store:
+    return Store(tmp_path)
+
+
+def _split(runs):
+    parents = [r for r in runs if r.data.tags.get("ndf2hf.kind") == "sweep"]
+    children = [r for r in runs if r.data.tags.get("ndf2hf.kind") == "synthesize"]
+    return parents, children
+
+
+def _check_complete_sweep(store: Store, n: int, launcher: str):
+    """One FINISHED parent with ``n`` FINISHED children, each with every contract artifact."""
+    parents, children = _split(store.runs())
+    assert len(parents) == 1 and len(children) == n
+    parent = parents[0]
+    assert parent.info.status == "FINISHED"
+    assert parent.data.tags["launcher"] == launcher
+    assert parent.data.metrics["n_jobs"] == n and parent.data.metrics["n_failed"] == 0
+    c = store.client()
+    for r in children:
+        assert r.info.status == "FINISHED"
+        assert r.data.tags["mlflow.parentRunId"] == parent.info.run_id
+        assert r.data.tags["sweep_id"] == parent.data.tags["sweep_id"]
+        assert r.data.metrics["iterations_done"] == 300
+        names = {Path(a.path).name for a in c.list_artifacts(r.info.run_id)}
+        assert set(ARTIFACTS) <= names, set(ARTIFACTS) - names
+        assert {"config.yaml", "hydra.yaml", "overrides.yaml"} <= {
+            Path(a.path).name for a in c.list_artifacts(r.info.run_id, "hydra")}
+        assert len(c.get_metric_history(r.info.run_id, "mse")) == 301
+    assert sorted(r.data.params["seed"] for r in children) == [str(k) for k in range(n)]
+    h = np.load(c.download_artifacts(children[0].info.run_id, "heightfield.npy", str(store.tmp / "dl")))
+    assert h.dtype == np.float64 and h.shape == (8, 8)
+    assert store.stray_files() == []
+    return parent, children
+
+
+# --- the presets compose ------------------------------------------------------------------------
+def test_parallel_preset_extends_joblib_with_two_workers():
+    launcher = compose_hydra("hydra/launcher=parallel").hydra.launcher
+    assert launcher._target_ == "hydra_plugins.hydra_joblib_launcher.joblib_launcher.JoblibLauncher"
+    assert launcher.n_jobs == 2 and launcher.prefer == "processes"
+    assert launcher.pre_dispatch == "2*n_jobs"  # a key only the plugin's config has
+    assert compose_hydra("hydra/launcher=parallel", "hydra.launcher.n_jobs=-1").hydra.launcher.n_jobs == -1
+
+
+def test_slurm_preset_composes(tmp_path):
+    cfg = compose_hydra("hydra/launcher=slurm", f"hydra.sweep.dir={tmp_path}",
+                        "hydra.launcher.partition=cpu")
+    launcher = cfg.hydra.launcher
+    assert launcher._target_ == "hydra_plugins.hydra_submitit_launcher.submitit_launcher.SlurmLauncher"
+    assert launcher.partition == "cpu"
+    assert launcher.timeout_min > 0 and launcher.cpus_per_task >= 1 and launcher.mem_gb > 0
+    assert launcher.array_parallelism >= 1 and launcher.max_num_timeout == 0
+    assert launcher.submitit_folder == f"{tmp_path}/.submitit/%j"  # resolves under the sweep dir
+    assert launcher.signal_delay_s > 0  # a key only the plugin's config has
+
+
+def test_ray_preset_extends_the_plugin_config():
+    spec = yaml.safe_load((LAUNCHERS / "ray_local.yaml").read_text())
+    assert spec["defaults"] == ["ray", "_self_"]
+    assert spec["ray"]["init"]["num_cpus"] == 2
+
+
+def test_ray_preset_composes_when_the_extra_is_installed():
+    pytest.importorskip("hydra_plugins.hydra_ray_launcher", reason="the optional .[ray] extra is not installed")
+    launcher = compose_hydra("hydra/launcher=ray_local").hydra.launcher
+    assert launcher._target_ == "hydra_plugins.hydra_ray_launcher.ray_launcher.RayLauncher"
+    assert launcher.ray.init.num_cpus == 2 and launcher.ray.init.address is None
+    assert launcher.ray.remote.num_cpus == 1
+
+
+# --- real sweeps on a fresh store ---------------------------------------------------------------
+@pytest.mark.slow
+def test_parallel_sweep_on_fresh_store(store):
+    p = store.synthesize("hydra/launcher=parallel", "seed=0,1,2,3", "iterations=300", multirun=True)
+    assert p.returncode == 0, p.stderr
+    assert "Joblib.Parallel(n_jobs=2," in p.stderr + p.stdout
+    _, children = _check_complete_sweep(store, 4, "JoblibLauncher")
+    # two worker processes: at some instant two runs were open at once, never more than two
+    events = sorted([(r.info.start_time, 1) for r in children] + [(r.info.end_time, -1) for r in children],
+                    key=lambda e: (e[0], e[1]))
+    open_runs = np.cumsum([d for _, d in events])
+    assert open_runs.max() == 2, [(r.info.start_time, r.info.end_time) for r in children]
+
+
+@pytest.mark.slow
+def test_submitit_local_sweep_on_fresh_store(store):
+    p = store.synthesize("hydra/launcher=submitit_local", "hydra.launcher.timeout_min=5", "seed=0,1",
+                         "iterations=300", multirun=True)
+    assert p.returncode == 0, p.stderr
+    _check_complete_sweep(store, 2, "LocalLauncher")
+    logs = list((store.tmp / "multi" / ".submitit").glob("*/*_log.out"))
+    assert len(logs) == 2  # one submitit job per Hydra job, in the sweep folder
+
+
+# --- concurrent writers ---------------------------------------------------------------------------
+N_WRITERS = 8
+N_POINTS = 200
+
+#: 8 writer processes forked after ``import mlflow`` (paid once, not 8 times on 2 cores), each with
+#: its own client and sqlite connections; a barrier releases them at the same instant. Each logs
+#: a run with N_POINTS steps of two metrics, one transaction per step, through pipelines.tracking.
+WRITERS = """
+import json, multiprocessing as mp, sys
+from pipelines import tracking
+
+tracking._mlflow()  # imported before the fork; no client or engine exists yet
+
+def writer(uri, k, points, barrier, results):
+    c = tracking.client(uri)
+    exp_id = tracking.experiment_id(uri, "ndf2hf")
+    barrier.wait(timeout=120)
+    run_id = tracking.start_run(c, exp_id, run_name=f"writer {k}",
+                                tags={tracking.KIND_TAG: "synthesize", "writer": k},
+                                params={"writer": str(k), "points": str(points)})
+    for i in range(points):
+        tracking.log_metrics(c, run_id, {"mse": k * 1000 + i, "aux": -i}, step=i)
+    tracking.set_tags(c, run_id, {"done": "yes"})
+    tracking.end_run(c, run_id, "FINISHED")
+    results.put((k, run_id))
+
+uri, n, points = sys.argv[1], int(sys.argv[2]), int(sys.argv[3])
+ctx = mp.get_context("fork")
+barrier, results = ctx.Barrier(n + 1), ctx.Queue()
+procs = [ctx.Process(target=writer, args=(uri, k, points, barrier, results)) for k in range(n)]
+for p in procs:
+    p.start()
+barrier.wait(timeout=120)
+done = [results.get(timeout=120) for _ in procs]
+for p in procs:
+    p.join(timeout=60)
+print(json.dumps({"exitcodes": [p.exitcode for p in procs], "runs": dict(done)}))
+"""
+
+
+@pytest.mark.slow
+def test_concurrent_writers_lose_nothing(store):
+    import json
+
+    from pipelines import tracking
+
+    tracking.ensure_store(store.uri, "ndf2hf")  # the store exists before the writers start
+    p = store.run_code(WRITERS, store.uri, str(N_WRITERS), str(N_POINTS), timeout=240)
+    assert p.returncode == 0, p.stderr
+    out = json.loads(p.stdout.strip().splitlines()[-1])
+    assert out["exitcodes"] == [0] * N_WRITERS, p.stderr
+    assert len(out["runs"]) == N_WRITERS
+    runs = store.runs()
+    assert len(runs) == N_WRITERS and {r.info.run_id for r in runs} == set(out["runs"].values())
+    c = store.client()
+    for r in runs:
+        k = int(r.data.params["writer"])
+        assert out["runs"][str(k)] == r.info.run_id
+        assert r.info.status == "FINISHED" and r.data.tags["done"] == "yes"
+        mse = sorted((m.step, m.value) for m in c.get_metric_history(r.info.run_id, "mse"))
+        aux = sorted((m.step, m.value) for m in c.get_metric_history(r.info.run_id, "aux"))
+        assert mse == [(i, float(k * 1000 + i)) for i in range(N_POINTS)]
+        assert aux == [(i, float(-i)) for i in range(N_POINTS)]
+        assert r.data.metrics["mse"] == k * 1000 + N_POINTS - 1  # latest value = last step

@@ -1,0 +1,247 @@
+"""Masking (ndf2hf.masking): the ray-casting kernel against its reference, exact cases, Smith G1.
+
+Tolerances, and why:
+
+- kernel vs reference: both are exact for the triangulated surface (the kernel checks the
+  piecewise-linear height difference at every cell-edge and diagonal crossing, the reference
+  intersects every reachable triangle); they can only disagree on rays that graze an edge to
+  within ~1e-10, which random real heights do not produce. So decisions must be identical.
+- flat surface and ``theta_i = 0``: exactly 1 (all rays visible, sums taken in one pass).
+- V-groove: the triangulation is exact, so the only error is the quadrature of each partially
+  shadowed facet's visible fraction by 4 stratified points per triangle; the shadow edge is a line
+  along the grooves, and the points' x-positions are spread by the R2 sequence, giving errors of
+  at most ~1.6e-3 over the cases below. Tolerance 3e-3.
+- closed forms vs quadrature: the quadrature (16-node Gauss-Legendre on 5-degree pieces, split at
+  the clipping angle and at tan(theta_m) = 2^k; 192 azimuth nodes on the front-facing arc) agrees
+  to ~1e-9 (2e-6 for a 10:1 anisotropy); tolerance 1e-6, below the brief's 1e-4.
+- Gaussian surface vs Smith-Beckmann: the measured G1 converges to Smith's G1 of the surface's own
+  NDF (Heitz's projected-area identity), so the difference is the finite sample's departure from
+  Beckmann (and a -0.03 correlation of s_x, s_y within a triangle) plus sampling error; observed
+  <= 0.5% up to 70 degrees over three surfaces (<= 1.5% at 85). Tolerance 2% relative; against
+  the exact identity value (sampling error only, observed ~2e-4) 2e-3.
+"""
+
+import io
+import math
+
+import numpy as np
+import pytest
+
+from ndf2hf import masking as M
+from ndf2hf.ndf import uniform_edges
+from ndf2hf.surfaces import gaussian_heightfield
+from ndf2hf.targets import BeckmannTarget, GGXTarget, HeightfieldTarget, TabulatedTarget
+
+THETAS = np.arange(0.0, 86.0, 5.0)
+
+
+@pytest.fixture(scope="module")
+def rough():
+    """A small, very rough random field (lots of masking), not square, to catch x/y mix-ups."""
+    return np.random.default_rng(11).random((9, 12)) * 3.0
+
+
+# --- kernel vs reference ------------------------------------------------------------------------
+@pytest.mark.parametrize("rng", [None, 3])
+def test_kernel_matches_reference_decisions(rough, rng):
+    dx = 0.7
+    pts = M.sample_points(rough.shape, n_samples=2 * rough.size, rng=rng)  # 1 point per triangle
+    dirs = [(0, 0), (35, 10), (60, 77), (75, 200), (85, 300), (45, 45), (50, 90), (70, 180), (80, 270),
+            (65, -30)]
+    n_occ = 0
+    for th, ph in dirs:
+        got = M.visibility(rough, pts, th, ph, dx=dx)
+        ref = M.visibility_reference(rough, pts, th, ph, dx=dx)
+        np.testing.assert_array_equal(got, ref, err_msg=f"direction ({th}, {ph})")
+        n_occ += int(np.sum(~got))
+    assert n_occ > 500  # the comparison exercised many occluded and back-facing points
+
+
+def test_kernel_matches_reference_long_rays_wrapping():
+    """Tall field, grazing directions: rays wrap around the 6x5 field several times."""
+    h = np.random.default_rng(4).random((5, 6)) * 4.0
+    pts = M.sample_points(h.shape, n_samples=4 * 2 * h.size, rng=1)
+    dirs = np.array([(80, 20), (85, 133), (84, 250), (70, 0), (82, 90)])
+    got = M.masking_measurement(h, dirs, points=pts).g1
+    ref = M.masking_measured_reference(h, dirs, points=pts)
+    np.testing.assert_array_equal(got, ref)
+    for th, ph in dirs:
+        np.testing.assert_array_equal(M.visibility(h, pts, th, ph), M.visibility_reference(h, pts, th, ph))
+
+
+def test_threads_do_not_change_the_result():
+    h = gaussian_heightfield(64, rng=2, alpha=0.6, correlation_length=3.0)
+    pts = M.sample_points(h.shape, n_samples=16 * 2 * h.size)  # 131072 points: several chunks
+    dirs = np.array([(70.0, 30.0), (80.0, 200.0)])
+    a = M.masking_measurement(h, dirs, points=pts, workers=1)
+    b = M.masking_measurement(h, dirs, points=pts, workers=3)
+    np.testing.assert_array_equal(a.g1, b.g1)
+    for th, ph in dirs:
+        np.testing.assert_array_equal(M.visibility(h, pts, th, ph, workers=1), M.visibility(h, pts, th, ph, workers=4))
+
+
+# --- exact cases --------------------------------------------------------------------------------
+@pytest.mark.parametrize("level, dx", [(0.0, 1.0), (3.7, 0.3)])
+def test_flat_surface_is_fully_visible(level, dx):
+    h = np.full((16, 12), level)
+    dirs = M.direction_grid(THETAS, [0, 30, 45, 90, 180, 251])
+    assert np.array_equal(M.masking_measured(h, dirs, dx=dx), np.ones(len(dirs)))
+    assert np.array_equal(M.masking_measured(h, dirs, dx=dx, rng=5, n_samples=1000), np.ones(len(dirs)))
+    m = M.masking_measurement(h, dirs, dx=dx)
+    np.testing.assert_allclose(m.visible_projected, np.cos(np.radians(dirs[:, 0])), rtol=1e-12)
+
+
+def test_normal_incidence_is_exactly_one(rough):
+    dirs = np.array([(0.0, 0.0), (0.0, 123.0)])
+    assert np.array_equal(M.masking_measured(rough, dirs, n_samples=5000, rng=1), [1.0, 1.0])
+    assert np.array_equal(M.masking_measured_reference(rough, dirs), [1.0, 1.0])
+    assert np.array_equal(M.smith_g1_heightfield(rough, 0.0, [0.0, 90.0]), [1.0, 1.0])
+
+
+@pytest.mark.parametrize("slope, period", [(1.0, 16), (0.5, 8), (2.0, 32), (1.5, 4)])
+def test_v_groove_matches_v_cavity(slope, period):
+    h = M.v_groove_heightfield(64, slope, period)
+    sx = np.diff(np.concatenate([h[0], h[0, :1]]))
+    assert np.allclose(np.abs(sx), slope) and np.all(h == h[:1])  # exactly representable
+    # across the grooves (0, 180), oblique (30) and along them (90: nothing masked)
+    dirs = M.direction_grid(THETAS, [0, 30, 90, 180])
+    got = M.masking_measured(h, dirs, n_samples=4 * 2 * h.size)
+    want = M.v_groove_g1(dirs[:, 0], dirs[:, 1], slope)
+    np.testing.assert_allclose(got, want, rtol=0, atol=3e-3)
+    assert np.min(want) < 0.5 or slope < 1  # real masking was tested
+    # the normalisation: the V-cavity model is Smith's formula on the groove's two-facet NDF
+    np.testing.assert_allclose(M.smith_g1_heightfield(h, dirs[:, 0], dirs[:, 1]), want, rtol=0, atol=1e-12)
+
+
+def test_v_groove_closed_form():
+    t = np.array([0.0, 20.0, 45.0, 60.0, 80.0])
+    s = 1.0
+    # across the grooves: G1 = 1 while slope tan(theta) <= 1, then 2 / (1 + slope tan(theta))
+    want = np.where(s * np.tan(np.radians(t)) <= 1, 1.0, 2.0 / (1.0 + s * np.tan(np.radians(t))))
+    np.testing.assert_allclose(M.v_groove_g1(t, 0.0, s), want, rtol=1e-12)
+    np.testing.assert_allclose(M.v_groove_g1(t, 180.0, s), want, rtol=1e-12)
+    np.testing.assert_allclose(M.v_groove_g1(t, 90.0, s), 1.0)
+
+
+def test_heitz_constraint_on_random_surface(rough):
+    """The visible projected area equals cos(theta_i) (up to sampling) and G1 the facet identity."""
+    dirs = M.direction_grid([20, 45, 60, 75, 85], [0, 70, 200])
+    m = M.masking_measurement(rough, dirs, n_samples=64 * 2 * rough.size, rng=0)
+    np.testing.assert_allclose(m.visible_projected, m.cos_theta, rtol=0, atol=0.01)
+    exact = M.smith_g1_heightfield(rough, dirs[:, 0], dirs[:, 1])
+    np.testing.assert_allclose(m.g1, exact, rtol=0, atol=0.02)
+    assert np.min(exact) < 0.4
+
+
+# --- Smith G1 -----------------------------------------------------------------------------------
+TARGETS = [BeckmannTarget(0.3), BeckmannTarget(0.5, 0.2), GGXTarget(0.3), GGXTarget(0.6, 0.15)]
+
+
+@pytest.mark.parametrize("target", TARGETS, ids=repr)
+def test_closed_forms_match_numerical(target):
+    th, ph = np.meshgrid(THETAS, [0.0, 45.0, 90.0, 300.0], indexing="ij")
+    closed = M.smith_g1(target, th, ph)
+    num = M.smith_g1_numerical(target.D, th, ph)
+    assert closed.shape == th.shape
+    np.testing.assert_allclose(closed, num, rtol=0, atol=1e-6)
+    np.testing.assert_allclose(M.smith_g1_numerical(target.D, th[::3], ph[::3], normalize=False), closed[::3],
+                               rtol=0, atol=1e-6)
+    assert np.all(closed[0] == 1.0) and np.all(np.diff(closed, axis=0) <= 1e-15)
+    # a binned density (1 x 5 degree bins) approximates it: piecewise constant within bins, the
+    # error grows towards grazing incidence (observed <= 3.3e-3 at 85 degrees, anisotropic)
+    ndf = target.ndf(*uniform_edges(90, 72))
+    np.testing.assert_allclose(M.smith_g1(ndf, th, ph), closed, rtol=0, atol=5e-3)
+    np.testing.assert_allclose(M.smith_g1(TabulatedTarget(ndf), th[:15], ph[:15]), closed[:15], rtol=0, atol=1e-3)
+
+
+def test_closed_form_values():
+    # Beckmann at a = 1 / (alpha tan theta) = 1
+    alpha = 0.5
+    theta = math.degrees(math.atan(1.0 / alpha))
+    lam = (math.erf(1.0) - 1.0) / 2.0 + math.exp(-1.0) / (2.0 * math.sqrt(math.pi))
+    assert M.smith_g1_beckmann(theta, 0.0, alpha) == pytest.approx(1.0 / (1.0 + lam), rel=1e-14)
+    # GGX at alpha tan theta = 1: Lambda = (sqrt(2) - 1) / 2
+    assert M.smith_g1_ggx(theta, 0.0, alpha) == pytest.approx(2.0 / (1.0 + math.sqrt(2.0)), rel=1e-14)
+    # anisotropic: phi = 90 uses alpha_y
+    assert M.smith_g1_ggx(theta, 90.0, 0.1, alpha) == pytest.approx(M.smith_g1_ggx(theta, 0.0, alpha), rel=1e-12)
+
+
+def test_smith_heightfield_target_is_the_fine_bin_limit():
+    h = gaussian_heightfield(64, rng=5, alpha=0.5, correlation_length=4.0)
+    tgt = HeightfieldTarget(h, boundary="periodic")
+    th, ph = np.array([30.0, 60.0, 80.0]), np.array([0.0, 45.0, 100.0])
+    exact = M.smith_g1(tgt, th, ph)
+    np.testing.assert_array_equal(exact, M.smith_g1_heightfield(h, th, ph))
+    np.testing.assert_allclose(M.smith_g1(tgt, th, ph, bins=(180, 72)), exact, rtol=0, atol=2e-3)
+
+
+# --- Gaussian surface vs Smith-Beckmann --------------------------------------------------------
+def test_gaussian_surface_matches_smith_beckmann():
+    alpha = 0.5
+    h = gaussian_heightfield(256, rng=0, alpha=alpha, correlation_length=6.0)
+    c = M.masking_curves(h, BeckmannTarget(alpha), theta_deg=np.arange(0, 71, 10), phi_deg=(0, 45, 90))
+    assert c["shape"] == (8, 3) and c["measured"].shape == (24,)
+    np.testing.assert_allclose(c["measured"], c["smith"], rtol=0.02)
+    np.testing.assert_allclose(c["measured"], c["projected"], rtol=0, atol=2e-3)
+    assert c["g1_rmse"] < 0.01
+    assert c["smith"].min() < 0.94  # masking is not negligible at 70 degrees
+
+
+# --- determinism, curves, input checks ----------------------------------------------------------
+def test_determinism_per_seed(rough):
+    dirs = M.direction_grid([50, 70, 85], [0, 120])
+    a = M.masking_measured(rough, dirs, n_samples=4000, rng=7)
+    b = M.masking_measured(rough, dirs, n_samples=4000, rng=np.random.default_rng(7))
+    c = M.masking_measured(rough, dirs, n_samples=4000, rng=8)
+    np.testing.assert_array_equal(a, b)
+    assert not np.array_equal(a, c)
+    np.testing.assert_array_equal(M.masking_measured(rough, dirs), M.masking_measured(rough, dirs))
+    # fewer rays than triangles: a subset of triangles, also deterministic
+    np.testing.assert_array_equal(M.masking_measured(rough, dirs, n_samples=50),
+                                  M.masking_measured(rough, dirs, n_samples=50))
+
+
+def test_sample_points_cover_their_triangles():
+    pts = M.sample_points((3, 4), n_samples=9 * 24, rng=2)
+    assert pts.size == 9 * 24 and np.allclose(np.bincount(pts.facet, weights=pts.weight), 1.0)
+    t1 = pts.tri == 0
+    assert np.all(pts.a[t1] >= pts.b[t1]) and np.all(pts.a[~t1] <= pts.b[~t1])
+    assert np.all((pts.a >= 0) & (pts.a <= 1) & (pts.b >= 0) & (pts.b <= 1))
+    sub = M.sample_points((3, 4), n_samples=10)
+    assert sub.size == 10 and np.allclose(sub.weight, 24 / 10)
+
+
+def test_curves_table_and_csv(tmp_path):
+    h = M.v_groove_heightfield(16, 1.0, 8)
+    c = M.masking_curves(h, BeckmannTarget(0.3), theta_deg=[0, 40, 70], phi_deg=[0, 90])
+    assert set(M.MASKING_CSV_COLUMNS) == set(c["table"])
+    np.testing.assert_array_equal(c["table"]["theta_i_deg"], [0, 0, 40, 40, 70, 70])
+    np.testing.assert_array_equal(c["table"]["phi_i_deg"], [0, 90] * 3)
+    assert c["g1_rmse"] == pytest.approx(np.sqrt(np.mean((c["measured"] - c["smith"]) ** 2)))
+    path = tmp_path / "masking.csv"
+    M.masking_curves_to_csv(c, path)
+    import pandas as pd
+
+    df = pd.read_csv(path)
+    assert list(df.columns) == list(M.MASKING_CSV_COLUMNS)
+    np.testing.assert_array_equal(df["g1_measured"].to_numpy(), c["measured"])
+    pd.DataFrame(c["table"]).to_csv(io.StringIO(), index=False)
+
+
+@pytest.mark.parametrize("dirs", [[(90.0, 0.0)], [(-1.0, 0.0)], [(10.0, np.nan)], [1.0, 2.0, 3.0]])
+def test_bad_directions(rough, dirs):
+    with pytest.raises(ValueError):
+        M.masking_measured(rough, dirs)
+
+
+def test_bad_arguments(rough):
+    with pytest.raises(ValueError, match="period"):
+        M.v_groove_heightfield(16, 1.0, 5)
+    with pytest.raises(ValueError, match="divide"):
+        M.v_groove_heightfield(18, 1.0, 4)
+    with pytest.raises(ValueError, match="n_samples"):
+        M.masking_measured(rough, [(10.0, 0.0)], n_samples=0)
+    with pytest.raises(ValueError, match="alpha"):
+        M.smith_g1_beckmann(10.0, 0.0, -1.0)
+    with pytest.raises(ValueError):
+        M.smith_g1(object(), 10.0, 0.0)
