@@ -61,6 +61,7 @@ from ndf2hf.geometry import check_boundary, check_dx, check_heightfield
 from ndf2hf.mesh import heightfield_mesh, tile_copies
 
 __all__ = [
+    "BRDF_COLUMNS",
     "DEFAULT_DIRECTIONS",
     "DEFAULT_VARIANT",
     "FIGURE_DIRECTIONS",
