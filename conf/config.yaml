@@ -38,7 +38,7 @@ analysis:                   # measured on every result besides its NDF
   masking_phi: [0.0, 45.0, 90.0]
   masking_samples: null     # ray-cast points (null: ndf2hf.masking's default)
   render: auto              # Mitsuba 3 appearance (pip install -e .[render]): auto | on | off
-  render_spp: 32
+  render_spp: 16            # 16 or 64: Mitsuba's low-discrepancy sampler
   render_pixels: 64
   mesh: ply                 # heightfield mesh artifact: ply | obj | none
 

@@ -404,7 +404,7 @@ class AnalysisConf:
     masking_phi: list = field(default_factory=lambda: [0.0, 45.0, 90.0])
     masking_samples: Optional[int] = None
     render: str = "auto"
-    render_spp: int = 32
+    render_spp: int = 16
     render_pixels: int = 64
     mesh: str = "ply"
 
