@@ -316,7 +316,30 @@ def _md_code(v: str) -> str:
     return f"`` {v} ``" if "`" in v else f"`{v}`"
 
 
-def render(t, tables: dict[str, Table], summary: Table, figs: list[Figure], meta: dict[str, str]):
+def ambiguity_sections(uri: str, experiment: str, tmp: Path) -> list[dict]:
+    """The ambiguity explorations of the experiment (``pipelines.ambiguity`` parent runs): their
+    tables (``ambiguity.md``) and figure (``surfaces.png``), newest first."""
+    from . import tracking
+
+    try:
+        df = tracking.search_runs(uri, experiment, f"tags.`{tracking.KIND_TAG}` = 'ambiguity'")
+    except LookupError:
+        return []
+    out = []
+    for _, r in df.iterrows():
+        if r.get("status") != "FINISHED":
+            continue
+        try:
+            md = tracking.download_artifact(uri, r.run_id, "ambiguity.md", tmp / r.run_id).read_text(encoding="utf-8")
+            png = tracking.download_artifact(uri, r.run_id, "surfaces.png", tmp / r.run_id).read_bytes()
+        except Exception:  # noqa: BLE001 - an incomplete exploration is skipped, not fatal
+            continue
+        out.append({"run_id": r.run_id, "markdown": md, "png": png, "name": f"ambiguity_{r.run_id[:8]}.png"})
+    return out
+
+
+def render(t, tables: dict[str, Table], summary: Table, figs: list[Figure], meta: dict[str, str],
+           ambiguity: list[dict] = ()):
     """``(html, markdown)`` of the report."""
     h = ["<!DOCTYPE html>", "<html lang=\"en\"><head><meta charset=\"utf-8\">",
          "<title>ndf2hf report</title>", f"<style>{CSS}</style></head><body>",
@@ -337,6 +360,14 @@ def render(t, tables: dict[str, Table], summary: Table, figs: list[Figure], meta
         h += [f"<h2>{html.escape(f.title)}</h2>", f'<img alt="{html.escape(f.title)}" src="data:image/png;base64,{b64}">',
               f"<p>{html.escape(f.caption)}</p>"]
         m += [f"## {f.title}", "", f"![{f.title}]({f.name})", "", f.caption, ""]
+    for a in ambiguity:
+        b64 = base64.b64encode(a["png"]).decode("ascii")
+        body = a["markdown"].split("\n", 1)[1] if "\n" in a["markdown"] else a["markdown"]
+        title = a["markdown"].splitlines()[0].lstrip("# ") if a["markdown"] else "Ambiguity"
+        h += [f"<h2>{html.escape(title)} (run {html.escape(a['run_id'])})</h2>",
+              f'<img alt="surfaces" src="data:image/png;base64,{b64}">', "<pre>" + html.escape(body) + "</pre>"]
+        m += [f"## {title} (run {a['run_id']})", "", f"![surfaces]({a['name']})", "",
+              body.replace("\n## ", "\n### "), ""]
     h.append("<h2>Reproduce</h2>")
     m += ["## Reproduce", ""]
     for _, r in t.iterrows():
@@ -379,12 +410,17 @@ def build_report(uri: str, experiment: str, out: Path, *, user_filter: str = "",
     out.mkdir(parents=True, exist_ok=True)
     with tempfile.TemporaryDirectory() as tmp:
         figs = make_figures(t, curves, uri, Path(tmp), threshold, max_curves)
+        ambiguity = ambiguity_sections(uri, experiment, Path(tmp)) if not sweep_id else []
     meta = {"experiment": experiment, "tracking URI": uri, "filter": flt, "runs": str(len(t)),
             "generated": time.strftime("%Y-%m-%d %H:%M:%S %Z")}
     if sweep_id:
         meta["sweep_id"] = sweep_id
-    html_text, md_text = render(t, factor_tables(t, threshold), summary_table(t, threshold), figs, meta)
+    html_text, md_text = render(t, factor_tables(t, threshold), summary_table(t, threshold), figs, meta,
+                                ambiguity)
     files = []
+    for a in ambiguity:
+        (out / a["name"]).write_bytes(a["png"])
+        files.append(out / a["name"])
     for f in figs:
         (out / f.name).write_bytes(f.png)
         files.append(out / f.name)

@@ -36,6 +36,11 @@ def test_ambiguity_explorer_compares_surfaces_with_the_same_ndf(store):
     assert m["autocorrelation_length_max"] > 2 * m["autocorrelation_length_min"]  # different surfaces ...
     assert m["max_heldout_rel_error"] < 0.01                                     # ... with the same NDF
     assert "## Between surfaces" in p.stdout and all(k.info.run_id in p.stdout for k in kids)
+    # the report pipeline includes the exploration
+    r = store.run("pipelines.report", f"mlflow.tracking_uri={store.uri}", f"report.out={store.tmp / 'rep'}")
+    assert r.returncode == 0, r.stderr
+    md = (store.tmp / "rep" / "report.md").read_text()
+    assert f"(run {par.info.run_id})" in md and "g1_rmse_between" in md
 
 
 def test_ambiguity_needs_periodic_surfaces(store):
