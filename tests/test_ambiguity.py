@@ -24,8 +24,7 @@ def test_ambiguity_explorer_compares_surfaces_with_the_same_ndf(store):
     assert p.returncode == 0, p.stderr
     runs = store.runs()
     parent = [r for r in runs if r.data.tags.get("ndf2hf.kind") == "ambiguity"]
-    kids = [r for r in runs if r.data.tags.get("ambiguity_id")] and [
-        r for r in runs if r.data.tags.get("mlflow.parentRunId") == parent[0].info.run_id]
+    kids = [r for r in runs if r.data.tags.get("mlflow.parentRunId") == parent[0].info.run_id]
     assert len(parent) == 1 and len(kids) == 3
     assert all(k.data.tags["ndf2hf.kind"] == "synthesize" and "g1_rmse" in k.data.metrics for k in kids)
     par = parent[0]
