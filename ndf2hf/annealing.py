@@ -182,6 +182,8 @@ class Annealer:
         centers = np.radians(0.5 * (self.theta_edges[:-1] + self.theta_edges[1:]))
         self.guide_tan2 = np.tan(centers) ** 2
         self.point_sector = point_sectors(h0.shape, self.n_sectors)
+        #: the guide bins are the loss bins (theta strategy on a theta-only loss): the kernel reads L
+        self.guide_is_loss = bool(self.strategy == "theta" and P_loss == 1)
         self.sched_p = self.schedule.kernel_params(self.iterations)
         self.periodic = self.boundary == "periodic"
         self.shape = h0.shape
@@ -233,7 +235,7 @@ class Annealer:
         status = kernels.anneal_chunk(
             st.h, self.periodic, self.dx, self.theta_edges, self.kphi_edges,
             st.tri_kbin, st.tri_area, self.loss_group, st.L, self.tl, self.guide_group, st.G, self.tg,
-            self.target.theta_bins, self.n_sectors, self.point_sector, self.guide_tan2,
+            self.target.theta_bins, self.n_sectors, self.point_sector, self.guide_tan2, self.guide_is_loss,
             st.acc, st.cnt, self.t2, self.scale,
             kernels.STRATEGY_CODES[self.strategy], self.step_size, self.schedule.code, self.sched_p,
             self.tolerance, int(n_steps), int(record_every),

@@ -328,7 +328,7 @@ def _gather(y, x, ny, nx, periodic, t_ids, t_cy, t_cx, t_k, t_dsx, t_dsy):
 def anneal_chunk(
     h, periodic, dx, theta_edges, phi_edges,
     tri_kbin, tri_area, loss_group, L, tl, guide_group, G, tg,
-    n_guide_theta, n_sectors, point_sector, guide_tan2,
+    n_guide_theta, n_sectors, point_sector, guide_tan2, guide_is_loss,
     acc, cnt, t2, scale,
     strategy, step, sched_code, sched_p, tol, n_steps, record_every,
     rec_iter, rec_cur, rec_best, rec_temp, rec_acc,
@@ -337,7 +337,7 @@ def anneal_chunk(
     """Make up to ``n_steps`` annealing moves. Returns 1 if the best loss reached ``tol``, else 0.
 
     State arrays are updated in place: ``h``, the triangle cache, ``L``/``G`` (loss / guide bin
-    areas), ``acc`` (area, S1, S2, current loss, best loss), ``cnt`` (iteration, accepted,
+    areas; with ``guide_is_loss`` the guide reads ``L`` and ``G`` is only refreshed at resyncs), ``acc`` (area, S1, S2, current loss, best loss), ``cnt`` (iteration, accepted,
     journal length, records written), ``best_h``, ``journal`` and ``rng``. A record (iteration,
     current and best loss, temperature, accepted count) is written every ``record_every`` global
     iterations.
@@ -392,7 +392,9 @@ def anneal_chunk(
             best_d = -1e300
             for t in range(n_guide_theta):  # first argmax, written without branches
                 gi = t * n_sectors + sec
-                d = tg[gi] * a_tot - G[gi]  # (target - measured) * total area
+                # (target - measured) * total area; the guide bins are the loss bins when the
+                # loss is over theta alone (theta strategy), and L then stands for G
+                d = tg[gi] * a_tot - (L[gi] if guide_is_loss else G[gi])
                 better = d > best_d
                 tb = t if better else tb
                 best_d = d if better else best_d
@@ -454,7 +456,7 @@ def anneal_chunk(
         if accept:
             for j in range(n):
                 ti = t_ids[j]
-                if strategy != 0:
+                if strategy != 0 and not guide_is_loss:
                     G[guide_group[tri_kbin[ti]]] -= tri_area[ti]
                     G[guide_group[new_kb[j]]] += new_area[j]
                 tri_kbin[ti] = new_kb[j]

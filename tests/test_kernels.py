@@ -82,8 +82,10 @@ def test_incremental_state_equals_full_recompute(strategy, boundary):
     G = np.zeros_like(st.G)
     np.add.at(G, ann.guide_group, full)
     assert np.allclose(st.L, L, rtol=0, atol=1e-9)
-    if strategy != "basic":
+    if strategy != "basic" and not ann.guide_is_loss:
         assert np.allclose(st.G, G, rtol=0, atol=1e-9)
+    if ann.guide_is_loss:  # the guide is read from L, which must then be the guide's grouping too
+        assert np.array_equal(ann.guide_group, ann.loss_group)
     assert np.allclose(st.tri_area, f.area, rtol=0, atol=1e-12)
     assert np.isclose(ann.current_loss, ann.exact_loss(st.h), rtol=1e-9, atol=1e-9)
     # the best heightfield is a real state whose loss is the tracked best
