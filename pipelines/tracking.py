@@ -37,6 +37,7 @@ from omegaconf import DictConfig, OmegaConf
 from .config import PROJECT_ROOT
 
 os.environ.setdefault("MLFLOW_DISABLE_TELEMETRY", "true")
+os.environ.setdefault("MLFLOW_ENABLE_ARTIFACTS_PROGRESS_BAR", "false")  # no progress bars in logs
 
 logger = logging.getLogger(__name__)
 
