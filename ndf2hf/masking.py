@@ -111,6 +111,7 @@ __all__ = [
     "direction_grid",
     "masking_curves",
     "masking_curves_to_csv",
+    "masking_by_orientation",
     "masking_measured",
     "masking_measured_reference",
     "masking_measurement",
@@ -745,6 +746,119 @@ def masking_measured_reference(h, directions, *, dx: float = 1.0, n_samples=None
                                points: SamplePoints | None = None) -> np.ndarray:
     """:func:`masking_measured` with :func:`visibility_reference` instead of the kernel (slow)."""
     return _measure(h, directions, dx, n_samples, rng, points, True).g1
+
+
+# --------------------------------------------------------------------------------------------
+# masking by facet orientation
+# --------------------------------------------------------------------------------------------
+def masking_by_orientation(h, directions, *, theta_m_edges=(0, 10, 20, 30, 40, 50, 90), dx: float = 1.0,
+                           n_samples=None, rng=None) -> dict:
+    """Measured masking ``G1(omega, m)`` of periodic ``h`` per bin of facet orientation.
+
+    Smith's model assumes the masking of a facet is independent of its normal ``m``, so
+    ``G1(omega, m) = G1(omega)`` for every front-facing ``m``. The average ``G1(omega)`` of a periodic
+    heightfield cannot test that (it equals Smith's formula on the surface's own NDF exactly, see the
+    module docstring); this tabulates it per orientation bin with the same ray caster and sample
+    points as :func:`masking_measured`:
+
+        G1(omega, bin) = sum_{f in bin} V_f A_f <omega, m_f>+ / sum_{f in bin} A_f <omega, m_f>+
+
+    Bins are by facet tilt ``theta_m`` (``theta_m_edges``, degrees; bins ``[e_k, e_k+1)``, the last
+    one closed; facets outside the edges are left out of the bins but not of ``overall``) and, in
+    ``g1_by_bin_split``, by side: index 0 "towards" (the facet's horizontal normal component along the
+    incidence azimuth, ``-(s_x cos phi_i + s_y sin phi_i)``, is ``>= 0``: it leans towards omega's
+    horizontal direction; level facets count here) and index 1 "away" (``< 0``).
+
+    Note that the V-cavity model (and the exact V-groove) masks the *towards* facet: when
+    ``slope tan(theta_i) > 1`` the away facet is back-facing and the towards facet's lower part is
+    hidden by the opposite ridge, ``G1 = 2 / (1 + slope tan(theta_i))``.
+
+    Parameters
+    ----------
+    h : array_like
+        Heights ``h[y, x]``, shape ``(ny, nx)``, tiled periodically.
+    directions : array_like, shape ``(..., 2)``
+        ``(theta_i, phi_i)`` in degrees, ``0 <= theta_i < 90``; flattened to ``n_dirs``.
+    theta_m_edges : array_like
+        Increasing tilt bin edges in degrees within ``[0, 90]``, at least two.
+    dx, n_samples, rng
+        As :func:`masking_measured`.
+
+    Returns
+    -------
+    dict
+        - ``theta``, ``phi``: directions (degrees), shape ``(n_dirs,)``;
+        - ``theta_m_edges``: the edges, shape ``(n_bins + 1,)``;
+        - ``g1_by_bin``: shape ``(n_dirs, n_bins)``, tilt bins only;
+        - ``g1_by_bin_split``: shape ``(n_dirs, n_bins, 2)``, ``[..., 0]`` towards, ``[..., 1]`` away;
+        - ``front_projected_by_bin``: shape ``(n_dirs, n_bins, 2)``, each split bin's
+          ``sum A_f <omega, m_f>+ / A_macro`` (the weights);
+        - ``overall``: ``G1(omega)``, shape ``(n_dirs,)`` (identical to :func:`masking_measured`);
+        - ``orientation_spread``: shape ``(n_dirs,)``, the RMS over the populated *split* bins of
+          ``g1_by_bin_split - overall`` weighted by ``front_projected_by_bin`` (0 under Smith's
+          assumption, up to sampling error);
+        - ``orientation_spread_tilt``: the same over the tilt bins only;
+        - ``orientation_spread_rms``: RMS of ``orientation_spread`` over all directions (float).
+
+        Bins without front-facing area are NaN.
+    """
+    h = check_heightfield(h)
+    dx = check_dx(dx)
+    theta, phi, _ = _check_directions(directions)
+    edges = np.asarray(theta_m_edges, dtype=np.float64).ravel()
+    if edges.size < 2 or not np.all(np.isfinite(edges)) or np.any(np.diff(edges) <= 0) \
+            or edges[0] < 0.0 or edges[-1] > 90.0:
+        raise ValueError(f"theta_m_edges must be at least two increasing values in [0, 90], got {edges}")
+    n_bins = edges.size - 1
+    points = sample_points(h.shape, n_samples=n_samples, rng=rng)
+    f = facets(h, boundary="periodic", dx=dx)
+    theta_m = np.degrees(np.arctan(np.hypot(f.s_x, f.s_y)))[points.facet]
+    tilt_bin = np.searchsorted(edges, theta_m, side="right") - 1
+    tilt_bin[theta_m == edges[-1]] = n_bins - 1
+    inside = (tilt_bin >= 0) & (tilt_bin < n_bins)
+    sx, sy = f.s_x[points.facet], f.s_y[points.facet]
+    a_macro = h.size * dx * dx
+    n_dirs = theta.size
+    split = np.full((n_dirs, n_bins, 2), math.nan)
+    tilt = np.full((n_dirs, n_bins), math.nan)
+    proj = np.zeros((n_dirs, n_bins, 2))
+    overall = np.empty(n_dirs)
+    spread = np.zeros(n_dirs)
+    spread_tilt = np.zeros(n_dirs)
+    for q in range(n_dirs):
+        omega = _omega(theta[q], phi[q])
+        w = 0.5 * dx * dx * _front_factor(h, dx, omega)[points.facet] * points.weight
+        active = (w > 0.0).astype(np.uint8)
+        vis = _run_kernel(h, dx, points, theta[q], phi[q], active, None)
+        num, den = _weighted_sums(vis, w)
+        overall[q] = 1.0 if theta[q] == 0.0 else (num / den if den > 0 else math.nan)
+        p = phi[q] * _DEG
+        away = (-(sx * math.cos(p) + sy * math.sin(p)) < 0.0).astype(np.int64)
+        idx = (tilt_bin * 2 + away)[inside]
+        wi = w[inside]
+        num_b = np.bincount(idx, weights=wi * vis[inside], minlength=2 * n_bins).reshape(n_bins, 2)
+        den_b = np.bincount(idx, weights=wi, minlength=2 * n_bins).reshape(n_bins, 2)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            split[q] = np.where(den_b > 0, num_b / den_b, math.nan)
+            tilt[q] = np.where(den_b.sum(1) > 0, num_b.sum(1) / den_b.sum(1), math.nan)
+        proj[q] = den_b / a_macro
+        for g, d, out in ((split[q], den_b, spread), (tilt[q], den_b.sum(1), spread_tilt)):
+            pop = d > 0
+            out[q] = math.sqrt(np.sum(d[pop] * (g[pop] - overall[q]) ** 2) / np.sum(d[pop])) if pop.any() \
+                else math.nan
+    fin = np.isfinite(spread)
+    return {
+        "theta": theta.copy(),
+        "phi": phi.copy(),
+        "theta_m_edges": edges,
+        "g1_by_bin": tilt,
+        "g1_by_bin_split": split,
+        "front_projected_by_bin": proj,
+        "overall": overall,
+        "orientation_spread": spread,
+        "orientation_spread_tilt": spread_tilt,
+        "orientation_spread_rms": float(np.sqrt(np.mean(spread[fin] ** 2))) if fin.any() else math.nan,
+    }
 
 
 # --------------------------------------------------------------------------------------------

@@ -79,7 +79,7 @@ def explore(cfg: DictConfig) -> dict:
     from ndf2hf.surfaces import autocorrelation_length, height_rms
 
     from . import plotting, render, tracking
-    from .synthesize import render_tiles, summary_metrics, write_artifacts
+    from .synthesize import masking_samples, render_tiles, summary_metrics, write_artifacts
 
     jobs = _jobs(cfg)
     c0 = jobs[0][2].conf
@@ -123,7 +123,7 @@ def explore(cfg: DictConfig) -> dict:
                 h = result.heightfield
                 cur = masking_curves(h, job.target, theta_deg=np.arange(0.0, 85.0 + 1e-9, 5.0),
                                      phi_deg=c.analysis.masking_phi, dx=c.dx,
-                                     n_samples=c.analysis.masking_samples, rng=c.seed)
+                                     n_samples=masking_samples(c.analysis, h), rng=c.seed)
                 br = None
                 if render.mitsuba_available() and getattr(job.target, "name", "") in ("beckmann", "ggx"):
                     br = render.brdf_grid(h, job.target, dx=c.dx, boundary=c.boundary, spp=c.analysis.render_spp,

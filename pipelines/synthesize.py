@@ -227,6 +227,16 @@ def _say_once(key: str, msg: str, *args) -> None:
 MAX_RENDER_TRIANGLES = 1_000_000
 
 
+#: Ray-cast points per direction when ``analysis.masking_samples`` is null: one per triangle up to
+#: this many (a random subset beyond; the sampling error is then about 1e-3), so a 1024^2 run's
+#: masking costs about as much as a 362^2 one's.
+MAX_MASKING_SAMPLES = 1 << 18
+
+
+def masking_samples(a, h) -> int:
+    return a.masking_samples if a.masking_samples is not None else min(2 * h.size, MAX_MASKING_SAMPLES)
+
+
 def render_tiles(h) -> int:
     return 3 if 2 * 9 * h.size <= MAX_RENDER_TRIANGLES else 1
 
@@ -252,7 +262,7 @@ def analyse(out: Path, job: Job, h) -> dict[str, float]:
 
         theta = np.arange(0.0, 85.0 + 1e-9, a.masking_theta_step)
         curves = masking_curves(h, job.target, theta_deg=theta, phi_deg=a.masking_phi, dx=c.dx,
-                                n_samples=a.masking_samples, rng=c.seed)
+                                n_samples=masking_samples(a, h), rng=c.seed)
         masking_curves_to_csv(curves, out / "masking.csv")
         plotting.save(plotting.plot_masking(curves), out / "masking.png")
         metrics["g1_rmse"] = curves["g1_rmse"]

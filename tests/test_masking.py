@@ -245,3 +245,78 @@ def test_bad_arguments(rough):
         M.smith_g1_beckmann(10.0, 0.0, -1.0)
     with pytest.raises(ValueError):
         M.smith_g1(object(), 10.0, 0.0)
+
+
+# --------------------------------------------------------------------------------------------
+# masking by facet orientation
+# --------------------------------------------------------------------------------------------
+def test_orientation_flat_surface_every_populated_bin_is_one():
+    h = np.full((8, 8), 0.3)
+    r = M.masking_by_orientation(h, M.direction_grid([0, 40, 80], [0, 77]))
+    assert r["g1_by_bin"].shape == (6, 6) and r["g1_by_bin_split"].shape == (6, 6, 2)
+    # all facets are level: only the first tilt bin (towards side) is populated, and it is exactly 1
+    np.testing.assert_array_equal(r["g1_by_bin_split"][:, 0, 0], 1.0)
+    assert np.all(np.isnan(r["g1_by_bin_split"][:, 1:])) and np.all(np.isnan(r["g1_by_bin_split"][:, 0, 1]))
+    np.testing.assert_array_equal(r["overall"], 1.0)
+    np.testing.assert_array_equal(r["orientation_spread"], 0.0)
+    assert r["orientation_spread_rms"] == 0.0
+
+
+def _v_cavity_facet(theta_deg, phi_deg, m):
+    """V-cavity per-facet masking min(1, 2 <m, z> <o, z> / <o, m>) (NaN if back-facing)."""
+    t, p = np.radians(theta_deg), np.radians(phi_deg)
+    o = np.array([np.sin(t) * np.cos(p), np.sin(t) * np.sin(p), np.cos(t)])
+    om = float(o @ m)
+    return min(1.0, 2.0 * m[2] * o[2] / om) if om > 0 else math.nan
+
+
+@pytest.mark.parametrize("slope", [1.0, 0.5])
+def test_orientation_v_groove_matches_v_cavity_per_facet(slope):
+    h = M.v_groove_heightfield(32, slope, 8)
+    thetas = np.array([20.0, 45.0, 60.0, 75.0])
+    dirs = M.direction_grid(thetas, [0, 180])  # across the grooves
+    r = M.masking_by_orientation(h, dirs, n_samples=4 * 2 * h.size)
+    k = np.searchsorted(r["theta_m_edges"], math.degrees(math.atan(slope)), side="right") - 1
+    n = math.sqrt(1 + slope * slope)
+    for q, (t, p) in enumerate(dirs):
+        lean = 1.0 if p == 0 else -1.0  # the towards facet's normal leans along +x for phi 0
+        want_towards = _v_cavity_facet(t, p, np.array([lean * slope, 0.0, 1.0]) / n)
+        want_away = _v_cavity_facet(t, p, np.array([-lean * slope, 0.0, 1.0]) / n)
+        got_towards, got_away = r["g1_by_bin_split"][q, k]
+        assert got_towards == pytest.approx(want_towards, abs=3e-3)
+        if math.isnan(want_away):
+            assert math.isnan(got_away)  # back-facing: no front-facing area in the bin
+        else:
+            assert got_away == pytest.approx(want_away, abs=3e-3)
+    # the V-cavity masks the facet leaning towards the light (its lower part, behind the opposite
+    # ridge) once slope tan(theta) > 1, when the away facet has turned its back
+    masked = slope * np.tan(np.radians(dirs[:, 0])) > 1
+    assert masked.any() and (~masked).any()
+    assert np.all(r["g1_by_bin_split"][masked, k, 0] < 0.9) and np.all(np.isnan(r["g1_by_bin_split"][masked, k, 1]))
+    np.testing.assert_array_equal(r["g1_by_bin_split"][~masked, k], 1.0)
+    # one tilt bin only: the tilt-only table equals the overall G1, which is the V-cavity G1
+    np.testing.assert_allclose(r["g1_by_bin"][:, k], r["overall"], rtol=0, atol=1e-12)
+    np.testing.assert_allclose(r["overall"], M.v_groove_g1(dirs[:, 0], dirs[:, 1], slope), atol=3e-3)
+    np.testing.assert_array_equal(r["overall"], M.masking_measured(h, dirs, n_samples=4 * 2 * h.size))
+
+
+def test_orientation_gaussian_surface_masks_away_facing_steep_facets_more():
+    h = gaussian_heightfield(128, rng=3, alpha=0.5)
+    dirs = M.direction_grid([70.0], [0.0, 90.0])
+    r = M.masking_by_orientation(h, dirs)
+    np.testing.assert_array_equal(r["overall"], M.masking_measured(h, dirs))
+    assert np.all(r["orientation_spread"] > 0.02) and r["orientation_spread_rms"] > 0.02
+    g = r["g1_by_bin_split"]
+    # steep bins (20-50 degrees, well populated on both sides): away-facing facets are masked more
+    for k in (2, 3, 4):
+        assert np.all(g[:, k, 1] < g[:, k, 0] - 0.03)
+    # and the weighted mean of the bins is the overall G1 (same sample points, same weights)
+    w = r["front_projected_by_bin"]
+    np.testing.assert_allclose(np.nansum(g * w, axis=(1, 2)) / w.sum(axis=(1, 2)), r["overall"], rtol=1e-12)
+
+
+def test_orientation_bad_edges():
+    h = np.zeros((4, 4))
+    for edges in ([10], [0, 0, 90], [0, 100], [-5, 10]):
+        with pytest.raises(ValueError, match="theta_m_edges"):
+            M.masking_by_orientation(h, [(30.0, 0.0)], theta_m_edges=edges)
