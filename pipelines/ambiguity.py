@@ -6,7 +6,11 @@ match the NDF (held-out metrics), and measure how far apart they are:
 
 - height statistics: autocorrelation length and height RMS;
 - masking: each surface's ray-cast G1 against the target's Smith G1 (``g1_rmse``) and, between
-  every pair, the RMS difference of their measured G1 curves;
+  every pair, the RMS difference of their measured G1 curves. On a periodic heightfield that G1
+  is Smith's formula on the surface's own NDF, so it cannot differ much between surfaces with one
+  NDF; masking resolved by facet orientation (tilt bins, towards / away from the light, at 60-85
+  degrees) can: ``g1_orientation_spread`` per surface (zero under Smith's assumption) and
+  ``g1_by_orientation_rmse_between`` per pair;
 - rendered appearance (Mitsuba 3, when installed): each surface's ``brdf_rel_error`` against the
   target's ``roughconductor`` and, between every pair, the mean relative difference of their
   rendered radiances over the light / view grid.
@@ -37,6 +41,11 @@ from .jobs import ConfigError, describe_error, load_config, prepare
 
 logger = logging.getLogger(__name__)
 PROG = "ndf2hf-ambiguity"
+
+
+#: Incidences (theta_i, phi_i) for masking resolved by facet orientation: grazing, where Smith's
+#: assumption that masking does not depend on the facet's orientation matters.
+ORIENTATION_DIRECTIONS = [(t, p) for t in (60.0, 75.0, 85.0) for p in (0.0, 90.0)]
 
 
 def _jobs(cfg: DictConfig):
@@ -75,7 +84,7 @@ def explore(cfg: DictConfig) -> dict:
     import pandas as pd
 
     import ndf2hf
-    from ndf2hf.masking import masking_curves
+    from ndf2hf.masking import masking_by_orientation, masking_curves
     from ndf2hf.surfaces import autocorrelation_length, height_rms
 
     from . import plotting, render, tracking
@@ -95,7 +104,7 @@ def explore(cfg: DictConfig) -> dict:
         params={"common": " ".join(map(str, cfg.common)), "n_surfaces": str(len(jobs)),
                 **{f"surface{i}": " ".join(map(str, ov)) for i, ov in enumerate(cfg.surfaces)}},
     )
-    names, rows, hs, curves, brdfs = [], [], [], [], []
+    names, rows, hs, curves, brdfs, orients = [], [], [], [], [], []
     status = "FAILED"
     try:
         with tempfile.TemporaryDirectory() as tmpd:
@@ -124,6 +133,8 @@ def explore(cfg: DictConfig) -> dict:
                 cur = masking_curves(h, job.target, theta_deg=np.arange(0.0, 85.0 + 1e-9, 5.0),
                                      phi_deg=c.analysis.masking_phi, dx=c.dx,
                                      n_samples=masking_samples(c.analysis, h), rng=c.seed)
+                orient = masking_by_orientation(h, ORIENTATION_DIRECTIONS, dx=c.dx,
+                                                n_samples=masking_samples(c.analysis, h), rng=c.seed)
                 br = None
                 if render.mitsuba_available() and getattr(job.target, "name", "") in ("beckmann", "ggx"):
                     br = render.brdf_grid(h, job.target, dx=c.dx, boundary=c.boundary, spp=c.analysis.render_spp,
@@ -131,6 +142,7 @@ def explore(cfg: DictConfig) -> dict:
                 names.append(name)
                 hs.append(h)
                 curves.append(cur)
+                orients.append(orient)
                 brdfs.append(br)
                 rows.append({
                     "surface": name, "run_id": run_id, "strategy": job.strategy, "seed": c.seed,
@@ -139,12 +151,20 @@ def explore(cfg: DictConfig) -> dict:
                     "wasserstein_theta_deg": m.get("wasserstein_theta_deg", math.nan),
                     "autocorrelation_length": autocorrelation_length(h, dx=c.dx), "height_rms": height_rms(h),
                     "g1_rmse_vs_smith": cur["g1_rmse"],
+                    "g1_orientation_spread": orient["orientation_spread_rms"],
                     "brdf_rel_error": render.brdf_rel_error(br) if br is not None else math.nan,
                     "wall_time_s": m["wall_time_s"],
                 })
             surf = pd.DataFrame(rows)
             g1_pairs = _pairwise(names, curves, lambda a, b: float(np.sqrt(np.mean((a["measured"] - b["measured"]) ** 2))))
             pairs = pd.DataFrame([{**r, "g1_rmse_between": r.pop("value")} for r in g1_pairs])
+
+            def by_orientation(a, b):  # RMS over directions x tilt bins x towards/away, where both have area
+                x, y = np.asarray(a["g1_by_bin_split"]), np.asarray(b["g1_by_bin_split"])
+                ok = np.isfinite(x) & np.isfinite(y)
+                return float(np.sqrt(np.mean((x[ok] - y[ok]) ** 2))) if ok.any() else math.nan
+
+            pairs["g1_by_orientation_rmse_between"] = [r["value"] for r in _pairwise(names, orients, by_orientation)]
             if all(b is not None for b in brdfs):
                 app = _pairwise(names, brdfs, lambda a, b: float(np.mean(
                     np.abs(np.asarray(a["heightfield"]) - np.asarray(b["heightfield"]))
@@ -164,6 +184,8 @@ def explore(cfg: DictConfig) -> dict:
                 "max_heldout_rel_error": float(surf["heldout_rel_error"].max()),
                 "max_g1_rmse_vs_smith": float(surf["g1_rmse_vs_smith"].max()),
                 "max_g1_rmse_between": float(pairs["g1_rmse_between"].max()),
+                "max_g1_by_orientation_rmse_between": float(pairs["g1_by_orientation_rmse_between"].max()),
+                "max_g1_orientation_spread": float(surf["g1_orientation_spread"].max()),
                 "autocorrelation_length_min": float(surf["autocorrelation_length"].min()),
                 "autocorrelation_length_max": float(surf["autocorrelation_length"].max()),
                 "height_rms_min": float(surf["height_rms"].min()),
@@ -193,8 +215,10 @@ def ambiguity_markdown(surf, pairs, c0) -> str:
         return "\n".join(lines)
 
     scols = ["surface", "run_id", "best_mse", "heldout_rel_error", "wasserstein_theta_deg",
-             "autocorrelation_length", "height_rms", "g1_rmse_vs_smith", "brdf_rel_error", "wall_time_s"]
-    pcols = [c for c in ("a", "b", "g1_rmse_between", "appearance_rel_diff_between") if c in pairs]
+             "autocorrelation_length", "height_rms", "g1_rmse_vs_smith", "g1_orientation_spread",
+             "brdf_rel_error", "wall_time_s"]
+    pcols = [c for c in ("a", "b", "g1_rmse_between", "g1_by_orientation_rmse_between",
+                         "appearance_rel_diff_between") if c in pairs]
     return (f"# Ambiguity: {len(surf)} surfaces, target {c0.target.name}, {c0.resolution}x{c0.resolution}\n\n"
             "## Surfaces\n\n" + table(surf, scols) + "\n\n## Between surfaces\n\n" + table(pairs, pcols) + "\n")
 

@@ -34,6 +34,7 @@ def test_ambiguity_explorer_compares_surfaces_with_the_same_ndf(store):
     assert m["n_surfaces"] == 3
     assert m["autocorrelation_length_max"] > 2 * m["autocorrelation_length_min"]  # different surfaces ...
     assert m["max_heldout_rel_error"] < 0.01                                     # ... with the same NDF
+    assert m["max_g1_orientation_spread"] > 0 and m["max_g1_by_orientation_rmse_between"] > 0
     assert "## Between surfaces" in p.stdout and all(k.info.run_id in p.stdout for k in kids)
     # the report pipeline includes the exploration
     r = store.run("pipelines.report", f"mlflow.tracking_uri={store.uri}", f"report.out={store.tmp / 'rep'}")
