@@ -26,7 +26,6 @@ and ``tan(theta_m) sin(phi_m) = -s_y``; ``D`` depends on ``phi_m`` only through 
 from __future__ import annotations
 
 import logging
-import math
 import os
 from numbers import Integral, Real
 from typing import Protocol, runtime_checkable
@@ -35,7 +34,7 @@ import numpy as np
 
 from .geometry import check_boundary, check_dx, check_heightfield
 from .ndf import NDF, PHI_RANGE, THETA_RANGE, check_edges, measure_ndf
-from .surfaces import GENERATORS, generate_heightfield, generator_params
+from .surfaces import GENERATORS, _check_positive, generate_heightfield, generator_params
 
 logger = logging.getLogger(__name__)
 
@@ -75,15 +74,6 @@ def _check_edges_pair(theta_edges, phi_edges) -> tuple[np.ndarray, np.ndarray]:
         check_edges(theta_edges, name="theta_edges", span=THETA_RANGE),
         check_edges(phi_edges, name="phi_edges", span=PHI_RANGE),
     )
-
-
-def _check_positive(name: str, value) -> float:
-    if isinstance(value, bool) or not isinstance(value, (Real, np.floating, np.integer)):
-        raise ValueError(f"{name} must be a positive finite number, got {value!r}")
-    v = float(value)
-    if not math.isfinite(v) or v <= 0:
-        raise ValueError(f"{name} must be a positive finite number, got {value!r}")
-    return v
 
 
 # --- heightfield files --------------------------------------------------------------------------
