@@ -267,6 +267,13 @@ def analyse(out: Path, job: Job, h) -> dict[str, float]:
         plotting.save(plotting.plot_masking(curves), out / "masking.png")
         metrics["g1_rmse"] = curves["g1_rmse"]
         metrics["g1_max_abs"] = curves["g1_max_abs"]
+        from ndf2hf.masking import masking_by_orientation
+
+        from .ambiguity import ORIENTATION_DIRECTIONS
+
+        orient = masking_by_orientation(h, ORIENTATION_DIRECTIONS, dx=c.dx, n_samples=masking_samples(a, h),
+                                        rng=c.seed)
+        metrics["g1_orientation_spread"] = orient["orientation_spread_rms"]  # 0 under Smith's assumption
     if a.render != "off":
         from . import render
 

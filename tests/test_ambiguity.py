@@ -26,7 +26,8 @@ def test_ambiguity_explorer_compares_surfaces_with_the_same_ndf(store):
     parent = [r for r in runs if r.data.tags.get("ndf2hf.kind") == "ambiguity"]
     kids = [r for r in runs if r.data.tags.get("mlflow.parentRunId") == parent[0].info.run_id]
     assert len(parent) == 1 and len(kids) == 3
-    assert all(k.data.tags["ndf2hf.kind"] == "synthesize" and "g1_rmse" in k.data.metrics for k in kids)
+    assert all(k.data.tags["ndf2hf.kind"] == "synthesize" and "g1_rmse" in k.data.metrics
+               and k.data.metrics["g1_orientation_spread"] > 0 for k in kids)
     par = parent[0]
     arts = {f.path for f in store.client().list_artifacts(par.info.run_id)}
     assert {"surfaces.csv", "pairs.csv", "surfaces.png", "masking_overlay.png", "ambiguity.md"} <= arts
