@@ -17,21 +17,15 @@ import time
 
 import numpy as np
 
-from . import kernels
 from .annealing import Annealer, kernel_seed, normalize_rng, resolve_target, run_annealer
 from .geometry import facet_slopes
 from .metrics import heldout_edges, mse, rel_error
-from .ndf import NDF, measure_ndf
-from .projection import project
+from .ndf import measure_ndf
+from .projection import fast_ndf, project
 from .result import CallbackState, History, SynthesisResult
 from .schedules import Constant, Schedule, make_schedule
 
 logger = logging.getLogger(__name__)
-
-
-def _fast_ndf(h, te, pe, boundary, dx) -> NDF:
-    return NDF(te, pe, kernels.measure_hist(h, boundary == "periodic", dx, np.ascontiguousarray(te),
-                                            np.ascontiguousarray(pe)))
 
 
 def hybrid(
@@ -95,10 +89,10 @@ def hybrid(
     held_target = target.ndf(fte, fpe) if hasattr(target, "ndf") else None
 
     def held_err(h):
-        return rel_error(_fast_ndf(h, fte, fpe, boundary, dx), held_target) if held_target is not None else math.nan
+        return rel_error(fast_ndf(h, fte, fpe, boundary, dx), held_target) if held_target is not None else math.nan
 
     def coarse_mse(h):
-        return mse(_fast_ndf(h, loss_ndf.theta_edges, loss_ndf.phi_edges, boundary, dx), loss_ndf)
+        return mse(fast_ndf(h, loss_ndf.theta_edges, loss_ndf.phi_edges, boundary, dx), loss_ndf)
 
     info = {"projection_iters": proj.n_iters, "projection_status": proj.status,
             "projection_wall_time_s": proj.wall_time_s}

@@ -29,7 +29,6 @@ from __future__ import annotations
 
 import math
 
-import numba
 import numpy as np
 from numba import njit
 
@@ -518,6 +517,3 @@ def anneal_chunk(
     cnt[C_REC] = rpos
     return status
 
-
-def numba_threads() -> int:
-    return numba.config.NUMBA_NUM_THREADS

@@ -70,7 +70,7 @@ def wasserstein_theta(h, target, *, boundary: str = "open", dx: float = 1.0,
 
 def _target_ndf(target, theta_edges, phi_edges) -> NDF:
     if isinstance(target, NDF):
-        if target.same_bins(NDF(theta_edges, phi_edges, np.ones((theta_edges.size - 1, phi_edges.size - 1)))):
+        if np.array_equal(target.theta_edges, theta_edges) and np.array_equal(target.phi_edges, phi_edges):
             return target
         return target.rebin(theta_edges, phi_edges)
     return target.ndf(theta_edges, phi_edges)

@@ -33,7 +33,7 @@ from . import kernels
 from .annealing import normalize_rng, resolve_target
 from .geometry import check_boundary, check_dx, check_heightfield, facet_slopes
 from .metrics import mse
-from .ndf import NDF, PHI_RANGE, THETA_RANGE, uniform_edges
+from .ndf import NDF, measure_ndf, uniform_edges
 from .result import CallbackState, History, SynthesisResult
 from .surfaces import gaussian_heightfield
 
@@ -217,10 +217,15 @@ def integrate(u: np.ndarray, v: np.ndarray, shape, boundary: str, mean: float = 
     return scipy.fft.idctn(H, type=2, norm="ortho", workers=_FFT_WORKERS) + mean
 
 
+def fast_ndf(h, theta_edges, phi_edges, boundary: str, dx: float) -> NDF:
+    """:func:`~ndf2hf.ndf.measure_ndf` through the numba kernel (for loops over large fields)."""
+    return NDF(theta_edges, phi_edges, kernels.measure_hist(h, boundary == "periodic", dx,
+                                                            np.ascontiguousarray(theta_edges),
+                                                            np.ascontiguousarray(phi_edges)))
+
+
 def _measure_loss(h, target_ndf: NDF, boundary: str, dx: float) -> float:
-    hist = kernels.measure_hist(h, boundary == "periodic", dx, np.ascontiguousarray(target_ndf.theta_edges),
-                                np.ascontiguousarray(target_ndf.phi_edges))
-    return mse(NDF(target_ndf.theta_edges, target_ndf.phi_edges, hist), target_ndf)
+    return mse(fast_ndf(h, target_ndf.theta_edges, target_ndf.phi_edges, boundary, dx), target_ndf)
 
 
 def starting_surface(shape, *, rng, correlation_length: float, dx: float, alpha_x: float = 0.5,
@@ -298,7 +303,6 @@ def project(
     else:
         h = check_heightfield(x0, name="starting heightfield").copy()
     shape = h.shape
-    n_tri = 2 * (shape[0] * shape[1] if boundary == "periodic" else (shape[0] - 1) * (shape[1] - 1))
     if hasattr(target, "alpha_x") and hasattr(target, "alpha_y") and not (
             target.alpha_x == target.alpha_y and loss_ndf.phi_bins == 1):
         mode = "stretched"
@@ -365,19 +369,14 @@ def project(
     hist = History(np.asarray(its)[sel], np.asarray(losses)[sel], np.asarray(bests)[sel],
                    np.zeros(sel.size), np.ones(sel.size))
     return SynthesisResult(
-        heightfield=best_h, loss=float(mse_exact(best_h, loss_ndf, boundary, dx)), initial_loss=float(initial),
+        heightfield=best_h, initial_loss=float(initial),
+        loss=mse(measure_ndf(best_h, theta_edges=loss_ndf.theta_edges, phi_edges=loss_ndf.phi_edges,
+                             boundary=boundary, dx=dx), loss_ndf),
         n_iters=k, n_accepted=k, history=hist, message=message, success=status != "interrupted",
         status=status, wall_time_s=wall, strategy=strategy,
         info={"matching": mode},
     )
 
 
-def mse_exact(h, loss_ndf: NDF, boundary: str, dx: float) -> float:
-    from .ndf import measure_ndf
-
-    return mse(measure_ndf(h, theta_edges=loss_ndf.theta_edges, phi_edges=loss_ndf.phi_edges,
-                           boundary=boundary, dx=dx), loss_ndf)
-
-
-__all__ = ["project", "rank_match", "edge_targets", "integrate", "slope_distribution", "SlopeDistribution",
-           "THETA_RANGE", "PHI_RANGE"]
+__all__ = ["project", "rank_match", "rank_match_stretched", "edge_targets", "integrate", "fast_ndf",
+           "slope_distribution", "SlopeDistribution"]
