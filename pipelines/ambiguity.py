@@ -43,11 +43,6 @@ logger = logging.getLogger(__name__)
 PROG = "ndf2hf-ambiguity"
 
 
-#: Incidences (theta_i, phi_i) for masking resolved by facet orientation: grazing, where Smith's
-#: assumption that masking does not depend on the facet's orientation matters.
-ORIENTATION_DIRECTIONS = [(t, p) for t in (60.0, 75.0, 85.0) for p in (0.0, 90.0)]
-
-
 def _jobs(cfg: DictConfig):
     """Compose and validate every surface's synthesis config (before any MLflow run)."""
     jobs = []
@@ -62,6 +57,8 @@ def _jobs(cfg: DictConfig):
             raise ConfigError(f"surfaces[{i}] ({' '.join(overrides)}): {describe_error(e)}") from None
         if job.conf.boundary != "periodic":
             raise ConfigError(f"surfaces[{i}]: boundary must be periodic (masking and rendering tile the surface)")
+        if not job.conf.analysis.masking:
+            raise ConfigError(f"surfaces[{i}]: analysis.masking must stay true (the comparison needs it)")
         jobs.append((overrides, scfg, job))
     if len(jobs) < 2:
         raise ConfigError(f"surfaces: need at least 2 surfaces to compare, got {len(jobs)}")
@@ -84,11 +81,10 @@ def explore(cfg: DictConfig) -> dict:
     import pandas as pd
 
     import ndf2hf
-    from ndf2hf.masking import masking_by_orientation, masking_curves
     from ndf2hf.surfaces import autocorrelation_length, height_rms
 
     from . import plotting, render, tracking
-    from .synthesize import masking_samples, render_tiles, summary_metrics, write_artifacts
+    from .synthesize import summary_metrics, write_artifacts
 
     jobs = _jobs(cfg)
     c0 = jobs[0][2].conf
@@ -125,20 +121,15 @@ def explore(cfg: DictConfig) -> dict:
                 art = tmp / f"s{i}"
                 tracking.log_curves(client, run_id, result.history, wall_time_s=result.wall_time_s)
                 m = summary_metrics(result)
-                m.update(write_artifacts(art, job, result))
+                measured: dict = {}
+                m.update(write_artifacts(art, job, result, measured))
                 tracking.log_metrics(client, run_id, m)
                 tracking.log_artifacts(client, run_id, sorted(p for p in art.iterdir() if p.is_file()))
                 tracking.end_run(client, run_id, "FINISHED")
                 h = result.heightfield
-                cur = masking_curves(h, job.target, theta_deg=np.arange(0.0, 85.0 + 1e-9, 5.0),
-                                     phi_deg=c.analysis.masking_phi, dx=c.dx,
-                                     n_samples=masking_samples(c.analysis, h), rng=c.seed)
-                orient = masking_by_orientation(h, ORIENTATION_DIRECTIONS, dx=c.dx,
-                                                n_samples=masking_samples(c.analysis, h), rng=c.seed)
-                br = None
-                if render.mitsuba_available() and getattr(job.target, "name", "") in ("beckmann", "ggx"):
-                    br = render.brdf_grid(h, job.target, dx=c.dx, boundary=c.boundary, spp=c.analysis.render_spp,
-                                          pixels=c.analysis.render_pixels, seed=c.seed, tiles=render_tiles(h))
+                # the run's own analysis measured these (the surfaces are periodic, masking is on)
+                cur, orient = measured["masking"], measured["orientation"]
+                br = measured.get("brdf")  # None without Mitsuba, for other targets, or analysis.render=off
                 names.append(name)
                 hs.append(h)
                 curves.append(cur)

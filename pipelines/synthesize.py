@@ -171,7 +171,7 @@ def run_name(job: Job, num: int | None) -> str:
     return name if num is None else f"#{num} {name}"
 
 
-def write_artifacts(out: Path, job: Job, result) -> dict[str, float]:
+def write_artifacts(out: Path, job: Job, result, details: dict | None = None) -> dict[str, float]:
     """Write every artifact into ``out``; return the evaluation metrics."""
     import numpy as np
 
@@ -208,7 +208,7 @@ def write_artifacts(out: Path, job: Job, result) -> dict[str, float]:
     metrics["autocorrelation_length"] = autocorrelation_length(h, dx=c.dx)
     metrics["height_rms"] = height_rms(h)
     metrics["height_min"], metrics["height_max"] = png_lo, png_hi
-    metrics.update(analyse(out, job, h))
+    metrics.update(analyse(out, job, h, details))
     return metrics
 
 
@@ -233,6 +233,11 @@ MAX_RENDER_TRIANGLES = 1_000_000
 MAX_MASKING_SAMPLES = 1 << 18
 
 
+#: Incidences (theta_i, phi_i) for masking resolved by facet orientation: grazing, where Smith's
+#: assumption that masking does not depend on the facet's orientation matters.
+ORIENTATION_DIRECTIONS = [(t, p) for t in (60.0, 75.0, 85.0) for p in (0.0, 90.0)]
+
+
 def masking_samples(a, h) -> int:
     return a.masking_samples if a.masking_samples is not None else min(2 * h.size, MAX_MASKING_SAMPLES)
 
@@ -241,9 +246,14 @@ def render_tiles(h) -> int:
     return 3 if 2 * 9 * h.size <= MAX_RENDER_TRIANGLES else 1
 
 
-def analyse(out: Path, job: Job, h) -> dict[str, float]:
+def analyse(out: Path, job: Job, h, details: dict | None = None) -> dict[str, float]:
     """Masking against Smith G1, rendered appearance and the mesh export (``analysis.*``); writes
-    ``masking.csv``/``.png``, ``brdf.csv``, ``appearance.png`` and ``heightfield.<ply|obj>``."""
+    ``masking.csv``/``.png``, ``brdf.csv``, ``appearance.png`` and ``heightfield.<ply|obj>``.
+
+    ``details``, if given, receives what was measured (``masking``: the masking curves,
+    ``orientation``: masking by facet orientation, ``brdf``: the BRDF table) for callers that
+    compare surfaces (:mod:`pipelines.ambiguity`)."""
+    details = {} if details is None else details
     import numpy as np
 
     from . import plotting
@@ -269,11 +279,10 @@ def analyse(out: Path, job: Job, h) -> dict[str, float]:
         metrics["g1_max_abs"] = curves["g1_max_abs"]
         from ndf2hf.masking import masking_by_orientation
 
-        from .ambiguity import ORIENTATION_DIRECTIONS
-
         orient = masking_by_orientation(h, ORIENTATION_DIRECTIONS, dx=c.dx, n_samples=masking_samples(a, h),
                                         rng=c.seed)
         metrics["g1_orientation_spread"] = orient["orientation_spread_rms"]  # 0 under Smith's assumption
+        details.update(masking=curves, orientation=orient)
     if a.render != "off":
         from . import render
 
@@ -290,6 +299,7 @@ def analyse(out: Path, job: Job, h) -> dict[str, float]:
             table.to_csv(out / "brdf.csv", index=False)
             plotting.save(plotting.plot_appearance(render.appearance_figure_data(pairs=pairs)), out / "appearance.png")
             metrics["brdf_rel_error"] = render.brdf_rel_error(table)
+            details["brdf"] = table
     return metrics
 
 
