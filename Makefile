@@ -26,7 +26,7 @@ test-fast: venv
 	$(PY) -m pytest -q -m "not slow"
 
 ui: venv
-	$(VENV)/bin/mlflow ui --backend-store-uri sqlite:///$(CURDIR)/mlflow.db --host 127.0.0.1 --port 5000
+	$(VENV)/bin/mlflow ui --backend-store-uri sqlite:///$(CURDIR)/mlflow.db --host 127.0.0.1 --port 5000 --workers 1
 
 # A shared tracking server on http://127.0.0.1:5000 (sqlite file and artifacts in ./tracking-server/);
 # runs log to it with mlflow.tracking_uri=http://127.0.0.1:5000. Options: scripts/tracking_server.sh --help

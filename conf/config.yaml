@@ -46,7 +46,5 @@ hydra:
   job:
     chdir: false
   callbacks:
-    validate_sweep:         # checks every job of a sweep before any starts
-      _target_: pipelines.jobs.SweepValidationCallback
     tracking:               # creates the MLflow store and a parent run per sweep
       _target_: pipelines.tracking.TrackingCallback

@@ -32,10 +32,13 @@ from . import kernels
 from .geometry import check_boundary, check_dx, check_heightfield, n_cells
 from .metrics import mse
 from .ndf import NDF, PHI_RANGE, measure_ndf, uniform_edges
+from .options import AnnealOptions, CommonOptions
 from .result import CallbackState, History, SynthesisResult
 from .schedules import Schedule, make_schedule
 
 logger = logging.getLogger(__name__)
+
+_C, _A = CommonOptions, AnnealOptions  # the defaults' one home
 
 STRATEGIES = {
     "basic": "uniform random point, uniform change (paper 2.2)",
@@ -254,29 +257,29 @@ class Annealer:
 def anneal(
     target,
     *,
-    resolution: int | tuple[int, int] = 8,
+    resolution: int | tuple[int, int] = _C.resolution,
     x0=None,
     strategy: str = "basic",
-    iterations: int = 1000,
-    step_size: float = 0.5,
-    schedule: Schedule | str = "geometric",
-    tolerance: float = 0.0,
-    boundary: str = "open",
-    dx: float = 1.0,
-    theta_bins: int = 9,
-    phi_bins: int = 1,
+    iterations: int = _A.iterations,
+    step_size: float = _A.step_size,
+    schedule: Schedule | str = _A.schedule,
+    tolerance: float = _C.tolerance,
+    boundary: str = _C.boundary,
+    dx: float = _C.dx,
+    theta_bins: int = _C.theta_bins,
+    phi_bins: int = _C.phi_bins,
     theta_edges=None,
     phi_edges=None,
-    phi_sectors: int = 4,
+    phi_sectors: int = _A.phi_sectors,
     rng=None,
     callback=None,
-    time_budget_s: float | None = None,
-    record_points: int = 2000,
+    time_budget_s: float | None = _C.time_budget_s,
+    record_points: int = _C.record_points,
     resume: AnnealState | dict | None = None,
-    chains: int = 1,
-    chain_mode: str = "independent",
-    swap_every: int = 10_000,
-    ladder_ratio: float = 10.0,
+    chains: int = _A.chains,
+    chain_mode: str = _A.chain_mode,
+    swap_every: int = _A.swap_every,
+    ladder_ratio: float = _A.ladder_ratio,
     workers: int | None = None,
 ) -> SynthesisResult:
     """Synthesise a heightfield whose NDF matches ``target`` by simulated annealing.

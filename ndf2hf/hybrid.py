@@ -22,9 +22,11 @@ from .geometry import facet_slopes
 from .metrics import heldout_edges, mse, rel_error
 from .ndf import measure_ndf
 from .projection import fast_ndf, project
+from .options import CommonOptions, HybridOptions
 from .result import CallbackState, History, SynthesisResult
 from .schedules import Constant, Schedule, make_schedule
 
+_C, _H = CommonOptions, HybridOptions  # the defaults' one home
 logger = logging.getLogger(__name__)
 
 
@@ -32,31 +34,35 @@ def hybrid(
     target,
     *,
     strategy: str = "hybrid",
-    resolution: int | tuple[int, int] = 256,
+    resolution: int | tuple[int, int] = _C.resolution,
     x0=None,
-    iterations: int = 2_000_000,
-    projection_iters: int = 40,
-    polish_strategy: str = "basic",
-    polish_step: float | None = None,
-    polish_schedule: Schedule | str | None = None,
-    polish_refine: int = 2,
-    guard_every: int | None = None,
-    guard_patience: int = 2,
-    heldout_factor: int = 4,
-    step_size: float | None = None,
-    schedule=None,
-    boundary: str = "periodic",
-    dx: float = 1.0,
-    theta_bins: int = 9,
-    phi_bins: int = 1,
+    iterations: int = _H.iterations,
+    projection_iters: int = _H.projection_iters,
+    rtol: float = _H.rtol,
+    patience: int = _H.patience,
+    correlation_length: float = _H.correlation_length,
+    relaxation: float = _H.relaxation,
+    theta_res_deg: float = _H.theta_res_deg,
+    phi_sectors_fine: int = _H.phi_sectors_fine,
+    stretched_sectors: int = _H.stretched_sectors,
+    polish_strategy: str = _H.polish_strategy,
+    polish_step: float | None = _H.polish_step,
+    polish_schedule: Schedule | str | None = _H.polish_schedule,
+    polish_refine: int = _H.polish_refine,
+    guard_every: int | None = _H.guard_every,
+    guard_patience: int = _H.guard_patience,
+    heldout_factor: int = _H.heldout_factor,
+    boundary: str = _C.boundary,
+    dx: float = _C.dx,
+    theta_bins: int = _C.theta_bins,
+    phi_bins: int = _C.phi_bins,
     theta_edges=None,
     phi_edges=None,
-    tolerance: float = 0.0,
+    tolerance: float = _C.tolerance,
     rng=None,
     callback=None,
-    time_budget_s: float | None = None,
-    record_points: int = 2000,
-    **projection_options,
+    time_budget_s: float | None = _C.time_budget_s,
+    record_points: int = _C.record_points,
 ) -> SynthesisResult:
     """Projection, then guarded annealing polish.
 
@@ -71,7 +77,7 @@ def hybrid(
         guard_every: moves between held-out checks (default: the number of points, at least 2^16).
         guard_patience: checks without held-out improvement before polishing stops.
         heldout_factor: held-out bins are this many times finer than the loss bins.
-        step_size, schedule: accepted for a uniform interface; ignored (see ``polish_*``).
+        Projection options (``rtol``, ``correlation_length``, ...) as for :func:`ndf2hf.projection.project`.
     """
     rng = normalize_rng(rng)
     t_start = time.perf_counter()
@@ -83,7 +89,9 @@ def hybrid(
                    projection_iters=projection_iters, boundary=boundary, dx=dx,
                    theta_edges=loss_ndf.theta_edges, phi_edges=loss_ndf.phi_edges, tolerance=tolerance,
                    rng=rng, callback=callback, time_budget_s=time_budget_s, record_points=record_points,
-                   **projection_options)
+                   rtol=rtol, patience=patience, correlation_length=correlation_length,
+                   relaxation=relaxation, theta_res_deg=theta_res_deg, phi_sectors_fine=phi_sectors_fine,
+                   stretched_sectors=stretched_sectors)
     h0 = proj.heightfield
     fte, fpe = heldout_edges(loss_ndf.theta_edges, loss_ndf.phi_edges, heldout_factor)
     held_target = target.ndf(fte, fpe) if hasattr(target, "ndf") else None

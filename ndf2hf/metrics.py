@@ -77,17 +77,20 @@ def _target_ndf(target, theta_edges, phi_edges) -> NDF:
 
 
 def evaluate(h, target, *, theta_edges, phi_edges, boundary: str = "open", dx: float = 1.0,
-             heldout_factor: int = 4) -> dict[str, float]:
+             heldout_factor: int = 4, measured: NDF | None = None, target_ndf: NDF | None = None) -> dict[str, float]:
     """All comparison metrics of heightfield ``h`` against ``target`` (an NDF or a target object).
 
     Returns a dict with ``mse`` (at the loss binning), ``rel_error``, ``heldout_mse`` and
     ``heldout_rel_error`` (at a ``heldout_factor`` times finer binning; NaN when the target cannot
     be evaluated there, e.g. a table at its own resolution) and ``wasserstein_theta_deg``.
+    ``measured`` and ``target_ndf``, if given, are ``h``'s and the target's NDF at the loss bins
+    (already computed by the caller: not measured again).
     """
     theta_edges = np.asarray(theta_edges, dtype=np.float64)
     phi_edges = np.asarray(phi_edges, dtype=np.float64)
-    t = _target_ndf(target, theta_edges, phi_edges)
-    m = measure_ndf(h, theta_edges=theta_edges, phi_edges=phi_edges, boundary=boundary, dx=dx)
+    t = target_ndf if target_ndf is not None else _target_ndf(target, theta_edges, phi_edges)
+    m = measured if measured is not None else measure_ndf(h, theta_edges=theta_edges, phi_edges=phi_edges,
+                                                          boundary=boundary, dx=dx)
     out = {"mse": mse(m, t), "rel_error": rel_error(m, t)}
     fte, fpe = heldout_edges(theta_edges, phi_edges, heldout_factor)
     try:

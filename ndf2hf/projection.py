@@ -34,11 +34,13 @@ from .annealing import normalize_rng, resolve_target
 from .geometry import check_boundary, check_dx, check_heightfield, facet_slopes
 from .metrics import mse
 from .ndf import NDF, measure_ndf, uniform_edges
+from .options import CommonOptions, ProjectionOptions
 from .result import CallbackState, History, SynthesisResult
 from .surfaces import gaussian_heightfield
 
 logger = logging.getLogger(__name__)
 
+_C, _P = CommonOptions, ProjectionOptions  # the defaults' one home
 _FFT_WORKERS = 2
 
 
@@ -241,42 +243,40 @@ def project(
     target,
     *,
     strategy: str = "projection",
-    resolution: int | tuple[int, int] = 256,
+    resolution: int | tuple[int, int] = _C.resolution,
     x0=None,
-    iterations: int = 100,
-    projection_iters: int | None = None,
-    rtol: float = 1e-3,
-    patience: int = 3,
-    correlation_length: float = 4.0,
-    relaxation: float = 1.0,
-    theta_res_deg: float = 0.05,
-    phi_sectors_fine: int = 72,
-    stretched_sectors: int = 16,
-    boundary: str = "periodic",
-    dx: float = 1.0,
-    theta_bins: int = 9,
-    phi_bins: int = 1,
+    projection_iters: int = _P.projection_iters,
+    rtol: float = _P.rtol,
+    patience: int = _P.patience,
+    correlation_length: float = _P.correlation_length,
+    relaxation: float = _P.relaxation,
+    theta_res_deg: float = _P.theta_res_deg,
+    phi_sectors_fine: int = _P.phi_sectors_fine,
+    stretched_sectors: int = _P.stretched_sectors,
+    boundary: str = _C.boundary,
+    dx: float = _C.dx,
+    theta_bins: int = _C.theta_bins,
+    phi_bins: int = _C.phi_bins,
     theta_edges=None,
     phi_edges=None,
-    tolerance: float = 0.0,
+    tolerance: float = _C.tolerance,
     rng=None,
     callback=None,
-    time_budget_s: float | None = None,
-    record_points: int = 2000,
-    **unused,
+    time_budget_s: float | None = _C.time_budget_s,
+    record_points: int = _C.record_points,
 ) -> SynthesisResult:
     """Synthesise by alternating rank matching and least-squares integration.
 
     Args:
         target: an NDF or a target object (see :func:`ndf2hf.annealing.anneal`).
-        iterations / projection_iters: maximum projection iterations (``projection_iters`` wins).
+        projection_iters: maximum projection iterations.
         rtol, patience: stop when the binned loss has improved by less than ``rtol`` (relative)
             for ``patience`` iterations in a row.
         correlation_length: of the Gaussian random starting surface, in cells (surface character:
             the projection keeps the start's rank order, hence its texture); ignored with ``x0``.
         relaxation: ``h <- h + relaxation * (P(h) - h)``; 1 is plain alternating projection.
-        Other arguments as for :func:`ndf2hf.annealing.anneal`. Annealing-only options
-        (``step_size``, ``schedule``, ``phi_sectors``) are accepted and ignored.
+        Other arguments as for :func:`ndf2hf.annealing.anneal`; annealing-only options
+        (``iterations``, ``step_size``, ``schedule``) are not options of this solver.
 
     Returns:
         :class:`~ndf2hf.result.SynthesisResult` whose ``history`` has one record per iteration
@@ -284,7 +284,7 @@ def project(
     """
     boundary = check_boundary(boundary)
     dx = check_dx(dx)
-    n_max = int(projection_iters if projection_iters is not None else iterations)
+    n_max = int(projection_iters)
     if n_max < 0:
         raise ValueError(f"projection iterations must be non-negative, got {n_max}")
     if not (0.0 < relaxation <= 2.0):

@@ -72,7 +72,9 @@ def _pairwise(names, values, fn):
     return rows
 
 
-def explore(cfg: DictConfig) -> dict:
+def explore(cfg: DictConfig, *, command_overrides: list[str] | None = None) -> dict:
+    """Run the exploration described by the (composed) ambiguity config ``cfg``; Hydra's compose
+    API must be initialised (the ``@hydra.main`` shell is; tests use ``initialize_config_dir``)."""
     try:
         OmegaConf.to_object(cfg)  # the schema's checks
     except Exception as e:  # noqa: BLE001
@@ -80,117 +82,118 @@ def explore(cfg: DictConfig) -> dict:
     import numpy as np
     import pandas as pd
 
-    import ndf2hf
     from ndf2hf.surfaces import autocorrelation_length, height_rms
 
     from . import plotting, render, tracking
-    from .synthesize import summary_metrics, write_artifacts
+    from .jobs import run_params
+    from .recorder import RunRecorder
+    from .synthesize import solve_and_record
 
     jobs = _jobs(cfg)
     c0 = jobs[0][2].conf
     uri = tracking.resolve_tracking_uri(cfg.mlflow.tracking_uri)
-    exp_id = tracking.ensure_store(uri, cfg.mlflow.experiment)
+    try:
+        exp_id = tracking.check_store(uri, cfg.mlflow.experiment)
+    except ValueError as e:
+        raise ConfigError(str(e)) from None
     client = tracking.client(uri)
     amb_id = time.strftime("%Y%m%d-%H%M%S")
-    task_overrides = [str(o) for o in HydraConfig.get().overrides.task]
-    parent = tracking.start_run(
-        client, exp_id, run_name=f"ambiguity {amb_id}", source="pipelines.ambiguity",
+    tmp = Path(tempfile.mkdtemp(prefix="ndf2hf-ambiguity-"))
+    parent = RunRecorder.start(
+        uri, exp_id, run_name=f"ambiguity {amb_id}", source="pipelines.ambiguity", client=client,
+        local_dir=tmp / "parent",
         tags={tracking.KIND_TAG: "ambiguity", "ambiguity_id": amb_id, "target": c0.target.name,
-              "command": tracking.command_line("pipelines.ambiguity", task_overrides)},
+              "command": tracking.command_line("pipelines.ambiguity", command_overrides or [])},
         params={"common": " ".join(map(str, cfg.common)), "n_surfaces": str(len(jobs)),
                 **{f"surface{i}": " ".join(map(str, ov)) for i, ov in enumerate(cfg.surfaces)}},
     )
     names, rows, hs, curves, brdfs, orients = [], [], [], [], [], []
-    status = "FAILED"
-    try:
-        with tempfile.TemporaryDirectory() as tmpd:
-            tmp = Path(tmpd)
-            for i, (overrides, scfg, job) in enumerate(jobs):
-                c = job.conf
-                name = f"S{i} {job.strategy} seed{c.seed}" + (
-                    f" L{job.strategy_options['correlation_length']:g}" if "correlation_length" in job.strategy_options else "")
-                logger.info("ambiguity %s: surface %d/%d: %s", amb_id, i + 1, len(jobs), " ".join(overrides))
-                run_id = tracking.start_run(
-                    client, exp_id, run_name=f"ambiguity {amb_id} {name}", source="pipelines.ambiguity",
-                    tags={tracking.KIND_TAG: "synthesize", "mlflow.parentRunId": parent, "ambiguity_id": amb_id,
-                          "strategy": job.strategy, "target": c.target.name, "schedule": c.schedule.name,
-                          "command": tracking.command_line("pipelines.synthesize", overrides)},
-                    params=tracking.flatten(OmegaConf.to_container(scfg, resolve=True)),
-                )
-                result = ndf2hf.synthesize(job.target, rng=c.seed, **job.synthesize_kwargs())
-                art = tmp / f"s{i}"
-                tracking.log_curves(client, run_id, result.history, wall_time_s=result.wall_time_s)
-                m = summary_metrics(result)
-                measured: dict = {}
-                m.update(write_artifacts(art, job, result, measured))
-                tracking.log_metrics(client, run_id, m)
-                tracking.log_artifacts(client, run_id, sorted(p for p in art.iterdir() if p.is_file()))
-                tracking.end_run(client, run_id, "FINISHED")
-                h = result.heightfield
-                # the run's own analysis measured these (the surfaces are periodic, masking is on)
-                cur, orient = measured["masking"], measured["orientation"]
-                br = measured.get("brdf")  # None without Mitsuba, for other targets, or analysis.render=off
-                names.append(name)
-                hs.append(h)
-                curves.append(cur)
-                orients.append(orient)
-                brdfs.append(br)
-                rows.append({
-                    "surface": name, "run_id": run_id, "strategy": job.strategy, "seed": c.seed,
-                    "correlation_length_option": job.strategy_options.get("correlation_length", math.nan),
-                    "best_mse": m["best_mse"], "heldout_rel_error": m.get("heldout_rel_error", math.nan),
-                    "wasserstein_theta_deg": m.get("wasserstein_theta_deg", math.nan),
-                    "autocorrelation_length": autocorrelation_length(h, dx=c.dx), "height_rms": height_rms(h),
-                    "g1_rmse_vs_smith": cur["g1_rmse"],
-                    "g1_orientation_spread": orient["orientation_spread_rms"],
-                    "brdf_rel_error": render.brdf_rel_error(br) if br is not None else math.nan,
-                    "wall_time_s": m["wall_time_s"],
-                })
-            surf = pd.DataFrame(rows)
-            g1_pairs = _pairwise(names, curves, lambda a, b: float(np.sqrt(np.mean((a["measured"] - b["measured"]) ** 2))))
-            pairs = pd.DataFrame([{**r, "g1_rmse_between": r.pop("value")} for r in g1_pairs])
+    with parent:
+        for i, (overrides, scfg, job) in enumerate(jobs):
+            c = job.conf
+            name = f"S{i} {job.strategy} seed{c.seed}" + (
+                f" L{job.strategy_options['correlation_length']:g}" if "correlation_length" in job.strategy_options else "")
+            logger.info("ambiguity %s: surface %d/%d: %s", amb_id, i + 1, len(jobs), " ".join(overrides))
+            measured: dict = {}
+            with RunRecorder.start(
+                uri, exp_id, run_name=f"ambiguity {amb_id} {name}", source="pipelines.ambiguity", client=client,
+                local_dir=tmp / f"s{i}",
+                tags={tracking.KIND_TAG: "synthesize", "mlflow.parentRunId": parent.run_id, "ambiguity_id": amb_id,
+                      "strategy": job.strategy, "target": c.target.name,
+                      "command": tracking.command_line("pipelines.synthesize", overrides),
+                      "config_hash": tracking.config_hash(run_params(c)),
+                      tracking.ENV_TAG: tracking.environment_json()},
+                params=run_params(c),
+            ) as rec:
+                if c.debug.fail_at_iteration is not None:
+                    from .progress import Monitor
 
-            def by_orientation(a, b):  # RMS over directions x tilt bins x towards/away, where both have area
-                x, y = np.asarray(a["g1_by_bin_split"]), np.asarray(b["g1_by_bin_split"])
-                ok = np.isfinite(x) & np.isfinite(y)
-                return float(np.sqrt(np.mean((x[ok] - y[ok]) ** 2))) if ok.any() else math.nan
+                    monitor = Monitor(None, rec, None, c.debug.fail_at_iteration)
+                else:
+                    monitor = None
+                result, m = solve_and_record(job, rec, monitor=monitor, details=measured)
+            run_id = rec.run_id
+            h = result.heightfield
+            # the run's own analysis measured these (the surfaces are periodic, masking is on)
+            cur, orient = measured["masking"], measured["orientation"]
+            br = measured.get("brdf")  # None without Mitsuba, for other targets, or analysis.render=off
+            names.append(name)
+            hs.append(h)
+            curves.append(cur)
+            orients.append(orient)
+            brdfs.append(br)
+            rows.append({
+                "surface": name, "run_id": run_id, "strategy": job.strategy, "seed": c.seed,
+                "correlation_length_option": job.strategy_options.get("correlation_length", math.nan),
+                "best_mse": m["best_mse"], "heldout_rel_error": m.get("heldout_rel_error", math.nan),
+                "wasserstein_theta_deg": m.get("wasserstein_theta_deg", math.nan),
+                "autocorrelation_length": autocorrelation_length(h, dx=c.dx), "height_rms": height_rms(h),
+                "g1_rmse_vs_smith": cur["g1_rmse"],
+                "g1_orientation_spread": orient["orientation_spread_rms"],
+                "brdf_rel_error": render.brdf_rel_error(br) if br is not None else math.nan,
+                "wall_time_s": m["wall_time_s"],
+            })
+        surf = pd.DataFrame(rows)
+        g1_pairs = _pairwise(names, curves, lambda a, b: float(np.sqrt(np.mean((a["measured"] - b["measured"]) ** 2))))
+        pairs = pd.DataFrame([{**r, "g1_rmse_between": r.pop("value")} for r in g1_pairs])
 
-            pairs["g1_by_orientation_rmse_between"] = [r["value"] for r in _pairwise(names, orients, by_orientation)]
-            if all(b is not None for b in brdfs):
-                app = _pairwise(names, brdfs, lambda a, b: float(np.mean(
-                    np.abs(np.asarray(a["heightfield"]) - np.asarray(b["heightfield"]))
-                    / np.maximum(0.5 * (np.asarray(a["heightfield"]) + np.asarray(b["heightfield"])), 1e-12))))
-                pairs["appearance_rel_diff_between"] = [r["value"] for r in app]
-            out = tmp / "parent"
-            out.mkdir()
-            surf.to_csv(out / "surfaces.csv", index=False)
-            pairs.to_csv(out / "pairs.csv", index=False)
-            plotting.save(plotting.plot_grid_3d([(h, n) for h, n in zip(hs, names)], dx=c0.dx, ncols=min(4, len(hs))),
-                          out / "surfaces.png")
-            plotting.save(plotting.plot_masking_overlay(list(zip(names, curves))), out / "masking_overlay.png")
-            md = ambiguity_markdown(surf, pairs, c0)
-            (out / "ambiguity.md").write_text(md, encoding="utf-8")
-            summary = {
-                "n_surfaces": len(hs),
-                "max_heldout_rel_error": float(surf["heldout_rel_error"].max()),
-                "max_g1_rmse_vs_smith": float(surf["g1_rmse_vs_smith"].max()),
-                "max_g1_rmse_between": float(pairs["g1_rmse_between"].max()),
-                "max_g1_by_orientation_rmse_between": float(pairs["g1_by_orientation_rmse_between"].max()),
-                "max_g1_orientation_spread": float(surf["g1_orientation_spread"].max()),
-                "autocorrelation_length_min": float(surf["autocorrelation_length"].min()),
-                "autocorrelation_length_max": float(surf["autocorrelation_length"].max()),
-                "height_rms_min": float(surf["height_rms"].min()),
-                "height_rms_max": float(surf["height_rms"].max()),
-            }
-            if "appearance_rel_diff_between" in pairs:
-                summary["max_appearance_rel_diff_between"] = float(pairs["appearance_rel_diff_between"].max())
-                summary["max_brdf_rel_error"] = float(surf["brdf_rel_error"].max())
-            tracking.log_metrics(client, parent, summary)
-            tracking.log_artifacts(client, parent, sorted(out.iterdir()))
-            status = "FINISHED"
-            return {"parent_run_id": parent, "markdown": md, "summary": summary}
-    finally:
-        tracking.end_run(client, parent, status)
+        def by_orientation(a, b):  # RMS over directions x tilt bins x towards/away, where both have area
+            x, y = np.asarray(a["g1_by_bin_split"]), np.asarray(b["g1_by_bin_split"])
+            ok = np.isfinite(x) & np.isfinite(y)
+            return float(np.sqrt(np.mean((x[ok] - y[ok]) ** 2))) if ok.any() else math.nan
+
+        pairs["g1_by_orientation_rmse_between"] = [r["value"] for r in _pairwise(names, orients, by_orientation)]
+        if all(b is not None for b in brdfs):
+            app = _pairwise(names, brdfs, lambda a, b: float(np.mean(
+                np.abs(np.asarray(a["heightfield"]) - np.asarray(b["heightfield"]))
+                / np.maximum(0.5 * (np.asarray(a["heightfield"]) + np.asarray(b["heightfield"])), 1e-12))))
+            pairs["appearance_rel_diff_between"] = [r["value"] for r in app]
+        out = parent.local_dir
+        surf.to_csv(out / "surfaces.csv", index=False)
+        pairs.to_csv(out / "pairs.csv", index=False)
+        plotting.save(plotting.plot_grid_3d([(h, n) for h, n in zip(hs, names)], dx=c0.dx, ncols=min(4, len(hs))),
+                      out / "surfaces.png")
+        plotting.save(plotting.plot_masking_overlay(list(zip(names, curves))), out / "masking_overlay.png")
+        md = ambiguity_markdown(surf, pairs, c0)
+        (out / "ambiguity.md").write_text(md, encoding="utf-8")
+        summary = {
+            "n_surfaces": len(hs),
+            "max_heldout_rel_error": float(surf["heldout_rel_error"].max()),
+            "max_g1_rmse_vs_smith": float(surf["g1_rmse_vs_smith"].max()),
+            "max_g1_rmse_between": float(pairs["g1_rmse_between"].max()),
+            "max_g1_by_orientation_rmse_between": float(pairs["g1_by_orientation_rmse_between"].max()),
+            "max_g1_orientation_spread": float(surf["g1_orientation_spread"].max()),
+            "autocorrelation_length_min": float(surf["autocorrelation_length"].min()),
+            "autocorrelation_length_max": float(surf["autocorrelation_length"].max()),
+            "height_rms_min": float(surf["height_rms"].min()),
+            "height_rms_max": float(surf["height_rms"].max()),
+        }
+        if "appearance_rel_diff_between" in pairs:
+            summary["max_appearance_rel_diff_between"] = float(pairs["appearance_rel_diff_between"].max())
+            summary["max_brdf_rel_error"] = float(surf["brdf_rel_error"].max())
+        parent.log_metrics(summary)
+        parent.log_files()
+    return {"parent_run_id": parent.run_id, "markdown": md, "summary": summary}
 
 
 def ambiguity_markdown(surf, pairs, c0) -> str:
@@ -217,7 +220,7 @@ def ambiguity_markdown(surf, pairs, c0) -> str:
 @hydra.main(config_path=str(_config.CONF_DIR), config_name="ambiguity", version_base="1.3")
 def task(cfg: DictConfig) -> None:
     try:
-        out = explore(cfg)
+        out = explore(cfg, command_overrides=[str(o) for o in HydraConfig.get().overrides.task])
     except ConfigError as e:
         sys.stderr.write(f"{PROG}: error: {e}\n")
         sys.exit(2)
@@ -226,8 +229,17 @@ def task(cfg: DictConfig) -> None:
     sys.stdout.flush()
 
 
+def check(cfg: DictConfig) -> None:
+    from hydra import compose  # noqa: F401 - _jobs composes every surface
+
+    _jobs(cfg)
+
+
 def main() -> None:
-    """Console script ``ndf2hf-ambiguity``."""
+    """Console script ``ndf2hf-ambiguity``: the command line checked (one line, exit 2), then Hydra."""
+    from .cli import guard
+
+    guard("ambiguity", PROG, check=check)
     task()
 
 

@@ -24,15 +24,15 @@ from typing import Any, Dict, Optional
 from hydra.core.config_store import ConfigStore
 from omegaconf import MISSING
 
+from ndf2hf.options import (MAX_RESOLUTION, AnnealOptions, CommonOptions, HybridOptions,
+                            ProjectionOptions)
+from ndf2hf.schedules import Geometric, Linear, Schedule
+
 #: The folder holding ``conf/``: the default MLflow store is ``sqlite:///<PROJECT_ROOT>/mlflow.db``.
 PROJECT_ROOT = Path(__file__).resolve().parent.parent
 CONF_DIR = PROJECT_ROOT / "conf"
 
-BOUNDARIES = ("open", "periodic")
-
-# Generous upper bounds: they catch typos (an extra zero or three), not real experiments.
-MAX_RESOLUTION = 4096
-MAX_BINS = 3600
+from ndf2hf.options import BOUNDARIES  # noqa: E402
 
 
 # --- checks -------------------------------------------------------------------------------------
@@ -71,6 +71,16 @@ def _check_choice(key: str, value, choices) -> None:
 
 
 # --- strategy -----------------------------------------------------------------------------------
+# Every default below is read from the core's options (ndf2hf.options), and every range check is
+# the core's: :func:`_core_check` builds the core dataclass and names the failing key in full.
+def _core_check(prefix: str, cls, values: dict[str, Any]) -> None:
+    """Validate ``values`` with the core options class ``cls``; errors name ``prefix.<option>``."""
+    try:
+        cls(**values)
+    except ValueError as e:
+        raise ValueError(f"{prefix}{e}") from None
+
+
 @dataclass
 class StrategyConf:
     """A solver of :data:`ndf2hf.SOLVERS` by ``name``; subclasses add the solver's own options."""
@@ -81,9 +91,12 @@ class StrategyConf:
         from ndf2hf import SOLVERS
 
         _check_choice("strategy.name", self.name, sorted(SOLVERS))
+        from ndf2hf.options import SOLVER_OPTIONS
+
+        _core_check("strategy.", SOLVER_OPTIONS[self.name], self.options())
 
     def options(self) -> dict[str, Any]:
-        """The keyword options for :func:`ndf2hf.synthesize` (every field but ``name``)."""
+        """The strategy's own keyword options for :func:`ndf2hf.synthesize` (every field but ``name``)."""
         return {f.name: getattr(self, f.name) for f in fields(self) if f.name != "name"}
 
 
@@ -91,20 +104,10 @@ class StrategyConf:
 class AnnealStrategyConf(StrategyConf):
     """Options shared by the annealing strategies: parallel chains (``ndf2hf.parallel``)."""
 
-    chains: int = 1
-    chain_mode: str = "independent"
-    swap_every: int = 10000
-    ladder_ratio: float = 10.0
-
-    def __post_init__(self):
-        super().__post_init__()
-        _check_int("strategy.chains", self.chains, lo=1, hi=64, what=" (parallel annealing chains)")
-        _check_choice("strategy.chain_mode", self.chain_mode, ["independent", "tempering"])
-        _check_int("strategy.swap_every", self.swap_every, lo=1, what=" (moves between tempering swaps)")
-        _check_float("strategy.ladder_ratio", self.ladder_ratio, positive=True,
-                     what=" (hottest / coldest chain temperature, >= 1)")
-        if self.ladder_ratio < 1:
-            raise ValueError(f"strategy.ladder_ratio must be >= 1, got {self.ladder_ratio!r}")
+    chains: int = AnnealOptions.chains
+    chain_mode: str = AnnealOptions.chain_mode
+    swap_every: int = AnnealOptions.swap_every
+    ladder_ratio: float = AnnealOptions.ladder_ratio
 
 
 @dataclass
@@ -122,63 +125,41 @@ class ThetaStrategyConf(AnnealStrategyConf):
 
 
 @dataclass
-class ProjectionStrategyConf(StrategyConf):
-    """Rank matching + least-squares integration (``ndf2hf.projection``)."""
-
-    name: str = "projection"
-    projection_iters: int = 100
-    rtol: float = 1e-3
-    patience: int = 3
-    correlation_length: float = 4.0
-    relaxation: float = 1.0
-    stretched_sectors: int = 16
-
-    def __post_init__(self):
-        super().__post_init__()
-        _check_int("strategy.projection_iters", self.projection_iters, lo=0)
-        _check_float("strategy.rtol", self.rtol, nonneg=True)
-        _check_int("strategy.patience", self.patience, lo=1)
-        _check_float("strategy.correlation_length", self.correlation_length, positive=True,
-                     what=" (of the starting surface, in cells)")
-        _check_float("strategy.relaxation", self.relaxation, positive=True, upper=2.0)
-        _check_int("strategy.stretched_sectors", self.stretched_sectors, lo=1, hi=3600)
-
-
-@dataclass
-class HybridStrategyConf(ProjectionStrategyConf):
-    """Projection, then a guarded annealing polish of ``iterations`` moves (``ndf2hf.hybrid``)."""
-
-    name: str = "hybrid"
-    projection_iters: int = 60
-    polish_strategy: str = "basic"
-    polish_refine: int = 2
-    guard_patience: int = 2
-    guard_every: Optional[int] = None
-    polish_step: Optional[float] = None
-
-    def __post_init__(self):
-        super().__post_init__()
-        _check_choice("strategy.polish_strategy", self.polish_strategy, ["basic", "theta"])
-        _check_int("strategy.polish_refine", self.polish_refine, lo=1, hi=3,
-                   what=" (polish bins per loss bin; below the held-out factor)")
-        _check_int("strategy.guard_patience", self.guard_patience, lo=1)
-        if self.guard_every is not None:
-            _check_int("strategy.guard_every", self.guard_every, lo=1)
-        if self.polish_step is not None:
-            _check_float("strategy.polish_step", self.polish_step, positive=True)
-
-
-@dataclass
 class PhiStrategyConf(AnnealStrategyConf):
     """Paper 2.4: as theta, within the phi sector of the point around the centre."""
 
     name: str = "phi"
-    phi_sectors: int = 4
+    phi_sectors: int = AnnealOptions.phi_sectors
 
-    def __post_init__(self):
-        super().__post_init__()
-        _check_int("strategy.phi_sectors", self.phi_sectors, lo=1, hi=360,
-                   what=" (sectors around the centre)")
+
+@dataclass
+class ProjectionStrategyConf(StrategyConf):
+    """Rank matching + least-squares integration (``ndf2hf.projection``)."""
+
+    name: str = "projection"
+    projection_iters: int = ProjectionOptions.projection_iters
+    rtol: float = ProjectionOptions.rtol
+    patience: int = ProjectionOptions.patience
+    correlation_length: float = ProjectionOptions.correlation_length
+    relaxation: float = ProjectionOptions.relaxation
+    stretched_sectors: int = ProjectionOptions.stretched_sectors
+    theta_res_deg: float = ProjectionOptions.theta_res_deg
+    phi_sectors_fine: int = ProjectionOptions.phi_sectors_fine
+
+
+@dataclass
+class HybridStrategyConf(ProjectionStrategyConf):
+    """Projection, then a guarded annealing polish of ``iterations`` moves (``ndf2hf.hybrid``);
+    the guard's held-out bins are ``ndf.heldout_factor`` times finer, as the logged metrics'."""
+
+    name: str = "hybrid"
+    projection_iters: int = HybridOptions.projection_iters
+    polish_strategy: str = HybridOptions.polish_strategy
+    polish_refine: int = HybridOptions.polish_refine
+    guard_patience: int = HybridOptions.guard_patience
+    guard_every: Optional[int] = HybridOptions.guard_every
+    polish_step: Optional[float] = HybridOptions.polish_step
+    polish_schedule: Optional[str] = HybridOptions.polish_schedule  # a schedule name (null: greedy)
 
 
 #: Option name -> schema. The YAML ``conf/strategy/<name>.yaml`` extends ``schema/strategy/<name>``.
@@ -190,20 +171,27 @@ STRATEGY_SCHEMAS: dict[str, type[StrategyConf]] = {
     "hybrid": HybridStrategyConf,
 }
 
+#: Top-level keys that belong to some strategies only (logged and passed only for those).
+STRATEGY_TOP_LEVEL_KEYS = ("iterations", "step_size", "schedule")
+
 
 # --- schedule -----------------------------------------------------------------------------------
 @dataclass
 class ScheduleConf:
-    """A temperature schedule of :data:`ndf2hf.SCHEDULES`; ``t0`` is the starting temperature."""
+    """A temperature schedule of :data:`ndf2hf.SCHEDULES`; ``t0`` is the starting temperature
+    (``constant`` allows 0: greedy descent). Defaults and checks are :mod:`ndf2hf.schedules`'."""
 
     name: str = MISSING
-    t0: float = 1000.0
+    t0: float = Schedule.t0
 
     def __post_init__(self):
-        from ndf2hf import SCHEDULES
+        from ndf2hf import SCHEDULES, make_schedule
 
         _check_choice("schedule.name", self.name, sorted(SCHEDULES))
-        _check_float("schedule.t0", self.t0, positive=True, what=" (the starting temperature)")
+        try:
+            make_schedule(self.name, **self.params())
+        except ValueError as e:
+            raise ValueError(f"schedule.{e}") from None
 
     def params(self) -> dict[str, Any]:
         """The keyword parameters for :func:`ndf2hf.make_schedule` (every field but ``name``)."""
@@ -215,12 +203,7 @@ class GeometricScheduleConf(ScheduleConf):
     """``T_k = t0 * gamma**k``."""
 
     name: str = "geometric"
-    gamma: float = 0.99
-
-    def __post_init__(self):
-        super().__post_init__()
-        _check_float("schedule.gamma", self.gamma, positive=True, upper=1.0,
-                     what=" (the factor applied to the temperature every iteration)")
+    gamma: float = Geometric.gamma
 
 
 @dataclass
@@ -228,11 +211,7 @@ class LinearScheduleConf(ScheduleConf):
     """``T_k = t0 + (t_end - t0) * k / iterations``."""
 
     name: str = "linear"
-    t_end: float = 0.0
-
-    def __post_init__(self):
-        super().__post_init__()
-        _check_float("schedule.t_end", self.t_end, nonneg=True, what=" (the final temperature)")
+    t_end: float = Linear.t_end
 
 
 @dataclass
@@ -244,7 +223,7 @@ class LogarithmicScheduleConf(ScheduleConf):
 
 @dataclass
 class ConstantScheduleConf(ScheduleConf):
-    """``T_k = t0``."""
+    """``T_k = t0`` (0: greedy)."""
 
     name: str = "constant"
 
@@ -363,13 +342,12 @@ class NDFConf:
     """Loss binning: ``theta_bins`` uniform bins over [0, 90] deg times ``phi_bins`` over [0, 360);
     held-out metrics use ``heldout_factor`` times finer bins."""
 
-    theta_bins: int = 9
-    phi_bins: int = 1
-    heldout_factor: int = 4
+    theta_bins: int = CommonOptions.theta_bins
+    phi_bins: int = CommonOptions.phi_bins
+    heldout_factor: int = HybridOptions.heldout_factor
 
     def __post_init__(self):
-        _check_int("ndf.theta_bins", self.theta_bins, lo=1, hi=MAX_BINS)
-        _check_int("ndf.phi_bins", self.phi_bins, lo=1, hi=MAX_BINS)
+        _core_check("ndf.", CommonOptions, {"theta_bins": self.theta_bins, "phi_bins": self.phi_bins})
         _check_int("ndf.heldout_factor", self.heldout_factor, lo=2, hi=64)
 
 
@@ -439,18 +417,18 @@ class SynthesizeConfig:
     strategy: StrategyConf = MISSING
     schedule: ScheduleConf = MISSING
     target: TargetConf = MISSING
-    resolution: int = 8
-    iterations: int = 1000
-    step_size: float = 0.5
+    resolution: int = CommonOptions.resolution
+    iterations: int = AnnealOptions.iterations
+    step_size: float = AnnealOptions.step_size
     seed: int = 0
-    boundary: str = "open"
-    dx: float = 1.0
-    tolerance: float = 0.0
-    time_budget_s: Optional[float] = None
+    boundary: str = CommonOptions.boundary
+    dx: float = CommonOptions.dx
+    tolerance: float = CommonOptions.tolerance
+    time_budget_s: Optional[float] = CommonOptions.time_budget_s
     ndf: NDFConf = field(default_factory=NDFConf)
     mlflow: MLflowConf = field(default_factory=MLflowConf)
     progress: bool = True
-    record_points: int = 2000
+    record_points: int = CommonOptions.record_points
     checkpoint_every_s: Optional[float] = 60.0
     resume: Optional[str] = None
     debug: DebugConf = field(default_factory=DebugConf)
@@ -462,16 +440,17 @@ class SynthesizeConfig:
                          what=" (seconds between checkpoints) or null")
         if self.resume is not None and (not isinstance(self.resume, str) or not self.resume.strip()):
             raise ValueError(f"resume must be an MLflow run id or null, got {self.resume!r}")
-        _check_int("resolution", self.resolution, lo=2, hi=MAX_RESOLUTION, what=" (points per side)")
-        _check_int("iterations", self.iterations, lo=0, what=" (moves to make)")
-        _check_float("step_size", self.step_size, positive=True, what=" (the maximum height change per move)")
+        _core_check("", CommonOptions, {k: getattr(self, k) for k in (
+            "resolution", "boundary", "dx", "tolerance", "time_budget_s", "record_points")})
+        _core_check("", AnnealOptions, {"iterations": self.iterations, "step_size": self.step_size})
         _check_int("seed", self.seed, lo=0)
-        _check_choice("boundary", self.boundary, BOUNDARIES)
-        _check_float("dx", self.dx, positive=True, what=" (grid spacing)")
-        _check_float("tolerance", self.tolerance, nonneg=True, what=" (stop once the MSE is at most this)")
-        if self.time_budget_s is not None:
-            _check_float("time_budget_s", self.time_budget_s, positive=True, what=" (seconds) or null")
-        _check_int("record_points", self.record_points, lo=1, hi=100_000)
+
+    def uses(self, key: str) -> bool:
+        """Whether the run's strategy uses the top-level key ``key`` (``iterations``,
+        ``step_size``, ``schedule``; every other key is used by every strategy)."""
+        from ndf2hf.options import used_options
+
+        return key not in STRATEGY_TOP_LEVEL_KEYS or key in used_options(self.strategy.name)
 
 
 # --- report -------------------------------------------------------------------------------------

@@ -5,8 +5,8 @@ object, its binned NDF, the schedule, the strategy options) so that every proble
 shows up *before* any MLflow run starts, as a :class:`ConfigError` whose message names the key or
 file and what is allowed.
 
-:class:`SweepValidationCallback` (a Hydra callback, in ``conf/config.yaml``) does the same for every
-job of a basic-sweeper multirun in the parent process, before any job is launched.
+:func:`pipelines.cli.guard` calls :func:`prepare` for every job of a command line (all jobs of a
+sweep) in the parent process, before Hydra launches anything.
 """
 
 from __future__ import annotations
@@ -14,17 +14,17 @@ from __future__ import annotations
 import dataclasses
 import logging
 import os
-import sys
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-from hydra.errors import CompactHydraException, HydraException
-from hydra.experimental.callback import Callback
+from hydra.errors import CompactHydraException
 from omegaconf import DictConfig, OmegaConf
 from omegaconf.errors import MissingMandatoryValue, OmegaConfBaseException
 
-from .config import HeightfieldTargetConf, SynthesizeConfig, TabulatedTargetConf
+from ndf2hf.options import used_options
+
+from .config import STRATEGY_TOP_LEVEL_KEYS, HeightfieldTargetConf, SynthesizeConfig, TabulatedTargetConf
 
 logger = logging.getLogger(__name__)
 
@@ -60,14 +60,14 @@ def describe_error(exc: BaseException) -> str:
     return _one_line(str(exc) or type(exc).__name__)
 
 
-def load_config(cfg: DictConfig) -> SynthesizeConfig:
+def load_config(cfg: DictConfig, schema: type = SynthesizeConfig):
     """``OmegaConf.to_object(cfg)`` (running every range check), errors as :class:`ConfigError`."""
     try:
         conf = OmegaConf.to_object(cfg)
     except (ValueError, TypeError, OSError, OmegaConfBaseException) as e:
         raise ConfigError(describe_error(e)) from None
-    if not isinstance(conf, SynthesizeConfig):
-        raise ConfigError(f"expected the synthesize config, got {type(conf).__name__}")
+    if not isinstance(conf, schema):
+        raise ConfigError(f"expected the {schema.__name__} config, got {type(conf).__name__}")
     return conf
 
 
@@ -97,23 +97,36 @@ class Job:
     target_heightfield: np.ndarray | None
 
     def synthesize_kwargs(self) -> dict:
-        """Keyword arguments of :func:`ndf2hf.synthesize` besides ``target``, ``callback`` and ``rng``."""
+        """Keyword arguments of :func:`ndf2hf.synthesize` besides ``target``, ``callback`` and
+        ``rng``: the common options, the top-level keys the strategy uses, its own options."""
         c = self.conf
-        return dict(
-            strategy=self.strategy,
-            resolution=c.resolution,
-            iterations=c.iterations,
-            step_size=c.step_size,
-            schedule=self.schedule,
-            tolerance=c.tolerance,
-            boundary=c.boundary,
-            dx=c.dx,
-            theta_bins=c.ndf.theta_bins,
-            phi_bins=c.ndf.phi_bins,
-            time_budget_s=c.time_budget_s,
-            record_points=c.record_points,
-            **self.strategy_options,
-        )
+        kw: dict = dict(strategy=self.strategy, resolution=c.resolution, tolerance=c.tolerance,
+                        boundary=c.boundary, dx=c.dx, theta_bins=c.ndf.theta_bins, phi_bins=c.ndf.phi_bins,
+                        time_budget_s=c.time_budget_s, record_points=c.record_points)
+        if c.uses("iterations"):
+            kw["iterations"] = c.iterations
+        if c.uses("step_size"):
+            kw["step_size"] = c.step_size
+        if c.uses("schedule"):
+            kw["schedule"] = self.schedule
+        if "heldout_factor" in used_options(self.strategy):
+            kw["heldout_factor"] = c.ndf.heldout_factor  # the guard judges on the logged held-out bins
+        kw.update(self.strategy_options)
+        return kw
+
+
+def run_params(conf: SynthesizeConfig) -> dict[str, str]:
+    """The resolved config flattened (``schedule.t0``, ...), without the top-level keys the run's
+    strategy does not use (a projection run has no ``step_size`` or ``schedule.*``)."""
+    import dataclasses
+
+    from .tracking import flatten
+
+    d = dataclasses.asdict(conf)
+    for key in STRATEGY_TOP_LEVEL_KEYS:
+        if not conf.uses(key):
+            d.pop(key, None)
+    return flatten(d)
 
 
 def target_params(conf: SynthesizeConfig) -> tuple[str, dict, str]:
@@ -205,68 +218,3 @@ def prepare(conf: SynthesizeConfig) -> Job:
 def prepare_from_dictconfig(cfg: DictConfig) -> Job:
     """:func:`load_config` then :func:`prepare`."""
     return prepare(load_config(cfg))
-
-
-# --- sweep pre-validation -----------------------------------------------------------------------
-BASIC_SWEEPER = "hydra._internal.core_plugins.basic_sweeper.BasicSweeper"
-
-
-def sweep_job_overrides(config: DictConfig) -> list[list[str]] | None:
-    """The task overrides of every job of a basic-sweeper multirun, or None for other sweepers."""
-    from hydra._internal.core_plugins.basic_sweeper import BasicSweeper
-    from hydra.core.global_hydra import GlobalHydra
-    from hydra.core.override_parser.overrides_parser import OverridesParser
-
-    if OmegaConf.select(config, "hydra.sweeper._target_") != BASIC_SWEEPER:
-        return None
-    args = []
-    params = OmegaConf.select(config, "hydra.sweeper.params")
-    if params:
-        args += [f"{k}={v}" for k, v in params.items()]
-    args += list(OmegaConf.to_container(config.hydra.overrides.task))
-    gh = GlobalHydra.instance()
-    loader = gh.config_loader() if gh.is_initialized() else None
-    parsed = OverridesParser.create(config_loader=loader).parse_overrides(args)
-    return [job for batch in BasicSweeper.split_arguments(parsed, None) for job in batch]
-
-
-class SweepValidationCallback(Callback):
-    """Hydra callback: in a basic-sweeper multirun, compose and :func:`prepare` every job in the
-    parent before any is launched (so before any MLflow run starts); on the first invalid one,
-    write one line to stderr and exit 2. A composition error (e.g. an unknown group option) is
-    reported with Hydra's own message (listing the options), exit status 1.
-
-    Listed before :class:`pipelines.tracking.TrackingCallback` in ``conf/config.yaml``: Hydra calls
-    the callbacks in that order.
-    """
-
-    def on_multirun_start(self, config: DictConfig, config_name: str | None = None, **kwargs) -> None:
-        from hydra import compose
-
-        try:
-            jobs = sweep_job_overrides(config)
-        except Exception as e:  # let the sweeper report bad sweep syntax itself
-            logger.debug("sweep pre-validation skipped: %s", e)
-            return
-        if not jobs:
-            return
-        for num, overrides in enumerate(jobs):
-            try:
-                cfg = compose(config_name=config_name, overrides=list(overrides))
-            except HydraException as e:  # e.g. an unknown group option: Hydra's own message
-                sys.stderr.write(f"{e}\n")
-                if isinstance(e.__cause__, OmegaConfBaseException):
-                    sys.stderr.write(f"{e.__cause__}\n")
-                sys.stderr.flush()
-                sys.exit(1)
-            except Exception as e:  # noqa: BLE001 - leave anything else to the sweeper
-                logger.debug("sweep pre-validation of job %d skipped: %s", num, e)
-                return
-            try:
-                prepare_from_dictconfig(cfg)
-            except ConfigError as e:
-                job = " ".join(overrides) or "(no overrides)"
-                sys.stderr.write(f"{PROG}: error: sweep job #{num} ({job}): {e}\n")
-                sys.stderr.flush()
-                sys.exit(2)
-        logger.debug("validated %d sweep jobs", len(jobs))

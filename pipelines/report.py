@@ -458,7 +458,10 @@ def task(cfg: DictConfig) -> None:
 
 
 def main() -> None:
-    """Console script ``ndf2hf-report``."""
+    """Console script ``ndf2hf-report``: the command line checked (one line, exit 2), then Hydra."""
+    from .cli import guard
+
+    guard("report", PROG)
     task()
 
 

@@ -12,7 +12,7 @@ Sweeps: :class:`TrackingCallback` opens a parent run (tag ``ndf2hf.kind=sweep``,
 ``on_multirun_start`` and writes ``mlflow_sweep.json`` (sweep id, parent run id, store) into the
 sweep folder; every job of the sweep reads it and tags its run ``mlflow.parentRunId`` and
 ``sweep_id``. ``on_multirun_end`` (or, when a job failed and Hydra stops early, an ``atexit`` hook)
-logs ``n_jobs``, ``n_failed`` and ``best_mse`` on the parent and ends it FINISHED or FAILED.
+logs ``sweep_n_jobs``, ``sweep_n_failed`` and ``sweep_best_mse`` on the parent and ends it FINISHED or FAILED.
 """
 
 from __future__ import annotations
@@ -38,6 +38,11 @@ from .config import PROJECT_ROOT
 
 os.environ.setdefault("MLFLOW_DISABLE_TELEMETRY", "true")
 os.environ.setdefault("MLFLOW_ENABLE_ARTIFACTS_PROGRESS_BAR", "false")  # no progress bars in logs
+# MLflow's defaults retry a lost server for minutes; the store is checked before a run starts, so a
+# failure later is reported (with the local copy of everything) after a few short retries.
+os.environ.setdefault("MLFLOW_HTTP_REQUEST_MAX_RETRIES", "3")
+os.environ.setdefault("MLFLOW_HTTP_REQUEST_BACKOFF_FACTOR", "1")
+os.environ.setdefault("MLFLOW_HTTP_REQUEST_TIMEOUT", "30")
 
 logger = logging.getLogger(__name__)
 
@@ -47,7 +52,8 @@ SWEEP_FILE = "mlflow_sweep.json"
 #: MLflow accepts at most 1000 metrics and 100 params or tags per ``log_batch`` call.
 MAX_BATCH_METRICS = 1000
 MAX_BATCH_PARAMS = 100
-MAX_CURVE_POINTS = 2000
+#: Points per curve sent to MLflow (for its charts); the full record is the artifact history.csv.
+MAX_CURVE_POINTS = 500
 
 
 def _mlflow():
@@ -117,6 +123,74 @@ def ensure_store(uri: str, experiment: str) -> str:
         return exp.experiment_id
 
 
+STORE_CHECK_TIMEOUT_S = 8.0
+
+
+def _probe_writable(folder: Path, what: str, hint: str) -> None:
+    """Create and remove a file in ``folder`` (made if missing); ValueError (one line) if we cannot.
+    A real write, not ``os.access``: root passes every permission check but not ``chattr +i`` or a
+    read-only mount."""
+    import tempfile
+
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+        with tempfile.NamedTemporaryFile(dir=folder, prefix=".ndf2hf-probe-"):
+            pass
+    except OSError as e:
+        raise ValueError(f"{what} {folder} is not writable ({e.strerror or e}); {hint}") from None
+
+
+def check_store(uri: str, experiment: str, *, timeout_s: float = STORE_CHECK_TIMEOUT_S) -> str | None:
+    """Check, in at most about ``timeout_s`` seconds and before any run starts, that runs can be
+    recorded at ``uri``: a server answers, or a sqlite file (and its folder) is writable, and the
+    experiment's artifact folder (when local) is writable. Creates a missing local store and
+    experiment (so a sweep's workers never race to create a sqlite file). Returns the experiment
+    id (None for servers, checked by a request only).
+
+    Raises:
+        ValueError: one line naming the URI or path and what to do.
+    """
+    if uri.startswith(("http://", "https://")):
+        import urllib.error
+        import urllib.request
+
+        url = uri.rstrip("/") + "/health"
+        try:
+            with urllib.request.urlopen(url, timeout=timeout_s) as r:  # noqa: S310 - the user's server
+                r.read(64)
+        except urllib.error.HTTPError as e:
+            if e.code >= 500:
+                raise ValueError(f"mlflow.tracking_uri={uri}: the server answered {e.code}; check its log") from None
+        except (OSError, urllib.error.URLError) as e:
+            reason = getattr(e, "reason", e)
+            raise ValueError(f"mlflow.tracking_uri={uri}: no tracking server answers ({reason}); start one "
+                             "(make server) or log to a local store (mlflow.tracking_uri=sqlite:///PATH.db)") from None
+        return None
+    db = sqlite_path(uri)
+    if db is not None:
+        db = db if db.is_absolute() else Path.cwd() / db
+        hint = "choose a writable place with mlflow.tracking_uri=sqlite:///PATH.db"
+        _probe_writable(db.parent, "the folder of the MLflow store", hint)
+        if db.exists():
+            try:
+                with open(db, "ab"):
+                    pass
+            except OSError as e:
+                raise ValueError(f"the MLflow store {db} is not writable ({e.strerror or e}); {hint}") from None
+    elif uri.startswith("file:") or "://" not in uri:
+        raise ValueError(f"mlflow.tracking_uri={uri}: use a sqlite:///PATH.db file or an http(s):// server "
+                         "(MLflow's file store is deprecated)")
+    exp_id = ensure_store(uri, experiment)
+    loc = client(uri).get_experiment(exp_id).artifact_location
+    if loc.startswith("file:") or "://" not in loc:
+        from urllib.parse import unquote, urlparse
+
+        folder = Path(unquote(urlparse(loc).path)) if loc.startswith("file:") else Path(loc)
+        _probe_writable(folder, f"the artifact folder of experiment {experiment!r},",
+                        "make it writable, or choose another store or mlflow.experiment")
+    return exp_id
+
+
 def experiment_id(uri: str, experiment: str) -> str | None:
     """The id of an existing experiment, or None (does not create anything but the client)."""
     db = sqlite_path(uri)
@@ -142,6 +216,57 @@ def flatten(d: Mapping, prefix: str = "") -> dict[str, str]:
         else:
             out[key] = str(v)
     return out
+
+
+#: Tag holding the run's environment (JSON): Python, package versions, CPU model and instruction set.
+ENV_TAG = "ndf2hf.env"
+#: Config keys that do not change a run's result (left out of its ``config_hash``).
+HASH_FREE_KEYS = ("mlflow.", "progress", "checkpoint_every_s", "resume", "debug.", "time_budget_s")
+_ENV_JSON: str | None = None
+
+
+def config_hash(params: Mapping[str, str]) -> str:
+    """A short hash of a run's resolved config (tag ``config_hash``): runs with equal hashes
+    compute the same heightfield (same code and environment)."""
+    import hashlib
+
+    items = sorted((k, v) for k, v in params.items() if not k.startswith(HASH_FREE_KEYS))
+    return hashlib.sha256(json.dumps(items).encode()).hexdigest()[:16]
+
+
+def environment() -> dict[str, str]:
+    """Python, the versions of the packages that decide a result, and the CPU (model, and the
+    instruction set numba compiles for)."""
+    import platform
+    from importlib import metadata
+
+    env = {"python": platform.python_version(), "platform": platform.platform()}
+    for pkg in ("numpy", "scipy", "numba", "llvmlite", "mlflow", "hydra-core", "mitsuba"):
+        try:
+            env[pkg] = metadata.version(pkg)
+        except metadata.PackageNotFoundError:
+            pass
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                env["cpu"] = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        env["cpu"] = platform.processor()
+    try:
+        import llvmlite.binding as llvm
+
+        env["cpu_target"] = llvm.get_host_cpu_name()
+    except Exception:  # noqa: BLE001
+        pass
+    return env
+
+
+def environment_json() -> str:
+    global _ENV_JSON
+    if _ENV_JSON is None:
+        _ENV_JSON = json.dumps(environment(), sort_keys=True)
+    return _ENV_JSON
 
 
 def git_info(cwd: Path = PROJECT_ROOT) -> dict[str, str]:
@@ -190,6 +315,20 @@ def start_run(c, experiment_id: str, *, run_name: str, tags: Mapping[str, str],
     return run_id
 
 
+def first_line(e: BaseException) -> str:
+    """The first line of an exception's text (MLflow's errors can run to pages)."""
+    text = str(e).strip()
+    return (text.splitlines() or [type(e).__name__])[0][:300]
+
+
+def log_params(c, run_id: str, params: Mapping[str, str]) -> None:
+    from mlflow.entities import Param
+
+    items = [Param(k, str(v)[:6000]) for k, v in params.items()]
+    for i in range(0, len(items), MAX_BATCH_PARAMS):
+        c.log_batch(run_id, params=items[i:i + MAX_BATCH_PARAMS])
+
+
 def set_tags(c, run_id: str, tags: Mapping[str, Any]) -> None:
     from mlflow.entities import RunTag
 
@@ -230,7 +369,7 @@ def thin_indices(steps, max_points: int = MAX_CURVE_POINTS):
 
 
 def log_curves(c, run_id: str, history, *, start_ms: int | None = None, wall_time_s: float | None = None,
-               max_points: int = MAX_CURVE_POINTS) -> int:
+               max_points: int = MAX_CURVE_POINTS, keys=("mse", "temperature", "acceptance_rate")) -> int:
     """Log the curves ``mse``, ``temperature`` and ``acceptance_rate`` of a
     :class:`ndf2hf.result.History` against step = iteration, thinned to ``max_points`` records,
     with ``log_batch`` (at most 1000 values a call).
@@ -249,7 +388,7 @@ def log_curves(c, run_id: str, history, *, start_ms: int | None = None, wall_tim
     span = float(it[-1]) or 1.0
     ts = start_ms + np.rint((it[idx] / span) * 1000.0 * float(wall_time_s or 0.0)).astype(np.int64)
     items = []
-    for key in ("mse", "temperature", "acceptance_rate"):
+    for key in keys:
         vals = np.asarray(getattr(history, key), dtype=np.float64)[idx]
         items.extend(Metric(key, float(v), int(t), int(s)) for v, t, s in zip(vals, ts, it[idx]))
     for i in range(0, len(items), MAX_BATCH_METRICS):
@@ -324,9 +463,10 @@ def finish_sweep(info: dict, *, failed: bool = False) -> str:
         set_tags(c, run_id, {"failed_jobs": listing[:5000]})
     best = [(r.data.metrics["best_mse"], r.info.run_id) for r in children
             if r.info.status == "FINISHED" and math.isfinite(r.data.metrics.get("best_mse", math.nan))]
-    metrics = {"n_jobs": len(children), "n_failed": n_failed}
+    # the parent's aggregates under their own names, so sorting by best_mse sorts jobs only
+    metrics = {"sweep_n_jobs": len(children), "sweep_n_failed": n_failed}
     if best:
-        metrics["best_mse"] = min(best)[0]
+        metrics["sweep_best_mse"] = min(best)[0]
         set_tags(c, run_id, {"best_run_id": min(best)[1]})
     log_metrics(c, run_id, metrics)
     log_artifacts(c, run_id, [Path(info["sweep_dir"]) / "multirun.yaml"])
@@ -376,7 +516,8 @@ class TrackingCallback(Callback):
             params={f"sweep.{k}": v for k, v in _override_pairs(overrides).items()},
         )
         info = {"sweep_id": sweep_id, "parent_run_id": run_id, "tracking_uri": uri,
-                "experiment": experiment, "experiment_id": exp_id, "sweep_dir": str(sweep_dir)}
+                "experiment": experiment, "experiment_id": exp_id, "sweep_dir": str(sweep_dir),
+                "swept_keys": swept_keys(overrides)}
         (sweep_dir / SWEEP_FILE).write_text(json.dumps(info, indent=2), encoding="utf-8")
         _OPEN_SWEEPS[run_id] = info
         logger.info("sweep %s: parent run %s in %s (experiment %s)", sweep_id, run_id, uri, experiment)
@@ -386,6 +527,16 @@ class TrackingCallback(Callback):
         if info is not None and info.get("parent_run_id") in _OPEN_SWEEPS:
             if finish_sweep(_OPEN_SWEEPS[info["parent_run_id"]]) == "FAILED":
                 sys.exit(1)  # the other jobs ran; the listing of failed ones is logged above
+
+
+def swept_keys(overrides: Iterable[str]) -> list[str]:
+    """The keys a sweep varies (values with a comma, or range/choice/glob sweeps)."""
+    out = []
+    for o in overrides:
+        key, sep, value = o.partition("=")
+        if sep and ("," in value or value.startswith(("range(", "choice(", "glob(", "interval("))):
+            out.append(key.lstrip("+~"))
+    return out
 
 
 def _override_pairs(overrides: Iterable[str]) -> dict[str, str]:

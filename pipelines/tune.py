@@ -28,6 +28,7 @@ from hydra.core.hydra_config import HydraConfig
 from omegaconf import DictConfig, OmegaConf
 
 from . import config as _config  # noqa: F401 - registers the schemas
+from .config import TuneConfig
 from .jobs import ConfigError, describe_error, load_config, prepare
 
 logger = logging.getLogger(__name__)
@@ -48,17 +49,22 @@ def _job(base: list[str], extra: list[str]):
     return cfg, prepare(load_config(cfg))
 
 
-def study(cfg: DictConfig) -> dict:
-    """Run the study; returns ``{"best_value", "best_overrides", "parent_run_id", "n_trials"}``."""
+def study(conf, base: list[str], *, command_overrides: list[str] | None = None) -> dict:
+    """Run the study for the typed :class:`~pipelines.config.TuneConfig` ``conf`` whose synthesis
+    part is given by the overrides ``base`` (Hydra's compose API must be initialised: the
+    ``@hydra.main`` shell is, and tests use ``hydra.initialize_config_dir``).
+
+    Returns ``{"best_value", "best_overrides", "parent_run_id", "n_trials", "best_command"}``.
+    """
     import optuna
 
     import ndf2hf
 
     from . import tracking
+    from .jobs import run_params
+    from .recorder import RunRecorder
 
-    conf = load_config(cfg)
     opts = conf.tune
-    base = [str(o) for o in HydraConfig.get().overrides.task if not str(o).startswith(("tune.", "hydra."))]
     schedules = []
     for s in opts.schedules:  # a preset may pin keys another schedule does not have
         try:
@@ -73,72 +79,69 @@ def study(cfg: DictConfig) -> dict:
     opts.schedules = schedules
 
     uri = tracking.resolve_tracking_uri(conf.mlflow.tracking_uri)
-    exp_id = tracking.ensure_store(uri, conf.mlflow.experiment)
+    try:
+        exp_id = tracking.check_store(uri, conf.mlflow.experiment)
+    except ValueError as e:
+        raise ConfigError(str(e)) from None
     client = tracking.client(uri)
     tune_id = time.strftime("%Y%m%d-%H%M%S")
-    parent = tracking.start_run(
-        client, exp_id, run_name=f"tune {tune_id}", source="pipelines.tune",
+    scratch = Path(tempfile.mkdtemp(prefix="ndf2hf-tune-"))
+    parent = RunRecorder.start(
+        uri, exp_id, run_name=f"tune {tune_id}", source="pipelines.tune", client=client,
+        local_dir=scratch / "parent",
         tags={tracking.KIND_TAG: "tune", "tune_id": tune_id,
-              "command": tracking.command_line("pipelines.tune", [str(o) for o in HydraConfig.get().overrides.task])},
-        params={**{f"base.{k}": v for k, v in tracking.flatten(OmegaConf.to_container(cfg, resolve=True)).items()
-                   if not k.startswith("tune.")},
+              "command": tracking.command_line("pipelines.tune", command_overrides or base)},
+        params={**{f"base.{k}": v for k, v in run_params(_job(base, [])[1].conf).items()},
                 **{f"tune.{k}": str(v) for k, v in vars(opts).items()}},
     )
-    logger.info("tune %s: parent run %s, %d trials over %s", tune_id, parent, opts.n_trials, schedules)
+    logger.info("tune %s: parent run %s, %d trials over %s", tune_id, parent.run_id, opts.n_trials, schedules)
 
     def objective(trial):
         ov = _trial_overrides(trial, opts)
         tcfg, job = _job(base, ov)
-        values, walls = [], []
-        for seed in opts.seeds:
-            r = ndf2hf.synthesize(job.target, rng=seed, **job.synthesize_kwargs())
-            values.append(float(r.loss))
-            walls.append(r.wall_time_s)
-        value = float(sum(values) / len(values))
-        run_id = tracking.start_run(
-            client, exp_id, run_name=f"tune {tune_id} trial {trial.number}", source="pipelines.tune",
-            tags={tracking.KIND_TAG: "tune_trial", "mlflow.parentRunId": parent, "tune_id": tune_id,
+        with RunRecorder.start(
+            uri, exp_id, run_name=f"tune {tune_id} trial {trial.number}", source="pipelines.tune", client=client,
+            local_dir=scratch / f"trial{trial.number}",
+            tags={tracking.KIND_TAG: "tune_trial", "mlflow.parentRunId": parent.run_id, "tune_id": tune_id,
                   "trial": trial.number, "strategy": job.strategy,
                   "command": tracking.command_line("pipelines.synthesize", [*base, *ov])},
-            params=tracking.flatten(OmegaConf.to_container(tcfg, resolve=True)),
-        )
-        metrics = {"best_mse": value, "wall_time_s": sum(walls)}
-        metrics.update({f"best_mse_seed{s}": v for s, v in zip(opts.seeds, values)})
-        tracking.log_metrics(client, run_id, metrics)
-        tracking.end_run(client, run_id, "FINISHED")
+            params=run_params(job.conf),
+        ) as rec:
+            values, walls = [], []
+            for seed in opts.seeds:
+                r = ndf2hf.synthesize(job.target, rng=seed, **job.synthesize_kwargs())
+                values.append(float(r.loss))
+                walls.append(r.wall_time_s)
+            value = float(sum(values) / len(values))
+            metrics = {"mean_best_mse": value, "wall_time_s": sum(walls)}
+            metrics.update({f"best_mse_seed{s}": v for s, v in zip(opts.seeds, values)})
+            rec.log_metrics(metrics)
         return value
 
     optuna.logging.set_verbosity(optuna.logging.WARNING)
     st = optuna.create_study(direction="minimize", sampler=optuna.samplers.TPESampler(seed=opts.sampler_seed))
-    try:
+    with parent:
         st.optimize(objective, n_trials=opts.n_trials)
-    except BaseException:
-        tracking.end_run(client, parent, "KILLED" if len(st.trials) else "FAILED")
-        raise
-    best = st.best_trial
-    best_ov = _trial_overrides(optuna.trial.FixedTrial(best.params), opts)
-    best_cmd = tracking.command_line("pipelines.synthesize", [*base, *best_ov])
-    tracking.log_metrics(client, parent, {"best_mse": best.value, "n_trials": len(st.trials)})
-    from mlflow.entities import Param
-
-    client.log_batch(parent, params=[Param(f"best.{k}", str(v)) for k, v in best.params.items()])
-    tracking.set_tags(client, parent, {"best_command": best_cmd, "best_trial": best.number})
-    with tempfile.TemporaryDirectory() as d:
-        p1 = Path(d) / "best_overrides.yaml"
-        p1.write_text(OmegaConf.to_yaml({"overrides": [*base, *best_ov], "best_mse": best.value,
-                                         "command": best_cmd}), encoding="utf-8")
-        p2 = Path(d) / "trials.csv"
-        st.trials_dataframe().to_csv(p2, index=False)
-        tracking.log_artifacts(client, parent, [p1, p2])
-    tracking.end_run(client, parent, "FINISHED")
-    return {"best_value": best.value, "best_overrides": [*base, *best_ov], "parent_run_id": parent,
+        best = st.best_trial
+        best_ov = _trial_overrides(optuna.trial.FixedTrial(best.params), opts)
+        best_cmd = tracking.command_line("pipelines.synthesize", [*base, *best_ov])
+        parent.log_metrics({"tune_best_mse": best.value, "tune_n_trials": len(st.trials)})
+        parent.log_params({f"best.{k}": str(v) for k, v in best.params.items()})
+        parent.set_tags({"best_command": best_cmd, "best_trial": best.number})
+        parent.write_text("best_overrides.yaml", OmegaConf.to_yaml(
+            {"overrides": [*base, *best_ov], "best_mse": best.value, "command": best_cmd}))
+        st.trials_dataframe().to_csv(parent.path("trials.csv"), index=False)
+        parent.log_files()
+    return {"best_value": best.value, "best_overrides": [*base, *best_ov], "parent_run_id": parent.run_id,
             "n_trials": len(st.trials), "best_command": best_cmd}
 
 
 @hydra.main(config_path=str(_config.CONF_DIR), config_name="tune", version_base="1.3")
 def task(cfg: DictConfig) -> float:
+    overrides = [str(o) for o in HydraConfig.get().overrides.task]
+    base = [o for o in overrides if not o.startswith(("tune.", "hydra."))]
     try:
-        out = study(cfg)
+        out = study(load_config(cfg, TuneConfig), base, command_overrides=overrides)
     except ConfigError as e:
         sys.stderr.write(f"{PROG}: error: {e}\n")
         sys.exit(2)
@@ -149,8 +152,15 @@ def task(cfg: DictConfig) -> float:
     return out["best_value"] if math.isfinite(out["best_value"]) else math.nan
 
 
+def check(cfg: DictConfig) -> None:
+    load_config(cfg, TuneConfig)
+
+
 def main() -> None:
-    """Console script ``ndf2hf-tune``."""
+    """Console script ``ndf2hf-tune``: the command line checked (one line, exit 2), then Hydra."""
+    from .cli import guard
+
+    guard("tune", PROG, check=check)
     task()
 
 

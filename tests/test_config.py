@@ -45,26 +45,21 @@ def test_defaults_are_the_documented_ones():
     assert t.boundary is None and t.dx is None
 
 
-CHAINS = {"chains": 1, "chain_mode": "independent", "swap_every": 10000, "ladder_ratio": 10.0}
-PROJ = {"projection_iters": 100, "rtol": 1e-3, "patience": 3, "correlation_length": 4.0, "relaxation": 1.0,
-        "stretched_sectors": 16}
-
-
-@pytest.mark.parametrize("name, cls, options", [
-    ("basic", C.BasicStrategyConf, CHAINS),
-    ("theta", C.ThetaStrategyConf, CHAINS),
-    ("phi", C.PhiStrategyConf, {**CHAINS, "phi_sectors": 4}),
-    ("projection", C.ProjectionStrategyConf, PROJ),
-    ("hybrid", C.HybridStrategyConf, {**PROJ, "projection_iters": 60, "polish_strategy": "basic",
-                                      "polish_refine": 2, "guard_patience": 2, "guard_every": None,
-                                      "polish_step": None}),
+@pytest.mark.parametrize("name, cls", [
+    ("basic", C.BasicStrategyConf), ("theta", C.ThetaStrategyConf), ("phi", C.PhiStrategyConf),
+    ("projection", C.ProjectionStrategyConf), ("hybrid", C.HybridStrategyConf),
 ])
-def test_strategy_options(name, cls, options):
+def test_strategy_options(name, cls):
+    """The YAML of each strategy sets its schema's (hence the core's) defaults, and the job passes
+    them on unchanged."""
+    from ndf2hf.options import SOLVER_OPTIONS, defaults
+
     c = conf_of(f"strategy={name}")
     assert type(c.strategy) is cls and c.strategy.name == name
-    assert c.strategy.options() == options
+    core = defaults(SOLVER_OPTIONS[name])
+    assert c.strategy.options() == {k: core[k] for k in c.strategy.options()}
     job = prepare(c)
-    assert job.strategy == name and job.strategy_options == options
+    assert job.strategy == name and job.strategy_options == c.strategy.options()
 
 
 @pytest.mark.parametrize("name, params", [
@@ -171,15 +166,16 @@ def test_out_of_range_in_process(override, key):
     (["iterations=-5"], "iterations"),
     (["boundary=foo"], "boundary"),
     (["resolution=abc"], "resolution"),
-    (["strategy=nope"], "Available options in 'strategy'"),
+    (["strategy=nope"], "choose one of: basic"),
     (["target=heightfield", "target.path=/nonexistent.npy"], "/nonexistent.npy"),
     (["target=tabulated"], "target.path"),
 ])
-def test_cli_rejects_bad_input(store, overrides, needle):
-    p = store.synthesize(*overrides)
-    assert p.returncode != 0
-    assert needle in p.stderr
-    assert "Traceback" not in p.stderr + p.stdout
+def test_cli_rejects_bad_input(store, capsys, monkeypatch, overrides, needle):
+    from cli_support import run_main
+
+    code, err = run_main(monkeypatch, capsys, "pipelines.synthesize", *overrides, *store.cli_args())
+    assert code == 2 and len(err.splitlines()) == 1
+    assert needle in err
     assert store.runs() == []
 
 
@@ -197,6 +193,6 @@ def test_sweep_is_validated_before_any_run(store):
     assert "schedule.gamma" in p.stderr and "Traceback" not in p.stderr
     assert store.runs() == []
     p = store.synthesize("strategy=basic,nope", multirun=True)
-    assert p.returncode != 0 and "Available options in 'strategy'" in p.stderr
+    assert p.returncode == 2 and "choose one of: basic" in p.stderr
     assert "Traceback" not in p.stderr
     assert store.runs() == []

@@ -76,7 +76,7 @@ def test_a_sweep_goes_on_after_a_failed_job_and_reports_it(store):
     kids = [r for r in runs if r.data.tags.get("ndf2hf.kind") == "synthesize"]
     parent = [r for r in runs if r.data.tags.get("ndf2hf.kind") == "sweep"]
     assert sorted(r.info.status for r in kids) == ["FAILED", "FINISHED"], p.stderr
-    assert parent and parent[0].info.status == "FAILED" and parent[0].data.metrics["n_failed"] == 1
+    assert parent and parent[0].info.status == "FAILED" and parent[0].data.metrics["sweep_n_failed"] == 1
 
 
 @pytest.mark.slow

@@ -47,7 +47,7 @@ def _check_complete_sweep(store: Store, n: int, launcher: str):
     parent = parents[0]
     assert parent.info.status == "FINISHED"
     assert parent.data.tags["launcher"] == launcher
-    assert parent.data.metrics["n_jobs"] == n and parent.data.metrics["n_failed"] == 0
+    assert parent.data.metrics["sweep_n_jobs"] == n and parent.data.metrics["sweep_n_failed"] == 0
     c = store.client()
     for r in children:
         assert r.info.status == "FINISHED"

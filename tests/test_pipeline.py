@@ -111,7 +111,7 @@ def test_sweep_groups_runs_under_one_parent(shared, sweep):
     parent = parents[0]
     sid = parent.data.tags["sweep_id"]
     assert parent.info.status == "FINISHED"
-    assert parent.data.metrics["n_jobs"] == 3 and parent.data.metrics["n_failed"] == 0
+    assert parent.data.metrics["sweep_n_jobs"] == 3 and parent.data.metrics["sweep_n_failed"] == 0
     assert parent.data.metrics["best_mse"] == min(r.data.metrics["best_mse"] for r in children)
     assert sorted(r.data.tags["strategy"] for r in children) == ["basic", "phi", "theta"]
     for r in children:
@@ -224,4 +224,4 @@ def test_failed_job_ends_failed_and_so_does_its_sweep(store):
     assert {"error.txt", "config.yaml"} <= _artifact_names(store.client(), failed.info.run_id)
     parent = runs["sweep"]
     assert parent.info.status == "FAILED"
-    assert parent.data.metrics["n_jobs"] == 2 and parent.data.metrics["n_failed"] == 1
+    assert parent.data.metrics["sweep_n_jobs"] == 2 and parent.data.metrics["sweep_n_failed"] == 1

@@ -62,7 +62,7 @@ def test_stretched_rank_matching_gives_target_radii_and_uniform_azimuths():
 
 def test_projection_reports_what_its_heightfield_measures():
     tgt = GGXTarget(0.5)
-    r = synthesize(tgt, strategy="projection", resolution=96, iterations=30, rng=0, boundary="periodic")
+    r = synthesize(tgt, strategy="projection", resolution=96, projection_iters=30, rng=0, boundary="periodic")
     t = tgt.ndf(*uniform_edges(9, 1))
     m = measure_ndf(r.heightfield, boundary="periodic")
     assert np.isclose(r.loss, mse(m, t), rtol=0, atol=0)
@@ -75,7 +75,7 @@ def test_projection_reports_what_its_heightfield_measures():
 
 def test_anisotropic_target_comes_out_anisotropic_in_the_right_axis():
     tgt = BeckmannTarget(0.2, alpha_y=0.5)
-    r = synthesize(tgt, strategy="projection", resolution=96, iterations=30, phi_bins=8, rng=0,
+    r = synthesize(tgt, strategy="projection", resolution=96, projection_iters=30, phi_bins=8, rng=0,
                    boundary="periodic")
     sx, sy = facet_slopes(r.heightfield, boundary="periodic")
     # Beckmann slopes have per-axis spread alpha / sqrt(2): x (columns) 0.141, y (rows) 0.354
@@ -88,15 +88,15 @@ def test_anisotropic_target_comes_out_anisotropic_in_the_right_axis():
 
 def test_open_boundary_projection():
     tgt = BeckmannTarget(0.4)
-    r = synthesize(tgt, strategy="projection", resolution=64, iterations=30, rng=1, boundary="open")
+    r = synthesize(tgt, strategy="projection", resolution=64, projection_iters=30, rng=1, boundary="open")
     assert r.heightfield.shape == (64, 64)
     assert r.loss < 1e-2 * r.initial_loss
 
 
 def test_correlation_length_sets_surface_character_with_the_same_ndf():
     tgt = GGXTarget(0.5)
-    fine = synthesize(tgt, strategy="projection", resolution=128, iterations=30, rng=0, correlation_length=2.0)
-    smooth = synthesize(tgt, strategy="projection", resolution=128, iterations=30, rng=0, correlation_length=8.0)
+    fine = synthesize(tgt, strategy="projection", resolution=128, projection_iters=30, rng=0, correlation_length=2.0, boundary="periodic")
+    smooth = synthesize(tgt, strategy="projection", resolution=128, projection_iters=30, rng=0, correlation_length=8.0, boundary="periodic")
     assert autocorrelation_length(smooth.heightfield) > 2 * autocorrelation_length(fine.heightfield)
     t = tgt.ndf(*uniform_edges(9, 1))
     for r in (fine, smooth):
@@ -105,14 +105,14 @@ def test_correlation_length_sets_surface_character_with_the_same_ndf():
 
 def test_projection_is_deterministic_per_seed():
     tgt = GGXTarget(0.3)
-    a = synthesize(tgt, strategy="projection", resolution=48, iterations=10, rng=5)
-    b = synthesize(tgt, strategy="projection", resolution=48, iterations=10, rng=5)
+    a = synthesize(tgt, strategy="projection", resolution=48, projection_iters=10, rng=5, boundary="periodic")
+    b = synthesize(tgt, strategy="projection", resolution=48, projection_iters=10, rng=5, boundary="periodic")
     assert np.array_equal(a.heightfield, b.heightfield)
 
 
 def test_hybrid_guard_never_returns_worse_heldout_than_projection():
     tgt = GGXTarget(0.5)
-    r = synthesize(tgt, strategy="hybrid", resolution=48, iterations=400_000, rng=0, guard_every=20_000)
+    r = synthesize(tgt, strategy="hybrid", resolution=48, iterations=400_000, rng=0, guard_every=20_000, boundary="periodic")
     info = r.info
     assert info["heldout_rel_error_after_polish"] <= info["heldout_rel_error_after_projection"]
     t = tgt.ndf(*uniform_edges(9, 1))
@@ -125,7 +125,7 @@ def test_hybrid_guard_never_returns_worse_heldout_than_projection():
 def test_projection_matches_a_heightfield_target():
     ref = gaussian_heightfield(64, rng=9, alpha=0.4)
     tgt = HeightfieldTarget(ref, boundary="periodic")
-    r = synthesize(tgt, strategy="projection", resolution=64, iterations=30, rng=0)
+    r = synthesize(tgt, strategy="projection", resolution=64, projection_iters=30, rng=0, boundary="periodic")
     assert r.loss < 0.01 * r.initial_loss + 1e-3
 
 
@@ -142,7 +142,7 @@ def test_tabulated_2d_target_file_drives_the_projection(tmp_path):
     table = BeckmannTarget(0.2, alpha_y=0.5).ndf(*uniform_edges(18, 8))
     table.to_csv(tmp_path / "aniso.csv")
     tgt = TabulatedTarget.from_csv(tmp_path / "aniso.csv")
-    r = synthesize(tgt, strategy="projection", resolution=96, iterations=30, theta_bins=18, phi_bins=8, rng=0,
+    r = synthesize(tgt, strategy="projection", resolution=96, projection_iters=30, theta_bins=18, phi_bins=8, rng=0,
                    boundary="periodic")
     assert r.info["matching"] == "polar"
     m = measure_ndf(r.heightfield, theta_bins=18, phi_bins=8, boundary="periodic")

@@ -139,7 +139,7 @@ def test_sweep_logs_to_tracking_server_and_report_reads_it(server, tmp_path, mon
     parents = [r for r in runs if r.data.tags.get("ndf2hf.kind") == "sweep"]
     children = [r for r in runs if r.data.tags.get("ndf2hf.kind") == "synthesize"]
     assert len(parents) == 1 and len(children) == 2
-    assert parents[0].info.status == "FINISHED" and parents[0].data.metrics["n_jobs"] == 2
+    assert parents[0].info.status == "FINISHED" and parents[0].data.metrics["sweep_n_jobs"] == 2
     for r in children:
         assert r.info.status == "FINISHED"
         assert r.data.tags["mlflow.parentRunId"] == parents[0].info.run_id

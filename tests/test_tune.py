@@ -22,11 +22,11 @@ def test_tune_study_logs_trials_and_the_best_config(store):
     assert len(parent) == 1 and len(trials) == 4
     par = parent[0]
     assert all(t.data.tags["mlflow.parentRunId"] == par.info.run_id for t in trials)
-    values = [t.data.metrics["best_mse"] for t in trials]
+    values = [t.data.metrics["mean_best_mse"] for t in trials]
     for t in trials:
-        assert math.isclose(t.data.metrics["best_mse"],
+        assert math.isclose(t.data.metrics["mean_best_mse"],
                             (t.data.metrics["best_mse_seed0"] + t.data.metrics["best_mse_seed1"]) / 2)
-    assert par.data.metrics["best_mse"] == min(values)
+    assert par.data.metrics["tune_best_mse"] == min(values)
     best = trials[values.index(min(values))]
     assert par.data.tags["best_command"] == best.data.tags["command"]
     assert par.data.tags["best_command"] in p.stdout

@@ -1,0 +1,165 @@
+"""What every run leaves besides the solve: artifacts, evaluation metrics and per-run analyses.
+
+:func:`write_artifacts` writes the contract's files into a folder (the run recorder's) and returns
+the evaluation metrics; :func:`analyse` adds masking, rendered appearance and the mesh
+(``analysis.*``). The result's NDF is measured once here and shared by the files and metrics.
+
+To add a per-run analysis: a function in the core (``ndf2hf/``) that measures it, and a block in
+:func:`analyse` (behind an ``analysis.*`` key of :class:`pipelines.config.AnalysisConf`) that writes
+its file and returns its metrics.
+"""
+
+from __future__ import annotations
+
+import logging
+from pathlib import Path
+
+from .jobs import Job
+
+logger = logging.getLogger(__name__)
+
+
+def summary_metrics(result) -> dict[str, float]:
+    init = float(result.initial_loss)
+    return {
+        "best_mse": float(result.loss),
+        "initial_mse": init,
+        "iterations_done": int(result.n_iters),
+        "wall_time_s": float(result.wall_time_s),
+        "iterations_per_s": float(result.iterations_per_s),
+        "n_accepted": int(result.n_accepted),
+        "best_over_initial": float(result.loss) / init if init > 0 else float("nan"),
+    }
+
+
+def write_artifacts(out: Path, job: Job, result, details: dict | None = None) -> dict[str, float]:
+    """Write every artifact into ``out``; return the evaluation metrics."""
+    import numpy as np
+
+    import ndf2hf
+    from ndf2hf.surfaces import autocorrelation_length, height_rms
+    from ndf2hf.targets import save_heightfield_png
+
+    from . import plotting
+
+    c = job.conf
+    out.mkdir(parents=True, exist_ok=True)
+    h = np.asarray(result.heightfield, dtype=np.float64)
+    np.save(out / "heightfield.npy", h)
+    measured = ndf2hf.measure_ndf(h, theta_edges=job.theta_edges, phi_edges=job.phi_edges,
+                                  boundary=c.boundary, dx=c.dx)
+    job.target_ndf.to_csv(out / "target_ndf.csv")
+    measured.to_csv(out / "measured_ndf.csv")
+    png_lo, png_hi = save_heightfield_png(h, out / "heightfield.png")  # 0 and 65535 stand for these
+    plotting.save(plotting.plot_ndf(job.target_ndf, measured, mse=result.loss,
+                                    title=f"{job.strategy}: target beside measured NDF"), out / "ndf.png")
+    plotting.save(plotting.plot_heightfield_3d(h, reference=job.target_heightfield, dx=c.dx),
+                  out / "heightfield_3d.png")
+    plotting.save(plotting.plot_run_curve(result.history), out / "mse_curve.png")
+    if job.target_heightfield is not None:
+        np.save(out / "target_heightfield.npy", job.target_heightfield)
+    hist = result.history
+    np.savetxt(out / "history.csv",
+               np.column_stack([hist.iteration, hist.mse, hist.best_mse, hist.temperature, hist.acceptance_rate]),
+               delimiter=",", header="iteration,mse,best_mse,temperature,acceptance_rate", comments="",
+               fmt=["%d", "%.17g", "%.17g", "%.17g", "%.17g"])
+    metrics = ndf2hf.evaluate(h, job.target, theta_edges=job.theta_edges, phi_edges=job.phi_edges,
+                              boundary=c.boundary, dx=c.dx, heldout_factor=c.ndf.heldout_factor,
+                              measured=measured, target_ndf=job.target_ndf)
+    metrics.pop("mse", None)  # == best_mse; the name "mse" is the curve
+    metrics["autocorrelation_length"] = autocorrelation_length(h, dx=c.dx)
+    metrics["height_rms"] = height_rms(h)
+    metrics["height_min"], metrics["height_max"] = png_lo, png_hi
+    metrics.update(analyse(out, job, h, details))
+    return metrics
+
+
+_SAID: set[str] = set()
+
+
+def _say_once(key: str, msg: str, *args) -> None:
+    if key not in _SAID:
+        _SAID.add(key)
+        logger.info(msg, *args)
+
+
+#: Mitsuba 3's scalar variant crashed here (segfault) on meshes above about 2^20 triangles; keep
+#: the 3 x 3 tiling below that and render a single copy of larger heightfields (their borders
+#: are then a small fraction of the view).
+MAX_RENDER_TRIANGLES = 1_000_000
+
+
+#: Ray-cast points per direction when ``analysis.masking_samples`` is null: one per triangle up to
+#: this many (a random subset beyond; the sampling error is then about 1e-3), so a 1024^2 run's
+#: masking costs about as much as a 362^2 one's.
+MAX_MASKING_SAMPLES = 1 << 18
+
+
+#: Incidences (theta_i, phi_i) for masking resolved by facet orientation: grazing, where Smith's
+#: assumption that masking does not depend on the facet's orientation matters.
+ORIENTATION_DIRECTIONS = [(t, p) for t in (60.0, 75.0, 85.0) for p in (0.0, 90.0)]
+
+
+def masking_samples(a, h) -> int:
+    return a.masking_samples if a.masking_samples is not None else min(2 * h.size, MAX_MASKING_SAMPLES)
+
+
+def render_tiles(h) -> int:
+    return 3 if 2 * 9 * h.size <= MAX_RENDER_TRIANGLES else 1
+
+
+def analyse(out: Path, job: Job, h, details: dict | None = None) -> dict[str, float]:
+    """Masking against Smith G1, rendered appearance and the mesh export (``analysis.*``); writes
+    ``masking.csv``/``.png``, ``brdf.csv``, ``appearance.png`` and ``heightfield.<ply|obj>``.
+
+    ``details``, if given, receives what was measured (``masking``: the masking curves,
+    ``orientation``: masking by facet orientation, ``brdf``: the BRDF table) for callers that
+    compare surfaces (:mod:`pipelines.ambiguity`)."""
+    details = {} if details is None else details
+    import numpy as np
+
+    from . import plotting
+
+    c = job.conf
+    a = c.analysis
+    metrics: dict[str, float] = {}
+    if a.mesh != "none":
+        from ndf2hf.mesh import export_mesh
+
+        export_mesh(h, out / f"heightfield.{a.mesh}", dx=c.dx, boundary=c.boundary)
+    if a.masking and c.boundary != "periodic":
+        _say_once("masking", "masking is measured on periodic heightfields only (boundary=%s): skipped", c.boundary)
+    elif a.masking:
+        from ndf2hf.masking import masking_curves, masking_curves_to_csv
+
+        theta = np.arange(0.0, 85.0 + 1e-9, a.masking_theta_step)
+        curves = masking_curves(h, job.target, theta_deg=theta, phi_deg=a.masking_phi, dx=c.dx,
+                                n_samples=masking_samples(a, h), rng=c.seed)
+        masking_curves_to_csv(curves, out / "masking.csv")
+        plotting.save(plotting.plot_masking(curves), out / "masking.png")
+        metrics["g1_rmse"] = curves["g1_rmse"]
+        metrics["g1_max_abs"] = curves["g1_max_abs"]
+        from ndf2hf.masking import masking_by_orientation
+
+        orient = masking_by_orientation(h, ORIENTATION_DIRECTIONS, dx=c.dx, n_samples=masking_samples(a, h),
+                                        rng=c.seed)
+        metrics["g1_orientation_spread"] = orient["orientation_spread_rms"]  # 0 under Smith's assumption
+        details.update(masking=curves, orientation=orient)
+    if a.render != "off":
+        from . import render
+
+        if not render.mitsuba_available():
+            if a.render == "on":
+                raise RuntimeError("analysis.render=on but Mitsuba 3 is not installed: pip install -e '.[render]'")
+            _say_once("render", "Mitsuba 3 is not installed: rendered appearance skipped (pip install -e '.[render]')")
+        elif getattr(job.target, "name", None) not in ("beckmann", "ggx"):
+            _say_once("render-target", "rendered appearance needs a beckmann or ggx target: skipped")
+        else:
+            pairs = render.render_pairs(h, job.target, dx=c.dx, boundary=c.boundary, spp=a.render_spp,
+                                        pixels=a.render_pixels, seed=c.seed, tiles=render_tiles(h))
+            table = render.brdf_table(pairs)
+            table.to_csv(out / "brdf.csv", index=False)
+            plotting.save(plotting.plot_appearance(render.appearance_figure_data(pairs=pairs)), out / "appearance.png")
+            metrics["brdf_rel_error"] = render.brdf_rel_error(table)
+            details["brdf"] = table
+    return metrics

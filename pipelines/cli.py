@@ -1,0 +1,243 @@
+"""The command line before Hydra: every bad command line is one line on stderr and exit status 2.
+
+:func:`guard` runs in the ``main()`` of every entry point, before ``@hydra.main`` gets control. It
+parses the overrides, expands a ``-m`` sweep into its jobs, composes each job's config with
+Hydra's own compose API and runs the entry point's ``check`` on it (``OmegaConf.to_object`` with
+every range check, the target file, ...). Any problem, Hydra's own composition errors included,
+becomes one line naming the key, file or option and what is allowed:
+
+- an unknown key, with a "did you mean" (``itertions=100``);
+- ``+key=value`` for a key that is not in the schema (Hydra would append it silently); ``+`` stays
+  allowed for ``hydra.*`` keys and inside free-form mappings such as ``target.generator_options``;
+- a wrong type (``resolution=abc``);
+- an unknown group option, listing the choices (``strategy=annealing``, ``experiment=paper_foo``);
+- override grammar errors.
+
+Then the tracking store is checked (:func:`pipelines.tracking.check_store`), so an unreachable server
+or an unwritable store or artifact folder also fails here, in seconds, before any run starts.
+"""
+
+from __future__ import annotations
+
+import difflib
+import sys
+from typing import Callable, Iterable
+
+from omegaconf import DictConfig, OmegaConf
+
+from .config import CONF_DIR
+
+EXIT_USAGE = 2
+
+#: Flags after which Hydra prints something instead of running: leave those to Hydra.
+_INFO_FLAGS = ("-h", "--help", "--hydra-help", "-i", "--info", "-c", "--cfg", "--shell-completion",
+               "-sc", "--version", "-p", "--package", "--resolve")
+_VALUE_FLAGS = ("-cp", "--config-path", "-cn", "--config-name", "-cd", "--config-dir",
+                "--experimental-rerun")
+
+
+class UsageError(ValueError):
+    """A bad command line: the message is one line."""
+
+
+def one_line(msg) -> str:
+    return " ".join(str(msg).split())
+
+
+def split_argv(argv: Iterable[str]) -> tuple[bool, list[str], bool]:
+    """``(multirun, overrides, leave_to_hydra)`` of a command line."""
+    multirun, overrides, leave = False, [], False
+    it = iter(argv)
+    for a in it:
+        if a in ("-m", "--multirun"):
+            multirun = True
+        elif a in _INFO_FLAGS or a.split("=", 1)[0] in _INFO_FLAGS:
+            leave = True
+        elif a in _VALUE_FLAGS:
+            leave = True  # another config: Hydra's business
+            next(it, None)
+        elif a.startswith("-"):
+            leave = True
+        else:
+            overrides.append(a)
+    return multirun, overrides, leave
+
+
+def _flat_keys(cfg, prefix: str = "") -> list[str]:
+    out = []
+    if isinstance(cfg, DictConfig):
+        for k in cfg.keys():
+            key = f"{prefix}{k}"
+            out.append(key)
+            try:
+                v = cfg._get_node(k)
+            except Exception:  # noqa: BLE001
+                continue
+            if isinstance(v, DictConfig):
+                out.extend(_flat_keys(v, key + "."))
+    return out
+
+
+def _did_you_mean(key: str, candidates: list[str]) -> str:
+    m = difflib.get_close_matches(key, candidates, n=1, cutoff=0.6)
+    return f"; did you mean {m[0]!r}?" if m else ""
+
+
+def _free_form(cfg: DictConfig, key: str) -> bool:
+    """Whether ``key`` lies inside a free-form mapping of the schema (a ``Dict[str, Any]`` field)."""
+    parts = key.split(".")
+    node = cfg
+    for p in parts[:-1]:
+        if not isinstance(node, DictConfig) or p not in node:
+            return False
+        node = node._get_node(p)
+        if isinstance(node, DictConfig) and OmegaConf.get_type(node) is dict:
+            return True
+    return False
+
+
+def _describe_compose_error(e: Exception, override_text: str, base: DictConfig | None) -> str:
+    from hydra.errors import MissingConfigException
+    from omegaconf.errors import ConfigAttributeError, ConfigKeyError, ValidationError
+
+    if isinstance(e, MissingConfigException):
+        missing = str(e).split("Could not find '", 1)[-1].split("'", 1)[0]
+        group, _, option = missing.rpartition("/")
+        choices = ", ".join(getattr(e, "options", None) or [])
+        if group:
+            return f"{group}={option}: no such option; choose one of: {choices}"
+        return one_line(str(e).splitlines()[0])
+    cause = e.__cause__ or e
+    key = getattr(cause, "full_key", None)
+    if isinstance(cause, (ConfigAttributeError, ConfigKeyError)) and key:
+        cands = _flat_keys(base) if base is not None else []
+        return f"unknown key {key!r}{_did_you_mean(key, cands)} (see pipelines/config.py for every key)"
+    if isinstance(cause, ValidationError) and key:
+        msg = (getattr(cause, "msg", None) or str(cause)).splitlines()[0]
+        return f"{key}: {msg}"
+    first = (str(e).splitlines() or [type(e).__name__])[0]
+    detail = (str(cause).splitlines() or [""])[0] if cause is not e else ""
+    return one_line(f"{first}{': ' + detail if detail and detail not in first else ''}")
+
+
+def _job_overrides(overrides: list[str], multirun: bool) -> list[list[str]]:
+    """Every job's overrides: one job, or the basic sweeper's expansion of a ``-m`` sweep."""
+    from hydra._internal.core_plugins.basic_sweeper import BasicSweeper
+    from hydra.core.override_parser.overrides_parser import OverridesParser
+    from hydra.errors import HydraException
+
+    parser = OverridesParser.create()
+    for o in overrides:
+        try:
+            parser.parse_overrides([o])
+        except HydraException as e:
+            raise UsageError(f"{o}: " + one_line(str(e).splitlines()[0]) + " (override syntax: key=value, "
+                             "lists as key=[a,b]; quote items holding '=', ',' or spaces, e.g. "
+                             "common=['target=ggx','resolution=64'])") from None
+    parsed = parser.parse_overrides(overrides)
+    if not multirun:
+        sweeps = [o.input_line for o in parsed if o.is_sweep_override()]
+        if sweeps:
+            raise UsageError(f"{sweeps[0]}: a sweep needs -m (python -m ... -m {sweeps[0]})")
+        return [list(overrides)]
+    if any(o.key_or_group.startswith("hydra.sweeper") or o.key_or_group == "hydra/sweeper" for o in parsed):
+        return [list(overrides)[:0]]  # another sweeper: its jobs are not ours to expand
+    return [list(job) for batch in BasicSweeper.split_arguments(parsed, None) for job in batch]
+
+
+def _varying(jobs: list[list[str]]) -> set[str]:
+    """Keys whose value differs between the jobs of a sweep."""
+    values: dict[str, set[str]] = {}
+    for job in jobs:
+        for o in job:
+            k, _, v = o.partition("=")
+            values.setdefault(k, set()).add(v)
+    return {k for k, v in values.items() if len(v) > 1 or any(k not in dict(o.split("=", 1) for o in j if "=" in o)
+                                                               for j in jobs)}
+
+
+def compose_checked(config_name: str, overrides: list[str]) -> DictConfig:
+    """Compose one job's config; errors as :class:`UsageError` (one line)."""
+    from hydra import compose
+    from hydra.core.override_parser.overrides_parser import OverridesParser
+
+    parsed = OverridesParser.create().parse_overrides(overrides)
+    try:
+        cfg = compose(config_name=config_name, overrides=overrides)
+    except Exception as e:  # noqa: BLE001 - Hydra raises several kinds
+        try:
+            base = compose(config_name=config_name,
+                           overrides=[o.input_line for o in parsed if _is_group(o.key_or_group)])
+        except Exception:  # noqa: BLE001
+            base = None
+        raise UsageError(_describe_compose_error(e, " ".join(overrides), base)) from None
+    adds = [o for o in parsed if o.is_add() or o.is_force_add()]
+    if adds:
+        base = compose(config_name=config_name, overrides=[o.input_line for o in parsed if o not in adds])
+        for o in adds:
+            key = o.key_or_group
+            if key.startswith("hydra.") or key.startswith("hydra/") or _is_group(key):
+                continue
+            if OmegaConf.select(base, key, default="__missing__") != "__missing__":
+                continue  # ++key on an existing key: a plain override
+            if _free_form(base, key):
+                continue
+            raise UsageError(f"{o.input_line}: {key!r} is not a config key{_did_you_mean(key, _flat_keys(base))}"
+                             " (+key=value only adds keys inside free-form mappings such as "
+                             "target.generator_options, or hydra.*)")
+    return cfg
+
+
+def _is_group(key: str) -> bool:
+    return key.split("@", 1)[0].split("/", 1)[0] in _groups()
+
+
+_GROUPS: set[str] | None = None
+
+
+def _groups() -> set[str]:
+    global _GROUPS
+    if _GROUPS is None:
+        _GROUPS = {p.name for p in CONF_DIR.iterdir() if p.is_dir()} | {"hydra"}
+    return _GROUPS
+
+
+def guard(config_name: str, prog: str, check: Callable[[DictConfig], object] | None = None,
+          argv: list[str] | None = None, *, store: Callable[[list[DictConfig]], None] | None = None) -> None:
+    """Validate the command line (see the module docstring); on a problem write
+    ``<prog>: error: <one line>`` to stderr and exit 2. ``check(cfg)`` validates one composed job
+    config and raises ``ValueError`` (one line); ``store(cfgs)`` checks where the runs will go."""
+    from hydra import initialize_config_dir
+    from hydra.core.global_hydra import GlobalHydra
+
+    argv = sys.argv[1:] if argv is None else argv
+    multirun, overrides, leave = split_argv(argv)
+    if leave:
+        return
+    try:
+        jobs = _job_overrides(overrides, multirun)
+        cfgs = []
+        GlobalHydra.instance().clear()
+        with initialize_config_dir(config_dir=str(CONF_DIR), version_base="1.3"):
+            seen = set()
+            varying = _varying(jobs)
+            for num, job in enumerate(jobs):
+                if tuple(job) in seen:
+                    continue
+                seen.add(tuple(job))
+                shown = " ".join(o for o in job if o.split("=", 1)[0] in varying) or "no overrides"
+                where = f"sweep job #{num} ({shown}): " if len(jobs) > 1 else ""
+                try:
+                    cfg = compose_checked(config_name, job)
+                    if check is not None:
+                        check(cfg)
+                except (UsageError, ValueError) as e:
+                    raise UsageError(where + one_line(e)) from None
+                cfgs.append(cfg)
+        GlobalHydra.instance().clear()
+        if store is not None and cfgs:
+            store(cfgs)
+    except (UsageError, ValueError) as e:
+        sys.stderr.write(f"{prog}: error: {one_line(e)}\n")
+        sys.stderr.flush()
+        sys.exit(EXIT_USAGE)

@@ -1,0 +1,189 @@
+"""The run recorder: one MLflow run from its start to FINISHED, FAILED or KILLED, losing nothing.
+
+Every entry point records through this class (``synthesize`` per job, ``ambiguity`` for its parent
+and every surface, ``tune`` for its study and trials, ``report``)::
+
+    with RunRecorder.start(uri, experiment_id, run_name="...", tags={...}, params={...},
+                           local_dir=out) as rec:
+        rec.log_metrics({...})
+        rec.log_curves(history)
+        np.save(rec.local_dir / "heightfield.npy", h)   # written locally first
+        rec.log_files()                                   # then recorded
+
+On leaving the block the run ends FINISHED, or KILLED (``KeyboardInterrupt``/``SystemExit``), or
+FAILED (any other exception; tag ``error``, ``error.txt`` logged). Files are always written to
+``local_dir`` first: when the run's artifact store is a local folder, ``local_dir`` *is* the run's
+artifact folder (nothing is copied twice); otherwise the files are uploaded by :meth:`log_files`.
+
+If recording itself fails (the server went away, the artifact folder became read-only), the
+recorder logs one line naming the local folder that still holds everything, tries to end the run
+FAILED, and raises :class:`RecordingError`; the files are not deleted.
+"""
+
+from __future__ import annotations
+
+import logging
+import shutil
+import traceback
+from pathlib import Path
+from typing import Any, Iterable, Mapping
+
+from . import tracking
+
+logger = logging.getLogger(__name__)
+
+
+class RecordingError(RuntimeError):
+    """Recording to MLflow failed; ``local_dir`` still holds every file written so far."""
+
+    def __init__(self, msg: str, local_dir: Path | None):
+        super().__init__(msg)
+        self.local_dir = local_dir
+
+
+def _local_artifact_dir(artifact_uri: str) -> Path | None:
+    from urllib.parse import unquote, urlparse
+
+    if artifact_uri.startswith("file:"):
+        return Path(unquote(urlparse(artifact_uri).path))
+    if "://" not in artifact_uri and artifact_uri.startswith("/"):
+        return Path(artifact_uri)
+    return None
+
+
+class RunRecorder:
+    """One MLflow run (see the module docstring). Create with :meth:`start`."""
+
+    def __init__(self, client, uri: str, run_id: str, local_dir: Path, direct: bool, fallback_dir: Path):
+        self.client, self.uri, self.run_id = client, uri, run_id
+        self.local_dir = local_dir
+        self.direct = direct  # local_dir is the run's own artifact folder
+        self.fallback_dir = fallback_dir
+        self.status: str | None = None
+        self._logged: set[Path] = set()
+
+    # --- lifecycle --------------------------------------------------------------------------------
+    @classmethod
+    def start(cls, uri: str, experiment_id: str, *, run_name: str, tags: Mapping[str, Any],
+              params: Mapping[str, str] | None = None, local_dir: Path, source: str = "pipelines.synthesize",
+              client=None) -> "RunRecorder":
+        """Create the run (RUNNING) with its tags and params. Files go to the run's own artifact
+        folder when it is local and writable, else to ``local_dir`` (uploaded by :meth:`log_files`)."""
+        c = client if client is not None else tracking.client(uri)
+        run_id = tracking.start_run(c, experiment_id, run_name=run_name, tags=tags, params=params, source=source)
+        local_dir = Path(local_dir)
+        art = _local_artifact_dir(c.get_run(run_id).info.artifact_uri)
+        direct = False
+        if art is not None:
+            try:
+                art.mkdir(parents=True, exist_ok=True)
+                direct = True
+            except OSError:
+                direct = False
+        target = art if direct else local_dir
+        target.mkdir(parents=True, exist_ok=True)
+        return cls(c, uri, run_id, target, direct, local_dir)
+
+    def __enter__(self) -> "RunRecorder":
+        return self
+
+    def __exit__(self, exc_type, exc, tb) -> bool:
+        if exc is None:
+            self.end("FINISHED")
+            return False
+        status = "KILLED" if isinstance(exc, (KeyboardInterrupt, SystemExit)) else "FAILED"
+        if isinstance(exc, RecordingError):
+            self.end("FAILED", quiet=True)
+            return False
+        try:
+            self.write_text("error.txt", "".join(traceback.format_exception(exc)))
+            self.set_tags({"error": f"{type(exc).__name__}: {exc}"[:5000]})
+            self.log_files()
+        except Exception as e:  # noqa: BLE001 - already failing: keep the first error
+            logger.warning("could not record the error of run %s: %s", self.run_id, e)
+        self.end(status, quiet=True)
+        return False
+
+    def end(self, status: str, *, quiet: bool = False) -> None:
+        """End the run (once) with ``status``."""
+        if self.status is not None:
+            return
+        try:
+            tracking.end_run(self.client, self.run_id, status)
+            self.status = status
+        except Exception as e:  # noqa: BLE001
+            if not quiet:
+                raise self._failed(f"ending run {self.run_id} {status}", e) from None
+            logger.warning("could not end run %s as %s: %s", self.run_id, status, e)
+
+    # --- recording -------------------------------------------------------------------------------
+    def _failed(self, what: str, e: BaseException) -> RecordingError:
+        keep = self.local_dir
+        if self.direct:
+            # the run's artifact folder may be the problem: copy what we have next to the job
+            try:
+                shutil.copytree(self.local_dir, self.fallback_dir, dirs_exist_ok=True)
+                keep = self.fallback_dir
+            except OSError:
+                pass
+        msg = (f"recording to {self.uri} failed while {what} ({type(e).__name__}: {tracking.first_line(e)}); "
+               f"everything computed is kept in {keep}")
+        return RecordingError(msg, keep)
+
+    def _guard(self, what: str, fn, *args, **kwargs):
+        try:
+            return fn(*args, **kwargs)
+        except RecordingError:
+            raise
+        except Exception as e:  # noqa: BLE001 - mlflow raises many kinds
+            raise self._failed(what, e) from None
+
+    def set_tags(self, tags: Mapping[str, Any]) -> None:
+        self._guard("setting tags", tracking.set_tags, self.client, self.run_id, tags)
+
+    def log_params(self, params: Mapping[str, str]) -> None:
+        self._guard("logging params", tracking.log_params, self.client, self.run_id, params)
+
+    def log_metrics(self, metrics: Mapping[str, float], *, step: int = 0) -> None:
+        self._guard("logging metrics", tracking.log_metrics, self.client, self.run_id, metrics, step=step)
+
+    def log_curves(self, history, **kwargs) -> int:
+        return self._guard("logging curves", tracking.log_curves, self.client, self.run_id, history, **kwargs)
+
+    def log_series(self, series: Mapping[str, Any], steps) -> int:
+        return self._guard("logging curves", tracking.log_series, self.client, self.run_id, series, steps)
+
+    def path(self, name: str) -> Path:
+        """Where to write the artifact ``name`` (under :attr:`local_dir`)."""
+        p = self.local_dir / name
+        p.parent.mkdir(parents=True, exist_ok=True)
+        return p
+
+    def write_text(self, name: str, text: str) -> Path:
+        p = self.path(name)
+        try:
+            p.write_text(text, encoding="utf-8")
+        except OSError as e:
+            raise self._failed(f"writing {name}", e) from None
+        return p
+
+    def log_files(self, paths: Iterable[Path] | None = None, artifact_path: str | None = None) -> None:
+        """Record files. Files under :attr:`local_dir` are already in place when it is the run's
+        own artifact folder; others (and everything for remote stores) are uploaded, once."""
+        if paths is None:
+            paths = sorted(p for p in self.local_dir.rglob("*") if p.is_file())
+        for p in paths:
+            p = Path(p)
+            if not p.is_file():
+                continue
+            inside = self.direct and self.local_dir in p.resolve().parents
+            if inside and artifact_path is None:
+                continue
+            if p in self._logged and artifact_path is None:
+                continue
+            sub = artifact_path
+            if sub is None and self.local_dir in p.resolve().parents:
+                rel = p.resolve().parent.relative_to(self.local_dir.resolve())
+                sub = None if str(rel) == "." else str(rel)
+            self._guard(f"logging {p.name}", self.client.log_artifact, self.run_id, str(p), artifact_path=sub)
+            self._logged.add(p)

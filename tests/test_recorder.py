@@ -1,0 +1,97 @@
+"""The run recorder and the task functions, in-process: runs end FINISHED, FAILED or KILLED and
+nothing computed is lost when recording fails."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from hydra import compose, initialize_config_dir
+
+from pipeline_support import Store
+from pipelines import config as C
+from pipelines import tracking
+from pipelines.jobs import load_config
+from pipelines.synthesize import ARTIFACTS, JobContext, run_job
+
+
+@pytest.fixture
+def store(tmp_path) -> Store:
+    return Store(tmp_path)
+
+
+def conf(store: Store, *overrides: str, name: str = "config"):
+    with initialize_config_dir(config_dir=str(C.CONF_DIR), version_base="1.3"):
+        cfg = compose(config_name=name, overrides=[*overrides, f"mlflow.tracking_uri={store.uri}", "progress=false"])
+    return load_config(cfg) if name == "config" else cfg
+
+
+def test_run_job_in_process_records_every_artifact(store, tmp_path):
+    best = run_job(conf(store, "iterations=300", "seed=2"), JobContext(out_dir=tmp_path / "job"))
+    (run,) = store.runs()
+    assert run.info.status == "FINISHED"
+    assert run.data.metrics["best_mse"] == best
+    names = {a.path for a in store.client().list_artifacts(run.info.run_id)}
+    assert set(ARTIFACTS) <= names
+    assert run.data.tags["ndf2hf.kind"] == "synthesize" and "config_hash" in run.data.tags
+    env = __import__("json").loads(run.data.tags[tracking.ENV_TAG])
+    assert {"python", "numpy", "numba"} <= set(env)
+
+
+def test_a_projection_run_logs_no_annealing_options_or_curves(store, tmp_path):
+    run_job(conf(store, "strategy=projection", "target=ggx", "resolution=16", "boundary=periodic",
+                 "analysis.masking=false", "analysis.render=off", "analysis.mesh=none"),
+            JobContext(out_dir=tmp_path / "job"))
+    (run,) = store.runs()
+    assert not {"step_size", "iterations", "schedule.name", "schedule.t0"} & set(run.data.params)
+    assert "strategy.projection_iters" in run.data.params
+    assert "mse" in run.data.metrics and "temperature" not in run.data.metrics
+    assert "acceptance_rate" not in run.data.metrics
+
+
+def test_recording_failure_keeps_the_heightfield_locally(store, tmp_path, monkeypatch, capsys):
+    def broken(*a, **k):
+        raise OSError("disk on fire")
+
+    monkeypatch.setattr(tracking, "log_metrics", broken)
+    with pytest.raises(SystemExit) as e:
+        run_job(conf(store, "iterations=200"), JobContext(out_dir=tmp_path / "job"))
+    assert e.value.code == 1
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "disk on fire" in err[0] and "kept in" in err[0]
+    kept = err[0].rsplit("kept in ", 1)[1].strip()
+    h = np.load(f"{kept}/heightfield.npy")
+    assert h.shape == (8, 8)
+    (run,) = store.runs()
+    assert run.info.status == "FAILED"
+
+
+def test_a_failing_job_in_a_sweep_returns_nan_and_ends_failed(store, tmp_path):
+    v = run_job(conf(store, "strategy=theta", "resolution=32", "boundary=periodic", "iterations=300000",
+                     "debug.fail_at_iteration=20000"),
+                JobContext(out_dir=tmp_path / "job", multirun=True))
+    assert v != v  # NaN
+    (run,) = store.runs()
+    assert run.info.status == "FAILED" and "fail_at_iteration" in run.data.tags["error"]
+    names = {a.path for a in store.client().list_artifacts(run.info.run_id)}
+    assert {"heightfield.npy", "error.txt", "config.yaml"} <= names
+
+
+def test_a_failing_ambiguity_surface_ends_failed(store):
+    from pipelines.ambiguity import explore
+
+    common = "['target=ggx','target.alpha=0.5','resolution=16','boundary=periodic','analysis.render=off','analysis.mesh=none']"
+    surfaces = ("[['strategy=projection','seed=0'],"
+                "['strategy=hybrid','seed=1','iterations=400000','strategy.guard_every=1000000',"
+                "'debug.fail_at_iteration=1000']]")
+    with initialize_config_dir(config_dir=str(C.CONF_DIR), version_base="1.3"):
+        cfg = compose(config_name="ambiguity", overrides=[f"common={common}", f"surfaces={surfaces}",
+                                                          f"mlflow.tracking_uri={store.uri}"])
+        with pytest.raises(RuntimeError, match="fail_at_iteration"):
+            explore(cfg)
+    runs = store.runs()
+    status = {r.data.tags.get("ndf2hf.kind"): [] for r in runs}
+    for r in runs:
+        status[r.data.tags.get("ndf2hf.kind")].append(r.info.status)
+    assert status["ambiguity"] == ["FAILED"]
+    assert sorted(status["synthesize"]) == ["FAILED", "FINISHED"]
+    assert all(r.info.status != "RUNNING" for r in runs)
