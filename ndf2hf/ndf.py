@@ -190,37 +190,10 @@ class NDF:
 
     @classmethod
     def from_csv(cls, path) -> NDF:
-        """Read a tabulated NDF (the contract's columns). Raises ``ValueError`` naming the file and
-        the problem: missing columns, non-numeric or NaN values, negative values, all zero, bins that
-        do not form a grid covering theta 0-90 and phi 0-360 degrees."""
-        path = os.fspath(path)
-        try:
-            with open(path, newline="", encoding="utf-8") as f:
-                rows = list(csv.reader(f))
-        except OSError as e:
-            raise ValueError(f"cannot read NDF table {path}: {e.strerror or e}") from None
-        except UnicodeDecodeError:
-            raise ValueError(f"NDF table {path} is not a text CSV file") from None
-        rows = [r for r in rows if any(c.strip() for c in r)]
-        if not rows:
-            raise ValueError(f"NDF table {path} is empty")
-        header = [c.strip() for c in rows[0]]
-        missing = [c for c in CSV_COLUMNS if c not in header]
-        if missing:
-            raise ValueError(f"NDF table {path} lacks columns {missing}; expected {list(CSV_COLUMNS)}")
-        if len(rows) < 2:
-            raise ValueError(f"NDF table {path} has a header but no rows")
-        cols = [header.index(c) for c in CSV_COLUMNS]
-        try:
-            data = np.array([[float(r[c]) for c in cols] for r in rows[1:]], dtype=np.float64)
-        except (ValueError, IndexError):
-            raise ValueError(f"NDF table {path} has a non-numeric or missing value") from None
-        if not np.all(np.isfinite(data)):
-            raise ValueError(f"NDF table {path} contains NaN or infinite values")
-        try:
-            return cls.from_table(data[:, 0], data[:, 1], data[:, 2], data[:, 3], data[:, 4])
-        except ValueError as e:
-            raise ValueError(f"NDF table {path}: {e}") from None
+        """Read a tabulated NDF (the contract's columns); see :func:`ndf2hf.io.read_ndf_csv`."""
+        from .io import read_ndf_csv
+
+        return read_ndf_csv(path)
 
     @classmethod
     def from_table(cls, theta_lo, theta_hi, phi_lo, phi_hi, value) -> NDF:

@@ -1,5 +1,8 @@
 """Target NDFs: measured heightfields, analytic microfacet distributions, tabulated tables.
 
+File reading and writing live in :mod:`ndf2hf.io` (``load_heightfield``, ``save_heightfield_png``
+and ``HEIGHTFIELD_SUFFIXES`` are re-exported here so existing imports keep working).
+
 A *target* is any object with
 
 - ``name: str`` (the kind, e.g. ``"beckmann"``),
@@ -33,6 +36,7 @@ from typing import Protocol, runtime_checkable
 import numpy as np
 
 from .geometry import check_boundary, check_dx, check_heightfield
+from .io import HEIGHTFIELD_SUFFIXES, load_heightfield, save_heightfield_png  # re-exported (moved to io)
 from .ndf import NDF, PHI_RANGE, THETA_RANGE, check_edges, measure_ndf
 from .surfaces import GENERATORS, _check_positive, generate_heightfield, generator_params
 
@@ -52,8 +56,6 @@ __all__ = [
     "save_heightfield_png",
 ]
 
-#: File name suffixes :func:`load_heightfield` reads.
-HEIGHTFIELD_SUFFIXES = (".npy", ".png")
 
 
 @runtime_checkable
@@ -74,130 +76,6 @@ def _check_edges_pair(theta_edges, phi_edges) -> tuple[np.ndarray, np.ndarray]:
         check_edges(theta_edges, name="theta_edges", span=THETA_RANGE),
         check_edges(phi_edges, name="phi_edges", span=PHI_RANGE),
     )
-
-
-# --- heightfield files --------------------------------------------------------------------------
-def load_heightfield(path) -> np.ndarray:
-    """Read a heightfield ``h[y, x]`` from a ``.npy`` or a grayscale ``.png`` file.
-
-    ``.npy`` files are read with ``allow_pickle=False`` (never unpickled) and must hold a plain
-    numeric 2-D array. ``.png`` files must be single-channel grayscale, 8- or 16-bit; their values are
-    scaled to [0, 1] by the bit depth (divided by 255 or 65535).
-
-    Parameters
-    ----------
-    path : str or os.PathLike
-        The file.
-
-    Returns
-    -------
-    numpy.ndarray
-        Heights, shape ``(ny, nx)`` with ``ny, nx >= 2``, float64, finite.
-
-    Raises
-    ------
-    ValueError
-        Naming the file and the problem: unknown suffix, missing or empty file, pickled or object
-        data, not an array, not 2-D, too small, NaN or infinite values, colour or unreadable PNG.
-    """
-    path = os.fspath(path)
-    suffix = os.path.splitext(path)[1].lower()
-    if suffix not in HEIGHTFIELD_SUFFIXES:
-        raise ValueError(
-            f"heightfield file {path}: unknown file type {suffix or '(none)'!r}; "
-            f"use one of {list(HEIGHTFIELD_SUFFIXES)}"
-        )
-    if not os.path.exists(path):
-        raise ValueError(f"heightfield file {path} does not exist")
-    if not os.path.isfile(path):
-        raise ValueError(f"heightfield file {path} is not a regular file")
-    if os.path.getsize(path) == 0:
-        raise ValueError(f"heightfield file {path} is empty")
-    a = _load_npy(path) if suffix == ".npy" else _load_png(path)
-    return check_heightfield(a, name=f"heightfield file {path}")
-
-
-def _load_npy(path: str) -> np.ndarray:
-    try:
-        a = np.load(path, allow_pickle=False)
-    except ValueError as e:
-        if "pickle" in str(e).lower():
-            raise ValueError(
-                f"heightfield file {path} holds pickled (object) data, which is never loaded; "
-                "save a plain numeric array with numpy.save"
-            ) from None
-        raise ValueError(f"heightfield file {path} is not a valid .npy file: {e}") from None
-    except (OSError, EOFError) as e:
-        raise ValueError(f"heightfield file {path} cannot be read as .npy: {e}") from None
-    if not isinstance(a, np.ndarray):
-        close = getattr(a, "close", None)
-        if close is not None:
-            close()
-        raise ValueError(f"heightfield file {path} is an .npz archive, not a single .npy array")
-    if a.dtype.kind not in "biuf":
-        raise ValueError(
-            f"heightfield file {path} must hold a real numeric array, got dtype {a.dtype}"
-        )
-    return a
-
-
-def _load_png(path: str) -> np.ndarray:
-    from PIL import Image, UnidentifiedImageError
-
-    try:
-        with Image.open(path) as im:
-            im.load()
-            mode = im.mode
-            fmt = im.format
-            if mode == "L":
-                depth = 8
-            elif mode in ("I;16", "I;16B", "I;16L", "I"):
-                depth = 16
-            else:
-                raise ValueError(
-                    f"heightfield file {path} must be a grayscale 8- or 16-bit PNG, got image mode "
-                    f"{mode!r} (colour, palette or alpha images are not heightfields)"
-                )
-            a = np.asarray(im)
-    except Image.DecompressionBombError as e:
-        raise ValueError(f"heightfield file {path} is too large an image: {e}") from None
-    except (UnidentifiedImageError, OSError, SyntaxError) as e:
-        raise ValueError(f"heightfield file {path} is not a readable PNG image: {e}") from None
-    if fmt != "PNG":
-        raise ValueError(f"heightfield file {path} is a {fmt} image, not a PNG")
-    if a.ndim != 2:
-        raise ValueError(f"heightfield file {path} must be single-channel, got array shape {a.shape}")
-    return a.astype(np.float64) / (2.0**depth - 1.0)
-
-
-def save_heightfield_png(h, path) -> tuple[float, float]:
-    """Write ``h`` (shape ``(ny, nx)``) as a 16-bit grayscale PNG, min..max mapped to 0..65535.
-
-    A constant field is written as all zeros. Reading it back with :func:`load_heightfield` gives
-    ``(h - min) / (max - min)`` to within ``0.5 / 65535``.
-
-    Parameters
-    ----------
-    h : array_like
-        Heights ``h[y, x]``.
-    path : str or os.PathLike
-        Output file.
-
-    Returns
-    -------
-    (float, float)
-        The ``(min, max)`` of ``h`` that 0 and 65535 stand for.
-    """
-    from PIL import Image
-
-    a = check_heightfield(h)
-    lo, hi = float(a.min()), float(a.max())
-    if hi > lo:
-        q = np.rint((a - lo) / (hi - lo) * 65535.0)
-    else:
-        q = np.zeros_like(a)
-    Image.fromarray(np.clip(q, 0, 65535).astype(np.uint16)).save(os.fspath(path), format="PNG")
-    return lo, hi
 
 
 # --- heightfield target -------------------------------------------------------------------------

@@ -528,3 +528,41 @@ def test_make_target_errors(kind, params, words):
         make_target(kind, **params)
     for w in words:
         assert w in str(e.value)
+
+
+# --- file diagnostics (ndf2hf.io) -----------------------------------------------------------
+def test_random_bytes_npy_is_a_bad_header_not_pickle(tmp_path):
+    rng = np.random.default_rng(3)
+    for k in range(20):
+        data = rng.integers(0, 256, size=200, dtype=np.uint8).tobytes()
+        if data[:1] == b"\x80":  # a pickle protocol marker by chance: not the case under test
+            continue
+        p = _write(tmp_path / f"noise{k}.npy", data)
+        with pytest.raises(ValueError, match=r"bad or unknown header") as e:
+            load_heightfield(p)
+        assert "pickle" not in str(e.value) and p.name in str(e.value)
+        assert "\n" not in str(e.value)
+
+
+def test_moved_names_are_re_exported():
+    import ndf2hf.io as nio
+    import ndf2hf.targets as nt
+
+    assert nt.load_heightfield is nio.load_heightfield
+    assert nt.save_heightfield_png is nio.save_heightfield_png
+    assert nt.HEIGHTFIELD_SUFFIXES == nio.HEIGHTFIELD_SUFFIXES
+
+
+@pytest.mark.parametrize(
+    "rows, where",
+    [
+        ([GOOD_ROWS[0], (30, 60, 0, 360, "nan"), GOOD_ROWS[2]], "row 2, column value"),
+        ([GOOD_ROWS[0], GOOD_ROWS[1], (60, "x", 0, 360, 0.2)], "row 3, column theta_hi_deg"),
+        ([(0, 30, "inf", 360, 0.5), *GOOD_ROWS[1:]], "row 1, column phi_lo_deg"),
+    ],
+)
+def test_bad_table_value_names_row_and_column(tmp_path, rows, where):
+    p = _csv(tmp_path / "bad_cell.csv", rows)
+    with pytest.raises(ValueError, match=where) as e:
+        TabulatedTarget.from_csv(p)
+    assert "bad_cell.csv" in str(e.value) and "\n" not in str(e.value)

@@ -1,0 +1,233 @@
+"""Reading and writing files: heightfields (``.npy``, ``.png``) and tabulated NDFs (CSV).
+
+Every reader validates what it reads and raises ``ValueError`` with one line naming the file and
+the problem (never a traceback from the library underneath). Measured instrument topographies are
+read by :mod:`ndf2hf.measured`.
+"""
+
+from __future__ import annotations
+
+import csv
+import os
+
+import numpy as np
+
+from .geometry import check_heightfield
+
+__all__ = [
+    "HEIGHTFIELD_SUFFIXES",
+    "load_heightfield",
+    "read_ndf_csv",
+    "save_heightfield_png",
+]
+
+#: File name suffixes :func:`load_heightfield` reads.
+HEIGHTFIELD_SUFFIXES = (".npy", ".png")
+
+_NPY_MAGIC = b"\x93NUMPY"
+_ZIP_MAGIC = b"PK\x03\x04"
+
+
+def check_readable_file(path, what: str) -> str:
+    """``path`` as a string if it is an existing, non-empty regular file, else ``ValueError``."""
+    path = os.fspath(path)
+    if not os.path.exists(path):
+        raise ValueError(f"{what} {path} does not exist")
+    if not os.path.isfile(path):
+        raise ValueError(f"{what} {path} is not a regular file")
+    if os.path.getsize(path) == 0:
+        raise ValueError(f"{what} {path} is empty")
+    return path
+
+
+def load_heightfield(path) -> np.ndarray:
+    """Read a heightfield ``h[y, x]`` from a ``.npy`` or a grayscale ``.png`` file.
+
+    ``.npy`` files are read with ``allow_pickle=False`` (never unpickled) and must hold a plain
+    numeric 2-D array. ``.png`` files must be single-channel grayscale, 8- or 16-bit; their values are
+    scaled to [0, 1] by the bit depth (divided by 255 or 65535).
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        The file.
+
+    Returns
+    -------
+    numpy.ndarray
+        Heights, shape ``(ny, nx)`` with ``ny, nx >= 2``, float64, finite.
+
+    Raises
+    ------
+    ValueError
+        Naming the file and the problem: unknown suffix, missing or empty file, bad or unknown
+        ``.npy`` header, pickled or object data, not an array, not 2-D, too small, NaN or infinite
+        values, colour or unreadable PNG.
+    """
+    path = os.fspath(path)
+    suffix = os.path.splitext(path)[1].lower()
+    if suffix not in HEIGHTFIELD_SUFFIXES:
+        raise ValueError(
+            f"heightfield file {path}: unknown file type {suffix or '(none)'!r}; "
+            f"use one of {list(HEIGHTFIELD_SUFFIXES)}"
+        )
+    check_readable_file(path, "heightfield file")
+    a = _load_npy(path) if suffix == ".npy" else _load_png(path)
+    return check_heightfield(a, name=f"heightfield file {path}")
+
+
+def _npy_magic_problem(path: str) -> str | None:
+    """Why the file's first bytes are not an ``.npy`` header, or None if they are."""
+    try:
+        with open(path, "rb") as f:
+            head = f.read(len(_NPY_MAGIC))
+    except OSError as e:
+        return f"cannot be read: {e.strerror or e}"
+    if head == _NPY_MAGIC:
+        return None
+    if head.startswith(_ZIP_MAGIC):
+        return "is an .npz archive, not a single .npy array"
+    if len(head) >= 2 and head[0] == 0x80 and 2 <= head[1] <= 5:
+        return "holds a pickle stream, which is never loaded; save a plain numeric array with numpy.save"
+    return "is not a .npy file: bad or unknown header (no \\x93NUMPY magic); save it with numpy.save"
+
+
+def _load_npy(path: str) -> np.ndarray:
+    problem = _npy_magic_problem(path)
+    if problem is not None:
+        raise ValueError(f"heightfield file {path} {problem}")
+    try:
+        a = np.load(path, allow_pickle=False)
+    except ValueError as e:
+        if "pickle" in str(e).lower():
+            raise ValueError(
+                f"heightfield file {path} holds pickled (object) data, which is never loaded; "
+                "save a plain numeric array with numpy.save"
+            ) from None
+        raise ValueError(f"heightfield file {path} is not a valid .npy file: {_one_line(e)}") from None
+    except (OSError, EOFError) as e:
+        raise ValueError(f"heightfield file {path} cannot be read as .npy: {_one_line(e)}") from None
+    if not isinstance(a, np.ndarray):
+        close = getattr(a, "close", None)
+        if close is not None:
+            close()
+        raise ValueError(f"heightfield file {path} is an .npz archive, not a single .npy array")
+    if a.dtype.kind not in "biuf":
+        raise ValueError(
+            f"heightfield file {path} must hold a real numeric array, got dtype {a.dtype}"
+        )
+    return a
+
+
+def _load_png(path: str) -> np.ndarray:
+    from PIL import Image, UnidentifiedImageError
+
+    try:
+        with Image.open(path) as im:
+            im.load()
+            mode = im.mode
+            fmt = im.format
+            if mode == "L":
+                depth = 8
+            elif mode in ("I;16", "I;16B", "I;16L", "I"):
+                depth = 16
+            else:
+                raise ValueError(
+                    f"heightfield file {path} must be a grayscale 8- or 16-bit PNG, got image mode "
+                    f"{mode!r} (colour, palette or alpha images are not heightfields)"
+                )
+            a = np.asarray(im)
+    except Image.DecompressionBombError as e:
+        raise ValueError(f"heightfield file {path} is too large an image: {_one_line(e)}") from None
+    except (UnidentifiedImageError, OSError, SyntaxError) as e:
+        raise ValueError(f"heightfield file {path} is not a readable PNG image: {_one_line(e)}") from None
+    if fmt != "PNG":
+        raise ValueError(f"heightfield file {path} is a {fmt} image, not a PNG")
+    if a.ndim != 2:
+        raise ValueError(f"heightfield file {path} must be single-channel, got array shape {a.shape}")
+    return a.astype(np.float64) / (2.0**depth - 1.0)
+
+
+def save_heightfield_png(h, path) -> tuple[float, float]:
+    """Write ``h`` (shape ``(ny, nx)``) as a 16-bit grayscale PNG, min..max mapped to 0..65535.
+
+    A constant field is written as all zeros. Reading it back with :func:`load_heightfield` gives
+    ``(h - min) / (max - min)`` to within ``0.5 / 65535``.
+
+    Parameters
+    ----------
+    h : array_like
+        Heights ``h[y, x]``.
+    path : str or os.PathLike
+        Output file.
+
+    Returns
+    -------
+    (float, float)
+        The ``(min, max)`` of ``h`` that 0 and 65535 stand for.
+    """
+    from PIL import Image
+
+    a = check_heightfield(h)
+    lo, hi = float(a.min()), float(a.max())
+    if hi > lo:
+        q = np.rint((a - lo) / (hi - lo) * 65535.0)
+    else:
+        q = np.zeros_like(a)
+    Image.fromarray(np.clip(q, 0, 65535).astype(np.uint16)).save(os.fspath(path), format="PNG")
+    return lo, hi
+
+
+# --- tabulated NDFs -----------------------------------------------------------------------------
+def read_ndf_csv(path):
+    """Read a tabulated NDF (the contract's CSV columns ``theta_lo_deg, theta_hi_deg, phi_lo_deg,
+    phi_hi_deg, value``) as an :class:`~ndf2hf.ndf.NDF`.
+
+    Raises ``ValueError`` naming the file and the problem: missing columns; a non-numeric, missing,
+    NaN or infinite value (naming its row, counted from 1 after the header, and its column);
+    negative values, all zero, bins that do not form a grid covering theta 0-90 and phi 0-360.
+    """
+    from .ndf import CSV_COLUMNS, NDF
+
+    path = os.fspath(path)
+    try:
+        with open(path, newline="", encoding="utf-8") as f:
+            rows = list(csv.reader(f))
+    except OSError as e:
+        raise ValueError(f"cannot read NDF table {path}: {e.strerror or e}") from None
+    except UnicodeDecodeError:
+        raise ValueError(f"NDF table {path} is not a text CSV file") from None
+    except csv.Error as e:
+        raise ValueError(f"NDF table {path} is not a valid CSV file: {_one_line(e)}") from None
+    rows = [r for r in rows if any(c.strip() for c in r)]
+    if not rows:
+        raise ValueError(f"NDF table {path} is empty")
+    header = [c.strip() for c in rows[0]]
+    missing = [c for c in CSV_COLUMNS if c not in header]
+    if missing:
+        raise ValueError(f"NDF table {path} lacks columns {missing}; expected {list(CSV_COLUMNS)}")
+    if len(rows) < 2:
+        raise ValueError(f"NDF table {path} has a header but no rows")
+    cols = [header.index(c) for c in CSV_COLUMNS]
+    data = np.empty((len(rows) - 1, len(CSV_COLUMNS)), dtype=np.float64)
+    for i, r in enumerate(rows[1:]):
+        for j, (name, c) in enumerate(zip(CSV_COLUMNS, cols)):
+            where = f"NDF table {path}, row {i + 1}, column {name}"
+            if c >= len(r) or not r[c].strip():
+                raise ValueError(f"{where}: missing value")
+            try:
+                v = float(r[c])
+            except ValueError:
+                raise ValueError(f"{where}: non-numeric value {r[c].strip()!r}") from None
+            if not np.isfinite(v):
+                raise ValueError(f"{where}: {r[c].strip()!r} (NaN or infinite values are not allowed)")
+            data[i, j] = v
+    try:
+        return NDF.from_table(data[:, 0], data[:, 1], data[:, 2], data[:, 3], data[:, 4])
+    except ValueError as e:
+        raise ValueError(f"NDF table {path}: {e}") from None
+
+
+def _one_line(e: BaseException) -> str:
+    """An exception's message on one line."""
+    return " ".join(str(e).split()) or type(e).__name__
