@@ -1,14 +1,18 @@
 """Heightfield facets in plain NumPy: triangles, upward normals, ``theta_m``, ``phi_m``, true areas.
 
-Conventions (``shared/CONTRACT.md``): a heightfield is ``h[y, x]`` with grid spacing ``dx``. The cell
-whose lowest corner is ``p00 = (x, y)`` is split into ``T1 = (p00, p10, p11)`` and
-``T2 = (p00, p11, p01)``. Each triangle is a plane ``z = s_x x + s_y y + c`` with
+Conventions (``shared/CONTRACT.md``): a heightfield is ``h[y, x]`` with grid spacing ``dx`` along x
+(columns) and ``dy`` along y (rows; ``dy`` None means ``dx``). The cell whose lowest corner is
+``p00 = (x, y)`` is split into ``T1 = (p00, p10, p11)`` and ``T2 = (p00, p11, p01)``. Each triangle is
+a plane ``z = s_x x + s_y y + c`` with
 
-- ``T1``: ``s_x = (h10 - h00) / dx``, ``s_y = (h11 - h10) / dx``
-- ``T2``: ``s_x = (h11 - h01) / dx``, ``s_y = (h01 - h00) / dx``
+- ``T1``: ``s_x = (h10 - h00) / dx``, ``s_y = (h11 - h10) / dy``
+- ``T2``: ``s_x = (h11 - h01) / dx``, ``s_y = (h01 - h00) / dy``
 
 so its upward unit normal is ``m = (-s_x, -s_y, 1) / sqrt(1 + s_x^2 + s_y^2)``, its true area is
-``dx^2 / 2 * sqrt(1 + s_x^2 + s_y^2)`` and ``tan(theta_m) = sqrt(s_x^2 + s_y^2)``.
+``dx dy / 2 * sqrt(1 + s_x^2 + s_y^2)`` and ``tan(theta_m) = sqrt(s_x^2 + s_y^2)``.
+
+Measured heightfields may have missing points (NaN): :func:`facets` with ``allow_missing=True``
+drops every triangle with a missing vertex.
 
 Triangles are numbered ``2 * (cy * ncx + cx) + k`` with ``k = 0`` for ``T1`` and ``1`` for ``T2``, where
 ``ncx`` is the number of cell columns (``nx - 1`` open, ``nx`` periodic). This module is the slow,
@@ -33,9 +37,10 @@ def check_boundary(boundary: str) -> str:
     return boundary
 
 
-def check_heightfield(h, *, name: str = "heightfield") -> np.ndarray:
+def check_heightfield(h, *, name: str = "heightfield", allow_missing: bool = False) -> np.ndarray:
     """Validate a heightfield: a finite 2-D float array with at least 2 points per side.
 
+    With ``allow_missing`` NaN entries (missing points) are allowed, infinities are not.
     Returns it as a C-contiguous float64 array (a copy only when needed).
     """
     a = np.asarray(h)
@@ -46,16 +51,26 @@ def check_heightfield(h, *, name: str = "heightfield") -> np.ndarray:
     if min(a.shape) < 2:
         raise ValueError(f"{name} needs at least 2 points per side, got shape {a.shape}")
     a = np.ascontiguousarray(a, dtype=np.float64)
-    if not np.all(np.isfinite(a)):
+    if allow_missing:
+        if np.any(np.isinf(a)):
+            raise ValueError(f"{name} contains infinite values")
+        if np.all(np.isnan(a)):
+            raise ValueError(f"{name} has no valid (non-NaN) points")
+    elif not np.all(np.isfinite(a)):
         raise ValueError(f"{name} contains NaN or infinite values")
     return a
 
 
-def check_dx(dx: float) -> float:
+def check_dx(dx: float, *, name: str = "dx") -> float:
     dx = float(dx)
     if not np.isfinite(dx) or dx <= 0:
-        raise ValueError(f"dx (grid spacing) must be a positive finite number, got {dx}")
+        raise ValueError(f"{name} (grid spacing) must be a positive finite number, got {dx}")
     return dx
+
+
+def check_dy(dy, dx: float) -> float:
+    """The spacing along y: ``dx`` when ``dy`` is None, else ``dy`` checked like ``dx``."""
+    return float(dx) if dy is None else check_dx(dy, name="dy")
 
 
 def n_cells(shape: tuple[int, int], boundary: str) -> tuple[int, int]:
@@ -64,9 +79,13 @@ def n_cells(shape: tuple[int, int], boundary: str) -> tuple[int, int]:
     return (ny - 1, nx - 1) if boundary == "open" else (ny, nx)
 
 
-def facet_slopes(h: np.ndarray, *, boundary: str = "open", dx: float = 1.0) -> tuple[np.ndarray, np.ndarray]:
-    """Slopes ``(s_x, s_y)`` of every triangle, each shape ``(2 * ncy * ncx,)`` in triangle order."""
+def facet_slopes(h: np.ndarray, *, boundary: str = "open", dx: float = 1.0,
+                 dy: float | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Slopes ``(s_x, s_y)`` of every triangle, each shape ``(2 * ncy * ncx,)`` in triangle order.
+
+    NaN heights give NaN slopes in the triangles that touch them."""
     check_boundary(boundary)
+    dy = dx if dy is None else dy
     h = np.asarray(h, dtype=np.float64)
     if boundary == "open":
         h00, h10, h01, h11 = h[:-1, :-1], h[:-1, 1:], h[1:, :-1], h[1:, 1:]
@@ -76,7 +95,7 @@ def facet_slopes(h: np.ndarray, *, boundary: str = "open", dx: float = 1.0) -> t
         h01 = np.roll(h, -1, axis=0)
         h11 = np.roll(h01, -1, axis=1)
     sx = np.stack([(h10 - h00) / dx, (h11 - h01) / dx], axis=-1).reshape(-1)
-    sy = np.stack([(h11 - h10) / dx, (h01 - h00) / dx], axis=-1).reshape(-1)
+    sy = np.stack([(h11 - h10) / dy, (h01 - h00) / dy], axis=-1).reshape(-1)
     return sx, sy
 
 
@@ -85,6 +104,8 @@ class Facets:
     """Per-triangle quantities of a heightfield, each of shape ``(n_triangles,)``.
 
     ``theta_m`` and ``phi_m`` are in degrees; ``area`` is the true (not projected) area.
+    ``valid`` is None when every triangle is present, else the boolean mask, shape
+    ``(n_all_triangles,)`` in triangle order, of the triangles kept (those without a missing vertex).
     """
 
     s_x: np.ndarray
@@ -92,6 +113,7 @@ class Facets:
     theta_m: np.ndarray
     phi_m: np.ndarray
     area: np.ndarray
+    valid: np.ndarray | None = None
 
     @property
     def m(self) -> np.ndarray:
@@ -116,11 +138,23 @@ def theta_phi_from_slopes(sx: np.ndarray, sy: np.ndarray) -> tuple[np.ndarray, n
     return theta, phi
 
 
-def facets(h, *, boundary: str = "open", dx: float = 1.0) -> Facets:
-    """All triangles of ``h`` (shape ``(ny, nx)``) with their angles and true areas."""
-    h = check_heightfield(h)
+def facets(h, *, boundary: str = "open", dx: float = 1.0, dy: float | None = None,
+           allow_missing: bool = False) -> Facets:
+    """All triangles of ``h`` (shape ``(ny, nx)``) with their angles and true areas.
+
+    With ``allow_missing`` the heights may contain NaN (missing points); triangles with a missing
+    vertex are dropped (see :attr:`Facets.valid`). Raises ``ValueError`` if none is left.
+    """
+    h = check_heightfield(h, allow_missing=allow_missing)
     dx = check_dx(dx)
-    sx, sy = facet_slopes(h, boundary=boundary, dx=dx)
+    dy = check_dy(dy, dx)
+    sx, sy = facet_slopes(h, boundary=boundary, dx=dx, dy=dy)
+    valid = None
+    if allow_missing and np.isnan(h).any():
+        valid = np.isfinite(sx) & np.isfinite(sy)
+        if not valid.any():
+            raise ValueError("heightfield has no triangle without a missing vertex")
+        sx, sy = sx[valid], sy[valid]
     theta, phi = theta_phi_from_slopes(sx, sy)
-    area = 0.5 * dx * dx * np.sqrt(1.0 + sx * sx + sy * sy)
-    return Facets(s_x=sx, s_y=sy, theta_m=theta, phi_m=phi, area=area)
+    area = 0.5 * dx * dy * np.sqrt(1.0 + sx * sx + sy * sy)
+    return Facets(s_x=sx, s_y=sy, theta_m=theta, phi_m=phi, area=area, valid=valid)

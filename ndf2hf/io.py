@@ -2,13 +2,14 @@
 
 Every reader validates what it reads and raises ``ValueError`` with one line naming the file and
 the problem (never a traceback from the library underneath). Measured instrument topographies are
-read by :mod:`ndf2hf.measured`.
+read through SurfaceTopography (the optional extra ``measured``) by :func:`read_topography`.
 """
 
 from __future__ import annotations
 
 import csv
 import os
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -16,7 +17,9 @@ from .geometry import check_heightfield
 
 __all__ = [
     "HEIGHTFIELD_SUFFIXES",
+    "MeasuredTopography",
     "load_heightfield",
+    "read_topography",
     "read_ndf_csv",
     "save_heightfield_png",
 ]
@@ -231,3 +234,88 @@ def read_ndf_csv(path):
 def _one_line(e: BaseException) -> str:
     """An exception's message on one line."""
     return " ".join(str(e).split()) or type(e).__name__
+
+
+# --- measured topographies (SurfaceTopography) --------------------------------------------------
+@dataclass(frozen=True, eq=False)
+class MeasuredTopography:
+    """A 2-D instrument topography as read by :func:`read_topography`.
+
+    Attributes:
+        heights: ``h[y, x]``, shape ``(ny, nx)``, float64, read-only; NaN marks missing points.
+        dx: spacing along x (columns), ``physical_sizes[0] / nb_grid_pts[0]``, in ``unit``.
+        dy: spacing along y (rows), ``physical_sizes[1] / nb_grid_pts[1]``, in ``unit``.
+        unit: the file's length unit (of the spacings and of the heights), e.g. ``"nm"``.
+        source: the path read.
+        periodic: whether the file says the topography is periodic.
+    """
+
+    heights: np.ndarray
+    dx: float
+    dy: float
+    unit: str
+    source: str
+    periodic: bool = False
+
+    @property
+    def n_missing(self) -> int:
+        return int(np.isnan(self.heights).sum())
+
+
+def read_topography(path) -> MeasuredTopography:
+    """Read any 2-D topography :func:`SurfaceTopography.read_topography` reads.
+
+    Heights ``h[y, x]`` are ``topography.heights()`` transposed (SurfaceTopography indexes x first);
+    masked points become NaN. ``dx = physical_sizes[0] / nb_grid_pts[0]`` and
+    ``dy = physical_sizes[1] / nb_grid_pts[1]``, in the file's unit.
+
+    Raises ``ValueError`` with one line naming the file when it is missing, unreadable, corrupt,
+    not a uniform 2-D map, without physical sizes or without any valid point.
+    """
+    path = check_readable_file(path, "topography file")
+    try:
+        import SurfaceTopography
+    except ImportError:  # pragma: no cover - depends on the environment
+        raise ValueError(
+            f"topography file {path}: reading instrument files needs SurfaceTopography "
+            "(pip install 'ndf2hf[measured]')"
+        ) from None
+    import warnings
+
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            topo = SurfaceTopography.read_topography(path)
+            dim = int(topo.dim)
+            if dim == 2 and not topo.is_uniform:
+                raise ValueError("not a uniform grid")
+            if dim == 2:
+                raw = topo.heights()
+                nb = tuple(int(n) for n in topo.nb_grid_pts)
+                sizes = tuple(float(s) for s in topo.physical_sizes)
+                unit = topo.unit
+                periodic = bool(topo.is_periodic)
+    except Exception as e:  # the readers raise anything from struct.error to KeyError
+        msg = _one_line(e)
+        if msg.startswith("tried ") or "tried " in msg[:40]:  # every reader refused the file
+            msg = "no SurfaceTopography reader recognises it (unknown format or corrupt file)"
+        elif len(msg) > 200:
+            msg = msg[:197] + "..."
+        raise ValueError(f"topography file {path} cannot be read as a topography: {msg}") from None
+    if dim != 2:
+        raise ValueError(f"topography file {path} holds a {dim}-D line scan, not a 2-D topography")
+    if not all(np.isfinite(s) and s > 0 for s in sizes):
+        raise ValueError(f"topography file {path} has no valid physical size, got {sizes}")
+    if np.ma.isMaskedArray(raw):
+        a = np.ma.filled(raw.astype(np.float64), np.nan)
+    else:
+        a = np.asarray(raw, dtype=np.float64)
+    a = np.ascontiguousarray(a.T)
+    if a.shape != (nb[1], nb[0]):
+        raise ValueError(f"topography file {path}: heights of shape {a.shape} do not match nb_grid_pts {nb}")
+    if np.any(np.isinf(a)):
+        a = np.where(np.isinf(a), np.nan, a)
+    check_heightfield(a, name=f"topography file {path}", allow_missing=True)
+    a.setflags(write=False)
+    return MeasuredTopography(heights=a, dx=sizes[0] / nb[0], dy=sizes[1] / nb[1],
+                              unit=str(unit) if unit else "", source=path, periodic=periodic)

@@ -1,9 +1,11 @@
 """Binned normal distribution functions: the :class:`NDF` container and :func:`measure_ndf`.
 
-An NDF here is a histogram over ``theta_m`` (degrees, bins covering [0, 90]) times ``phi_m``
-(degrees, bins covering [0, 360)) of the *true* facet area, stored as relative frequencies that sum
-to 1 (shape ``(theta_bins, phi_bins)``). A value on a bin edge falls into the bin above it, and the
-last edge belongs to the last bin, exactly as :func:`numpy.histogram`.
+An NDF here is a histogram over ``theta_m`` (degrees, bins covering [0, theta_max], theta_max <= 90,
+default 90) times ``phi_m`` (degrees, bins covering [0, 360)) of the *true* facet area, stored as
+relative frequencies that sum to 1 (shape ``(theta_bins, phi_bins)``). A value on a bin edge falls
+into the bin above it, and the last edge belongs to the last bin, exactly as :func:`numpy.histogram`.
+Facets steeper than the last theta edge (``theta_max``) count in the last bin, so the last bin
+physically holds ``[theta_edges[-2], 90]`` and values still sum to 1.
 
 :meth:`NDF.density` converts to the density ``D(m)`` (per steradian), normalised so that the integral
 of ``D(m) cos(theta_m)`` over the hemisphere is 1.
@@ -25,16 +27,41 @@ THETA_RANGE = (0.0, 90.0)
 PHI_RANGE = (0.0, 360.0)
 
 
-def uniform_edges(theta_bins: int = 9, phi_bins: int = 1) -> tuple[np.ndarray, np.ndarray]:
-    """Uniform edges: ``theta_bins`` over [0, 90] and ``phi_bins`` over [0, 360] degrees."""
+def check_theta_max(theta_max) -> float:
+    """``theta_max`` (degrees) as a float in (0, 90], else ``ValueError`` naming ``ndf.theta_max``."""
+    try:
+        t = float(theta_max)
+    except (TypeError, ValueError):
+        raise ValueError(f"ndf.theta_max must be a number of degrees in (0, 90], got {theta_max!r}") from None
+    if isinstance(theta_max, bool) or not (0.0 < t <= THETA_RANGE[1]):
+        raise ValueError(f"ndf.theta_max must be a number of degrees in (0, 90], got {theta_max!r}")
+    return t
+
+
+def uniform_edges(theta_bins: int = 9, phi_bins: int = 1, *, theta_max: float = 90.0
+                  ) -> tuple[np.ndarray, np.ndarray]:
+    """Uniform edges: ``theta_bins`` over [0, theta_max] and ``phi_bins`` over [0, 360] degrees."""
     for name, n in (("theta_bins", theta_bins), ("phi_bins", phi_bins)):
         if isinstance(n, bool) or int(n) != n or n < 1:
             raise ValueError(f"{name} must be a positive integer, got {n!r}")
-    return (np.linspace(*THETA_RANGE, int(theta_bins) + 1), np.linspace(*PHI_RANGE, int(phi_bins) + 1))
+    theta_max = check_theta_max(theta_max)
+    return (np.linspace(THETA_RANGE[0], theta_max, int(theta_bins) + 1),
+            np.linspace(*PHI_RANGE, int(phi_bins) + 1))
 
 
-def check_edges(edges, *, name: str, span: tuple[float, float]) -> np.ndarray:
-    """Validate bin edges: 1-D, finite, strictly increasing, from ``span[0]`` to ``span[1]``."""
+def extended_theta_edges(theta_edges: np.ndarray) -> np.ndarray:
+    """``theta_edges`` with the last edge moved to 90: the bins facets are counted in (facets
+    steeper than ``theta_max`` count in the last bin)."""
+    e = np.array(theta_edges, dtype=np.float64)
+    e[-1] = THETA_RANGE[1]
+    return e
+
+
+def check_edges(edges, *, name: str, span: tuple[float, float], open_end: bool = False) -> np.ndarray:
+    """Validate bin edges: 1-D, finite, strictly increasing, from ``span[0]`` to ``span[1]``.
+
+    With ``open_end`` the last edge may be anywhere in ``(span[0], span[1]]`` (theta edges ending at
+    ``theta_max``); it is snapped to ``span[1]`` when within 1e-9 of it."""
     e = np.asarray(edges, dtype=np.float64)
     if e.ndim != 1 or e.size < 2:
         raise ValueError(f"{name} must be a 1-D array of at least 2 edges, got shape {e.shape}")
@@ -42,13 +69,20 @@ def check_edges(edges, *, name: str, span: tuple[float, float]) -> np.ndarray:
         raise ValueError(f"{name} contains NaN or infinite values")
     if np.any(np.diff(e) <= 0):
         raise ValueError(f"{name} must be strictly increasing, got {e.tolist()}")
-    if not (np.isclose(e[0], span[0], atol=1e-9) and np.isclose(e[-1], span[1], atol=1e-9)):
-        raise ValueError(
-            f"{name} must cover {span[0]:g} to {span[1]:g} degrees, got {e[0]:g} to {e[-1]:g}"
-        )
+    end_ok = (e[-1] <= span[1] + 1e-9) if open_end else np.isclose(e[-1], span[1], atol=1e-9)
+    if not (np.isclose(e[0], span[0], atol=1e-9) and end_ok):
+        what = f"{span[0]:g} to at most {span[1]:g}" if open_end else f"{span[0]:g} to {span[1]:g}"
+        raise ValueError(f"{name} must cover {what} degrees, got {e[0]:g} to {e[-1]:g}")
     e = e.copy()
-    e[0], e[-1] = span
+    e[0] = span[0]
+    if not open_end or np.isclose(e[-1], span[1], atol=1e-9):
+        e[-1] = span[1]
     return e
+
+
+def check_theta_edges(edges, *, name: str = "theta_edges") -> np.ndarray:
+    """Theta edges from 0 to ``theta_max`` (at most 90) degrees; see :func:`check_edges`."""
+    return check_edges(edges, name=name, span=THETA_RANGE, open_end=True)
 
 
 def bin_index(x: np.ndarray, edges: np.ndarray) -> np.ndarray:
@@ -79,7 +113,8 @@ class NDF:
     """A binned NDF in relative frequencies of true facet area.
 
     Attributes:
-        theta_edges: shape ``(T + 1,)``, degrees, from 0 to 90.
+        theta_edges: shape ``(T + 1,)``, degrees, from 0 to ``theta_max`` (at most 90; the last bin
+            also holds the facets steeper than ``theta_max``).
         phi_edges: shape ``(P + 1,)``, degrees, from 0 to 360.
         values: shape ``(T, P)``, non-negative, summing to 1.
     """
@@ -89,7 +124,7 @@ class NDF:
     values: np.ndarray
 
     def __post_init__(self):
-        te = check_edges(self.theta_edges, name="theta_edges", span=THETA_RANGE)
+        te = check_theta_edges(self.theta_edges)
         pe = check_edges(self.phi_edges, name="phi_edges", span=PHI_RANGE)
         v = np.array(self.values, dtype=np.float64)
         if v.ndim == 1 and pe.size == 2:
@@ -144,10 +179,11 @@ class NDF:
 
     def density(self) -> np.ndarray:
         """``D(m)`` per steradian in each bin, shape ``(T, P)``, with the integral of
-        ``D(m) cos(theta_m)`` over the hemisphere equal to 1."""
-        omega = solid_angles(self.theta_edges, self.phi_edges)
+        ``D(m) cos(theta_m)`` over the hemisphere equal to 1 (the last bin spans up to 90)."""
+        te = extended_theta_edges(self.theta_edges)
+        omega = solid_angles(te, self.phi_edges)
         d = self.values / omega
-        return d / np.sum(d * cos_weighted_solid_angles(self.theta_edges, self.phi_edges))
+        return d / np.sum(d * cos_weighted_solid_angles(te, self.phi_edges))
 
     def theta_marginal(self) -> NDF:
         """The 1-D NDF over theta (summed over phi)."""
@@ -155,7 +191,7 @@ class NDF:
 
     def rebin(self, theta_edges, phi_edges) -> NDF:
         """Sum into coarser bins whose edges are a subset of this NDF's edges."""
-        te = check_edges(theta_edges, name="theta_edges", span=THETA_RANGE)
+        te = check_theta_edges(theta_edges)
         pe = check_edges(phi_edges, name="phi_edges", span=PHI_RANGE)
         ti = _subset_positions(te, self.theta_edges, "theta")
         pi = _subset_positions(pe, self.phi_edges, "phi")
@@ -203,7 +239,7 @@ class NDF:
         )
         te = np.unique(np.concatenate([theta_lo, theta_hi]))
         pe = np.unique(np.concatenate([phi_lo, phi_hi]))
-        te = check_edges(te, name="theta edges", span=THETA_RANGE)
+        te = check_theta_edges(te, name="theta edges")
         pe = check_edges(pe, name="phi edges", span=PHI_RANGE)
         ti = np.searchsorted(te, theta_lo)
         pi = np.searchsorted(pe, phi_lo)
@@ -240,8 +276,9 @@ def _subset_positions(coarse: np.ndarray, fine: np.ndarray, what: str) -> np.nda
 def histogram(
     theta_m: np.ndarray, phi_m: np.ndarray, weights: np.ndarray, theta_edges: np.ndarray, phi_edges: np.ndarray
 ) -> np.ndarray:
-    """Weighted theta x phi histogram, shape ``(T, P)``, with :func:`numpy.histogram` edge rules."""
-    ti = bin_index(theta_m, theta_edges)
+    """Weighted theta x phi histogram, shape ``(T, P)``, with :func:`numpy.histogram` edge rules;
+    theta values above the last edge (``theta_max``) count in the last bin."""
+    ti = bin_index(theta_m, extended_theta_edges(theta_edges))
     pi = bin_index(phi_m, phi_edges)
     out = np.zeros((theta_edges.size - 1, phi_edges.size - 1))
     np.add.at(out, (ti, pi), weights)
@@ -257,21 +294,24 @@ def measure_ndf(
     dx: float = 1.0,
     theta_edges=None,
     phi_edges=None,
+    dy: float | None = None,
+    theta_max: float = 90.0,
 ) -> NDF:
     """Measure the area-weighted NDF of heightfield ``h`` (shape ``(ny, nx)``, ``h[y, x]``).
 
     Args:
         theta_bins, phi_bins: numbers of uniform bins over [0, 90] and [0, 360) degrees.
         boundary: ``"open"`` ((ny-1)(nx-1) cells) or ``"periodic"`` (ny*nx cells, wrapping).
-        dx: grid spacing.
+        dx: grid spacing along x (columns); dy: along y (rows), default ``dx``.
         theta_edges, phi_edges: explicit edges in degrees, overriding the bin counts.
+        theta_max: the uniform theta bins cover [0, theta_max]; steeper facets count in the last bin.
 
     Returns:
         :class:`NDF` with ``theta_edges``, ``phi_edges`` and ``values`` (shape
         ``(theta_bins, phi_bins)``, relative frequencies of true facet area, summing to 1).
     """
-    te0, pe0 = uniform_edges(theta_bins, phi_bins)
-    te = te0 if theta_edges is None else check_edges(theta_edges, name="theta_edges", span=THETA_RANGE)
+    te0, pe0 = uniform_edges(theta_bins, phi_bins, theta_max=theta_max)
+    te = te0 if theta_edges is None else check_theta_edges(theta_edges)
     pe = pe0 if phi_edges is None else check_edges(phi_edges, name="phi_edges", span=PHI_RANGE)
-    f = facets(h, boundary=boundary, dx=dx)
+    f = facets(h, boundary=boundary, dx=dx, dy=dy)
     return NDF(te, pe, histogram(f.theta_m, f.phi_m, f.area, te, pe))

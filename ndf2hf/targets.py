@@ -18,6 +18,8 @@ Kinds (:data:`TARGETS`, built from config-like parameters by :func:`make_target`
   roughness ``alpha`` along x (columns) and ``alpha_y`` along y (rows), binned by Gauss-Legendre
   quadrature over every bin.
 - :class:`TabulatedTarget`: a table read from the contract's CSV columns.
+- :class:`MeasuredTarget`: the NDF of a measured instrument topography (``dx``, ``dy``, unit and
+  missing points from the file), with its own facets for solvers (:meth:`MeasuredTarget.facet_sample`).
 
 Sign convention: ``phi_m`` is the azimuth ``atan2(m_y, m_x)`` of the normal ``m``. A facet of slopes
 ``(s_x, s_y)`` has ``m`` proportional to ``(-s_x, -s_y, 1)``, so ``tan(theta_m) cos(phi_m) = -s_x``
@@ -30,14 +32,15 @@ from __future__ import annotations
 
 import logging
 import os
+from dataclasses import dataclass
 from numbers import Integral, Real
 from typing import Protocol, runtime_checkable
 
 import numpy as np
 
-from .geometry import check_boundary, check_dx, check_heightfield
+from .geometry import check_boundary, check_dx, check_dy, check_heightfield, facets
 from .io import HEIGHTFIELD_SUFFIXES, load_heightfield, save_heightfield_png  # re-exported (moved to io)
-from .ndf import NDF, PHI_RANGE, THETA_RANGE, check_edges, measure_ndf
+from .ndf import NDF, PHI_RANGE, THETA_RANGE, check_edges, check_theta_edges, histogram, measure_ndf
 from .surfaces import GENERATORS, _check_positive, generate_heightfield, generator_params
 
 logger = logging.getLogger(__name__)
@@ -46,8 +49,10 @@ __all__ = [
     "HEIGHTFIELD_SUFFIXES",
     "TARGETS",
     "BeckmannTarget",
+    "FacetSample",
     "GGXTarget",
     "HeightfieldTarget",
+    "MeasuredTarget",
     "MicrofacetTarget",
     "TabulatedTarget",
     "Target",
@@ -73,7 +78,7 @@ class Target(Protocol):
 
 def _check_edges_pair(theta_edges, phi_edges) -> tuple[np.ndarray, np.ndarray]:
     return (
-        check_edges(theta_edges, name="theta_edges", span=THETA_RANGE),
+        check_theta_edges(theta_edges),
         check_edges(phi_edges, name="phi_edges", span=PHI_RANGE),
     )
 
@@ -146,6 +151,127 @@ class HeightfieldTarget:
 
     def __repr__(self) -> str:
         return f"HeightfieldTarget(shape={self.shape}, boundary={self.boundary!r}, source={self.source!r})"
+
+
+# --- measured topography target ----------------------------------------------------------------
+@dataclass(frozen=True, eq=False)
+class FacetSample:
+    """A target's own facets, for solvers that match its facet distribution (not only its bins).
+
+    Attributes:
+        s_x, s_y: slopes ``dh/dx``, ``dh/dy`` of every facet, shape ``(N,)``.
+        weight: projected area of every facet, shape ``(N,)`` (a grid facet covers ``dx dy / 2``).
+            Weighted by projected area, the facets' slope distribution is the target's
+            ``D(m) cos(theta_m)``: a synthesized grid, whose facets all cover the same projected
+            area, matches the target's true-area NDF when its slopes follow this distribution.
+    """
+
+    s_x: np.ndarray
+    s_y: np.ndarray
+    weight: np.ndarray
+
+
+class MeasuredTarget:
+    """The NDF of a measured topography: the area-weighted histogram of its valid facets.
+
+    Facets follow the contract's geometry with spacings ``dx`` (along x) and ``dy`` (along y), open
+    boundary; a facet with a missing (NaN) vertex is dropped. Build one from a file with
+    :meth:`from_file` (any 2-D topography SurfaceTopography reads) or from an array.
+
+    Parameters
+    ----------
+    h : array_like
+        Heights ``h[y, x]``, shape ``(ny, nx)``; NaN marks missing points.
+    dx, dy : float
+        Spacing along x (columns) and y (rows, default ``dx``), in ``unit``.
+    unit : str
+        Length unit of the spacings and the heights (``""`` when unknown).
+    detrend : {"plane", "none", "curvature"}
+        Removed from the heights before anything is measured (see :func:`ndf2hf.statistics.detrend`).
+    source : str
+        Where the heights came from.
+
+    Attributes
+    ----------
+    heightfield : numpy.ndarray
+        The detrended heights, read-only, NaN where missing.
+    dx, dy, unit, detrend, source, boundary (always ``"open"``), n_missing
+    """
+
+    name = "measured"
+    boundary = "open"
+
+    def __init__(self, h, *, dx: float, dy: float | None = None, unit: str = "", detrend: str = "plane",
+                 source: str = "array"):
+        from .statistics import detrend as _detrend
+
+        a = _detrend(check_heightfield(h, name=f"measured heights ({source})", allow_missing=True), detrend)
+        a.setflags(write=False)
+        self.heightfield = a
+        self.dx = check_dx(dx)
+        self.dy = check_dy(dy, self.dx)
+        self.unit = str(unit)
+        self.detrend = detrend
+        self.source = str(source)
+        try:
+            self._facets = facets(a, boundary="open", dx=self.dx, dy=self.dy, allow_missing=True)
+        except ValueError as e:
+            raise ValueError(f"measured target {self.source}: {e}") from None
+
+    @classmethod
+    def from_file(cls, path, *, detrend: str = "plane") -> MeasuredTarget:
+        """Read ``path`` with :func:`ndf2hf.io.read_topography` (spacings and unit from the file)."""
+        from .io import read_topography
+
+        t = read_topography(path)
+        return cls(t.heights, dx=t.dx, dy=t.dy, unit=t.unit, detrend=detrend, source=t.source)
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        return self.heightfield.shape
+
+    @property
+    def n_missing(self) -> int:
+        return int(np.isnan(self.heightfield).sum())
+
+    @property
+    def valid(self) -> np.ndarray:
+        """Boolean mask of the valid points, shape ``(ny, nx)``."""
+        return np.isfinite(self.heightfield)
+
+    @property
+    def facets(self):
+        """The valid facets (:class:`ndf2hf.geometry.Facets`, open boundary)."""
+        return self._facets
+
+    def facet_sample(self) -> FacetSample:
+        """The valid facets' slopes and projected areas (see :class:`FacetSample`)."""
+        f = self._facets
+        return FacetSample(f.s_x, f.s_y, np.full(f.s_x.size, 0.5 * self.dx * self.dy))
+
+    def params(self) -> dict:
+        """``kind``, ``source``, ``shape``, ``dx``, ``dy``, ``unit``, ``detrend``, ``n_missing``."""
+        return {
+            "kind": self.name,
+            "source": self.source,
+            "shape": [int(n) for n in self.shape],
+            "dx": self.dx,
+            "dy": self.dy,
+            "unit": self.unit,
+            "detrend": self.detrend,
+            "n_missing": self.n_missing,
+        }
+
+    def ndf(self, theta_edges, phi_edges) -> NDF:
+        """The true-area histogram of the valid facets in the given bins (degrees), shape ``(T, P)``;
+        facets steeper than the last theta edge count in the last bin."""
+        te, pe = _check_edges_pair(theta_edges, phi_edges)
+        f = self._facets
+        return NDF(te, pe, histogram(f.theta_m, f.phi_m, f.area, te, pe))
+
+    def __repr__(self) -> str:
+        return (f"MeasuredTarget(shape={self.shape}, dx={self.dx!r}, dy={self.dy!r}, unit={self.unit!r}, "
+                f"source={self.source!r})")
 
 
 # --- analytic microfacet distributions ----------------------------------------------------------
@@ -430,6 +556,7 @@ def _fmt_edges(e: np.ndarray) -> str:
 #: Target kind -> class.
 TARGETS = {
     "heightfield": HeightfieldTarget,
+    "measured": MeasuredTarget,
     "beckmann": BeckmannTarget,
     "ggx": GGXTarget,
     "tabulated": TabulatedTarget,
@@ -510,8 +637,15 @@ def _make_tabulated(params: dict) -> TabulatedTarget:
     return TabulatedTarget.from_csv(params["path"])
 
 
+def _make_measured(params: dict) -> MeasuredTarget:
+    _reject_unknown("measured", params, {"path", "detrend"})
+    _require("measured", params, "path", "a topography file SurfaceTopography reads")
+    return MeasuredTarget.from_file(params["path"], detrend=params.get("detrend", "plane"))
+
+
 _BUILDERS = {
     "heightfield": _make_heightfield,
+    "measured": _make_measured,
     "beckmann": _make_microfacet(BeckmannTarget),
     "ggx": _make_microfacet(GGXTarget),
     "tabulated": _make_tabulated,
@@ -532,6 +666,8 @@ def make_target(kind: str, **params):
         ``generator`` (a :data:`ndf2hf.surfaces.GENERATORS` name), ``resolution``, ``seed``
         (default 0) and that generator's parameters; plus ``boundary`` (default ``"open"``) and
         ``dx`` (default 1; also passed to a generator that takes ``dx``).
+        ``measured``: ``path`` (any 2-D topography SurfaceTopography reads) and ``detrend``
+        (``plane``, default, ``none`` or ``curvature``).
         ``beckmann`` / ``ggx``: ``alpha`` and optional ``alpha_y``.
         ``tabulated``: ``path`` (a CSV file).
 

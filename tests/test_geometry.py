@@ -116,7 +116,8 @@ def test_rebin_sums():
 @pytest.mark.parametrize(
     "kwargs,match",
     [
-        ({"theta_edges": [0, 10, 80]}, "cover 0 to 90"),
+        ({"theta_edges": [5, 10, 90]}, "cover 0 to at most 90"),
+        ({"theta_edges": [0, 10, 95]}, "cover 0 to at most 90"),
         ({"theta_edges": [0, 50, 40, 90]}, "strictly increasing"),
         ({"phi_edges": [10, 360]}, "cover 0 to 360"),
         ({"theta_bins": 0}, "theta_bins"),

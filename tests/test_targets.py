@@ -434,7 +434,7 @@ GOOD_ROWS = [(0, 30, 0, 360, 0.5), (30, 60, 0, 360, 0.3), (60, 90, 0, 360, 0.2)]
         ([(0, 30, 0, 360, "nan"), *GOOD_ROWS[1:]], "NaN"),
         ([(0, 30, 0, 360, -0.1), *GOOD_ROWS[1:]], "non-negative"),
         ([(0, 30, 0, 360, 0), (30, 60, 0, 360, 0), (60, 90, 0, 360, 0)], "all zero"),
-        (GOOD_ROWS[:2], "cover 0 to 90"),
+        (GOOD_ROWS[1:], "cover 0 to at most 90"),
         ([(0, 30, 0, 180, 0.5), (0, 30, 180, 360, 0.1), *GOOD_ROWS[1:]], "missing"),
         ([(0, 30, 0, 360, "abc"), *GOOD_ROWS[1:]], "non-numeric"),
         ([], "no rows"),
@@ -447,6 +447,12 @@ def test_bad_tables(tmp_path, rows, word):
     assert "bad_table.csv" in str(e.value)
     with pytest.raises(ValueError, match="bad_table.csv"):
         make_target("tabulated", path=str(p))
+
+
+def test_table_may_end_at_theta_max(tmp_path):
+    t = TabulatedTarget.from_csv(_csv(tmp_path / "to60.csv", GOOD_ROWS[:2]))
+    assert t.table.theta_edges[-1] == 60.0
+    np.testing.assert_allclose(t.table.values[:, 0], [0.625, 0.375])
 
 
 def test_bad_table_files(tmp_path):
@@ -464,7 +470,7 @@ def test_ndf_rejects_wrong_shape():
 
 # --- factory --------------------------------------------------------------------------------
 def test_targets_registry():
-    assert set(TARGETS) == {"heightfield", "beckmann", "ggx", "tabulated"}
+    assert set(TARGETS) == {"heightfield", "measured", "beckmann", "ggx", "tabulated"}
 
 
 def test_make_target_microfacet():
