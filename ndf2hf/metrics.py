@@ -52,7 +52,7 @@ def heldout_edges(theta_edges: np.ndarray, phi_edges: np.ndarray, factor: int = 
 
 
 def wasserstein_theta(h, target, *, boundary: str = "open", dx: float = 1.0,
-                      bin_deg: float = WASSERSTEIN_BIN_DEG) -> float:
+                      bin_deg: float = WASSERSTEIN_BIN_DEG, dy: float | None = None) -> float:
     """Area-weighted 1-Wasserstein distance (degrees) between the theta distribution of ``h``'s
     facets and the target's.
 
@@ -61,7 +61,7 @@ def wasserstein_theta(h, target, *, boundary: str = "open", dx: float = 1.0,
     error of at most ``bin_deg``.
     """
     te, pe = uniform_edges(int(round(90.0 / bin_deg)), 1)
-    f = facets(h, boundary=boundary, dx=dx)
+    f = facets(h, boundary=boundary, dx=dx, dy=dy)
     m = histogram(f.theta_m, f.phi_m, f.area, te, pe).ravel()
     m = m / m.sum()
     t = _target_ndf(target, te, pe).values.ravel()
@@ -77,7 +77,7 @@ def _target_ndf(target, theta_edges, phi_edges) -> NDF:
 
 
 def evaluate(h, target, *, theta_edges, phi_edges, boundary: str = "open", dx: float = 1.0,
-             heldout_factor: int = 4) -> dict[str, float]:
+             heldout_factor: int = 4, dy: float | None = None) -> dict[str, float]:
     """All comparison metrics of heightfield ``h`` against ``target`` (an NDF or a target object).
 
     Returns a dict with ``mse`` (at the loss binning), ``rel_error``, ``heldout_mse`` and
@@ -87,7 +87,7 @@ def evaluate(h, target, *, theta_edges, phi_edges, boundary: str = "open", dx: f
     theta_edges = np.asarray(theta_edges, dtype=np.float64)
     phi_edges = np.asarray(phi_edges, dtype=np.float64)
     t = _target_ndf(target, theta_edges, phi_edges)
-    m = measure_ndf(h, theta_edges=theta_edges, phi_edges=phi_edges, boundary=boundary, dx=dx)
+    m = measure_ndf(h, theta_edges=theta_edges, phi_edges=phi_edges, boundary=boundary, dx=dx, dy=dy)
     out = {"mse": mse(m, t), "rel_error": rel_error(m, t)}
     fte, fpe = heldout_edges(theta_edges, phi_edges, heldout_factor)
     try:
@@ -95,11 +95,11 @@ def evaluate(h, target, *, theta_edges, phi_edges, boundary: str = "open", dx: f
     except ValueError:
         out["heldout_mse"] = out["heldout_rel_error"] = float("nan")
     else:
-        fm = measure_ndf(h, theta_edges=fte, phi_edges=fpe, boundary=boundary, dx=dx)
+        fm = measure_ndf(h, theta_edges=fte, phi_edges=fpe, boundary=boundary, dx=dx, dy=dy)
         out["heldout_mse"] = mse(fm, ft)
         out["heldout_rel_error"] = rel_error(fm, ft)
     try:
-        out["wasserstein_theta_deg"] = wasserstein_theta(h, target, boundary=boundary, dx=dx)
+        out["wasserstein_theta_deg"] = wasserstein_theta(h, target, boundary=boundary, dx=dx, dy=dy)
     except ValueError:
         out["wasserstein_theta_deg"] = float("nan")
     return out

@@ -17,6 +17,13 @@ distribution ``D(m) cos(theta_m)``. Each iteration
 The target distribution is tabulated on a fine grid (``theta_res_deg``, ``phi_sectors_fine``) from
 ``target.ndf`` (true-area frequencies times ``cos(theta)`` at the fine bin centre), piecewise uniform
 within fine bins; a table that cannot be refined is used at its own bins.
+
+A target that has its own facets (``target.facet_sample()``, e.g. a
+:class:`~ndf2hf.targets.MeasuredTarget`) is matched to *their* distribution instead, not to a
+binned table: by rank, facets get the target facets' weighted azimuth quantiles and, within each of
+``empirical_sectors`` azimuth runs of equal rank, their ``tan(theta_m)`` quantiles
+(:func:`rank_match_empirical`), interpolated between the target's facets. A surface that already has
+the target's facets is left as it is.
 """
 
 from __future__ import annotations
@@ -31,7 +38,7 @@ import scipy.fft
 
 from . import kernels
 from .annealing import normalize_rng, resolve_target
-from .geometry import check_boundary, check_dx, check_heightfield, facet_slopes
+from .geometry import check_boundary, check_dx, check_dy, check_heightfield, facet_slopes
 from .metrics import mse
 from .ndf import NDF, measure_ndf, uniform_edges
 from .result import CallbackState, History, SynthesisResult
@@ -156,22 +163,123 @@ def rank_match_stretched(sx: np.ndarray, sy: np.ndarray, tan_quantile, alpha_x: 
     return alpha_x * r_new * np.cos(ang_new), alpha_y * r_new * np.sin(ang_new)
 
 
-def edge_targets(sx: np.ndarray, sy: np.ndarray, shape, boundary: str, dx: float):
+def _weighted_quantile_table(values: np.ndarray, weights: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``(cum, sorted_values)``: the mid-point cumulative weights in (0, 1) of the sorted values, for
+    interpolating the weighted empirical quantile function."""
+    o = np.argsort(values, kind="stable")
+    v = values[o]
+    w = weights[o]
+    c = np.cumsum(w)
+    tot = c[-1]
+    if tot > 0:
+        c = (c - 0.5 * w) / tot
+    else:
+        c = (np.arange(v.size) + 0.5) / v.size
+    return c, v
+
+
+@dataclass(frozen=True)
+class EmpiricalSlopes:
+    """A target's facets prepared for :func:`rank_match_empirical`.
+
+    Attributes:
+        phi_cum, phi_sorted: the weighted empirical quantile function of ``phi_m`` (degrees).
+        sectors: per azimuth run ``s`` (facets whose weighted ``phi_m`` rank lies in
+            ``[s/S, (s+1)/S)``), ``(cum, tan_theta_sorted)``, the quantile function of ``tan(theta_m)``;
+            empty for 1-D (theta-only) matching.
+    """
+
+    phi_cum: np.ndarray
+    phi_sorted: np.ndarray
+    sectors: tuple
+    #: the quantile function ``(cum, tan_theta_sorted)`` of all facets (used with no sectors)
+    radius: tuple
+
+    @property
+    def n_sectors(self) -> int:
+        return len(self.sectors)
+
+    @classmethod
+    def from_sample(cls, s_x, s_y, weight, n_sectors: int = 64) -> EmpiricalSlopes:
+        """From facet slopes ``s_x, s_y`` and projected-area weights, shape ``(M,)`` each.
+        ``n_sectors`` 0: theta-only matching (each facet keeps its azimuth)."""
+        s_x = np.asarray(s_x, dtype=np.float64)
+        s_y = np.asarray(s_y, dtype=np.float64)
+        w = np.asarray(weight, dtype=np.float64)
+        if not (s_x.shape == s_y.shape == w.shape and s_x.ndim == 1 and s_x.size > 0):
+            raise ValueError("facet sample: s_x, s_y and weight must be 1-D arrays of one non-zero length")
+        if not (np.all(np.isfinite(s_x)) and np.all(np.isfinite(s_y)) and np.all(w >= 0) and w.sum() > 0):
+            raise ValueError("facet sample: slopes must be finite and weights non-negative, not all zero")
+        _, phi = facet_angles(s_x, s_y)
+        r = np.hypot(s_x, s_y)
+        radius = _weighted_quantile_table(r, w)
+        if int(n_sectors) <= 0:
+            return cls(np.zeros(0), np.zeros(0), (), radius)
+        n_sectors = int(min(n_sectors, s_x.size))
+        phi_cum, _ = _weighted_quantile_table(phi, w)
+        order = np.argsort(phi, kind="stable")
+        run = np.minimum((phi_cum * n_sectors).astype(np.int64), n_sectors - 1)
+        bounds = np.searchsorted(run, np.arange(n_sectors + 1), side="left")
+        sectors = []
+        for a, b in zip(bounds[:-1], bounds[1:]):
+            idx = order[a:b] if b > a else order[min(a, order.size - 1):][:1]
+            sectors.append(_weighted_quantile_table(r[idx], w[idx]))
+        return cls(phi_cum, phi[order], tuple(sectors), radius)
+
+
+def rank_match_empirical(sx: np.ndarray, sy: np.ndarray, emp: EmpiricalSlopes) -> tuple[np.ndarray, np.ndarray]:
+    """New slopes with a target's own facet distribution, assigned in the current facets' order.
+
+    Knothe-Rosenblatt by rank: the current facets (shape ``(N,)``) sorted by ``phi_m`` get the
+    target's weighted ``phi_m`` quantiles at ``(i + 0.5) / N``; rank ``i`` falls into run
+    ``floor((i + 0.5) / N * S)`` of ``S = emp.n_sectors``, and within run ``s`` the facets sorted by ``tan(theta_m)`` get run ``s``'s
+    quantiles of ``tan(theta_m)``. If the current facets already have the target's distribution
+    (same count, equal weights), every facet keeps its slopes. With no sectors (1-D matching) the
+    facets sorted by ``tan(theta_m)`` get the target's quantiles of it and keep their azimuths.
+    """
+    n = sx.size
+    r = np.hypot(sx, sy)
+    if emp.n_sectors == 0:
+        r_new = np.empty(n)
+        r_new[np.argsort(r, kind="stable")] = np.interp((np.arange(n) + 0.5) / n, *emp.radius)
+        flat = r == 0.0
+        scale = r_new / np.where(flat, 1.0, r)
+        return np.where(flat, -r_new, sx * scale), np.where(flat, 0.0, sy * scale)
+    _, phi = facet_angles(sx, sy)
+    order = np.argsort(phi, kind="stable")
+    q = (np.arange(n) + 0.5) / n
+    phi_new = np.empty(n)
+    phi_new[order] = np.interp(q, emp.phi_cum, emp.phi_sorted)
+    r_new = np.empty(n)
+    # rank i is in run floor((i + 0.5) / n * S), as the target's facets were split
+    run = np.minimum(((np.arange(n) + 0.5) / n * emp.n_sectors).astype(np.int64), emp.n_sectors - 1)
+    bounds = np.searchsorted(run, np.arange(emp.n_sectors + 1), side="left")
+    for (c, v), a, b in zip(emp.sectors, bounds[:-1], bounds[1:]):
+        if b > a:
+            idx = order[a:b]
+            r_new[idx[np.argsort(r[idx], kind="stable")]] = np.interp((np.arange(b - a) + 0.5) / (b - a), c, v)
+    ph = np.radians(phi_new)
+    return -r_new * np.cos(ph), -r_new * np.sin(ph)
+
+
+def edge_targets(sx: np.ndarray, sy: np.ndarray, shape, boundary: str, dx: float, dy: float | None = None):
     """Target edge differences from per-triangle slopes (triangle order of :mod:`ndf2hf.geometry`).
 
     Returns ``(u, v)``: ``u[y, x]`` for ``h[y, x+1] - h[y, x]`` and ``v[y, x]`` for
     ``h[y+1, x] - h[y, x]``; periodic shapes ``(ny, nx)``, open ``(ny, nx-1)`` and ``(ny-1, nx)``.
     Each is the mean of the (one or two) triangles that have that edge as a side.
+    ``dy`` (default ``dx``) is the spacing along y, turning ``s_y`` into height differences.
     """
+    dy = dx if dy is None else dy
     ny, nx = shape
     if boundary == "periodic":
         s = sx.reshape(ny, nx, 2) * dx
-        t = sy.reshape(ny, nx, 2) * dx
+        t = sy.reshape(ny, nx, 2) * dy
         u = 0.5 * (s[:, :, 0] + np.roll(s[:, :, 1], 1, axis=0))  # T1 of (y, x), T2 of (y-1, x)
         v = 0.5 * (np.roll(t[:, :, 0], 1, axis=1) + t[:, :, 1])  # T1 of (y, x-1), T2 of (y, x)
         return u, v
     s = sx.reshape(ny - 1, nx - 1, 2) * dx
-    t = sy.reshape(ny - 1, nx - 1, 2) * dx
+    t = sy.reshape(ny - 1, nx - 1, 2) * dy
     u = np.zeros((ny, nx - 1))
     cu = np.zeros((ny, nx - 1))
     u[:-1] += s[:, :, 0]
@@ -217,15 +325,19 @@ def integrate(u: np.ndarray, v: np.ndarray, shape, boundary: str, mean: float = 
     return scipy.fft.idctn(H, type=2, norm="ortho", workers=_FFT_WORKERS) + mean
 
 
-def fast_ndf(h, theta_edges, phi_edges, boundary: str, dx: float) -> NDF:
-    """:func:`~ndf2hf.ndf.measure_ndf` through the numba kernel (for loops over large fields)."""
+def fast_ndf(h, theta_edges, phi_edges, boundary: str, dx: float, dy: float | None = None) -> NDF:
+    """:func:`~ndf2hf.ndf.measure_ndf` through the numba kernel (for loops over large fields).
+
+    The kernel has one spacing; with ``dy`` different from ``dx`` the NumPy measurement is used."""
+    if dy is not None and dy != dx:
+        return measure_ndf(h, theta_edges=theta_edges, phi_edges=phi_edges, boundary=boundary, dx=dx, dy=dy)
     return NDF(theta_edges, phi_edges, kernels.measure_hist(h, boundary == "periodic", dx,
                                                             np.ascontiguousarray(theta_edges),
                                                             np.ascontiguousarray(phi_edges)))
 
 
-def _measure_loss(h, target_ndf: NDF, boundary: str, dx: float) -> float:
-    return mse(fast_ndf(h, target_ndf.theta_edges, target_ndf.phi_edges, boundary, dx), target_ndf)
+def _measure_loss(h, target_ndf: NDF, boundary: str, dx: float, dy: float | None = None) -> float:
+    return mse(fast_ndf(h, target_ndf.theta_edges, target_ndf.phi_edges, boundary, dx, dy), target_ndf)
 
 
 def starting_surface(shape, *, rng, correlation_length: float, dx: float, alpha_x: float = 0.5,
@@ -252,10 +364,13 @@ def project(
     theta_res_deg: float = 0.05,
     phi_sectors_fine: int = 72,
     stretched_sectors: int = 16,
+    empirical_sectors: int = 64,
     boundary: str = "periodic",
-    dx: float = 1.0,
+    dx: float | None = None,
+    dy: float | None = None,
     theta_bins: int = 9,
     phi_bins: int = 1,
+    theta_max: float = 90.0,
     theta_edges=None,
     phi_edges=None,
     tolerance: float = 0.0,
@@ -275,6 +390,13 @@ def project(
         correlation_length: of the Gaussian random starting surface, in cells (surface character:
             the projection keeps the start's rank order, hence its texture); ignored with ``x0``.
         relaxation: ``h <- h + relaxation * (P(h) - h)``; 1 is plain alternating projection.
+        empirical_sectors: azimuth runs of :func:`rank_match_empirical`, used when the target has
+            its own facets (``target.facet_sample()``, a measured target) and ``phi_bins > 1``;
+            with one phi bin the matching is by theta only (facets keep their azimuths).
+        dx, dy: output spacing along x and y. ``dx`` None: the target's own ``dx`` for a target with
+            its own facets (a measured one), else 1. ``dy`` None: likewise the target's ``dy``, else ``dx``.
+        theta_max: the uniform theta bins (``theta_bins``) cover [0, theta_max] degrees; steeper
+            facets count in the last bin. Ignored with ``theta_edges``.
         Other arguments as for :func:`ndf2hf.annealing.anneal`. Annealing-only options
         (``step_size``, ``schedule``, ``phi_sectors``) are accepted and ignored.
 
@@ -283,7 +405,11 @@ def project(
         (``temperature`` 0, ``acceptance_rate`` 1) and whose heightfield is the best iterate.
     """
     boundary = check_boundary(boundary)
-    dx = check_dx(dx)
+    has_facets = callable(getattr(target, "facet_sample", None))
+    dx = check_dx(dx if dx is not None else (target.dx if has_facets else 1.0))
+    if dy is None:
+        dy = target.dy if has_facets else dx
+    dy = check_dy(dy, dx)
     n_max = int(projection_iters if projection_iters is not None else iterations)
     if n_max < 0:
         raise ValueError(f"projection iterations must be non-negative, got {n_max}")
@@ -292,6 +418,8 @@ def project(
     if not (correlation_length > 0 and math.isfinite(correlation_length)):
         raise ValueError(f"correlation_length must be positive, got {correlation_length!r}")
     rng = normalize_rng(rng)
+    if theta_edges is None and float(theta_max) != 90.0:
+        theta_edges = uniform_edges(theta_bins, phi_bins, theta_max=theta_max)[0]
     loss_ndf = resolve_target(target, theta_bins=theta_bins, phi_bins=phi_bins,
                               theta_edges=theta_edges, phi_edges=phi_edges)
     if x0 is None:
@@ -300,10 +428,20 @@ def project(
             raise ValueError(f"resolution must be at least 2 points per side, got {resolution!r}")
         ax, ay = getattr(target, "alpha_x", 0.5), getattr(target, "alpha_y", 0.5)
         h = starting_surface(shape, rng=rng, correlation_length=correlation_length, dx=dx, alpha_x=ax, alpha_y=ay)
+        if dy != dx:
+            h = h * (dy / dx) ** 0.5  # any start will do: the rank order is what survives
     else:
         h = check_heightfield(x0, name="starting heightfield").copy()
     shape = h.shape
-    if hasattr(target, "alpha_x") and hasattr(target, "alpha_y") and not (
+    if has_facets:
+        mode = "empirical"
+        sample = target.facet_sample()
+        emp = EmpiricalSlopes.from_sample(sample.s_x, sample.s_y, sample.weight,
+                                          empirical_sectors if loss_ndf.phi_bins > 1 else 0)
+
+        def match(sx, sy):
+            return rank_match_empirical(sx, sy, emp)
+    elif hasattr(target, "alpha_x") and hasattr(target, "alpha_y") and not (
             target.alpha_x == target.alpha_y and loss_ndf.phi_bins == 1):
         mode = "stretched"
         unit = type(target)(1.0)
@@ -322,7 +460,7 @@ def project(
             return rank_match(sx, sy, dist)
 
     t_start = time.perf_counter()
-    loss = _measure_loss(h, loss_ndf, boundary, dx)
+    loss = _measure_loss(h, loss_ndf, boundary, dx, dy)
     initial = loss
     best, best_h = loss, h.copy()
     its, losses, bests = [0], [loss], [loss]
@@ -334,13 +472,13 @@ def project(
             if best <= tolerance:
                 status, message = "converged", f"loss {best:.6g} <= tolerance {tolerance:g}"
                 break
-            sx, sy = facet_slopes(h, boundary=boundary, dx=dx)
+            sx, sy = facet_slopes(h, boundary=boundary, dx=dx, dy=dy)
             mx, my = match(sx, sy)
-            u, v = edge_targets(mx, my, shape, boundary, dx)
+            u, v = edge_targets(mx, my, shape, boundary, dx, dy)
             hp = integrate(u, v, shape, boundary, mean=float(h.mean()))
             h = hp if relaxation == 1.0 else h + relaxation * (hp - h)
             k += 1
-            loss = _measure_loss(h, loss_ndf, boundary, dx)
+            loss = _measure_loss(h, loss_ndf, boundary, dx, dy)
             stall = stall + 1 if loss > best * (1.0 - rtol) else 0
             if loss < best:
                 best, best_h = loss, h.copy()
@@ -371,12 +509,12 @@ def project(
     return SynthesisResult(
         heightfield=best_h, initial_loss=float(initial),
         loss=mse(measure_ndf(best_h, theta_edges=loss_ndf.theta_edges, phi_edges=loss_ndf.phi_edges,
-                             boundary=boundary, dx=dx), loss_ndf),
+                             boundary=boundary, dx=dx, dy=dy), loss_ndf),
         n_iters=k, n_accepted=k, history=hist, message=message, success=status != "interrupted",
         status=status, wall_time_s=wall, strategy=strategy,
-        info={"matching": mode},
+        info={"matching": mode, "dx": dx, "dy": dy},
     )
 
 
-__all__ = ["project", "rank_match", "rank_match_stretched", "edge_targets", "integrate", "fast_ndf",
-           "slope_distribution", "SlopeDistribution"]
+__all__ = ["project", "rank_match", "rank_match_stretched", "rank_match_empirical", "EmpiricalSlopes",
+           "edge_targets", "integrate", "fast_ndf", "slope_distribution", "SlopeDistribution"]

@@ -187,3 +187,33 @@ def test_bad_files_are_one_line(tmp_path):
     with pytest.raises(ValueError, match="target.detrend"):
         make_target("measured", path=_path("di-3.di"), detrend="bogus")
     assert TARGETS["measured"] is MeasuredTarget
+
+
+# --- projection onto the measurement's own facets -------------------------------------------
+def test_rank_match_empirical_keeps_a_matching_surface():
+    from ndf2hf.projection import EmpiricalSlopes, rank_match_empirical
+
+    rng = np.random.default_rng(4)
+    sx, sy = rng.normal(size=5000) * 0.3, rng.standard_t(3, size=5000) * 0.1
+    for sectors in (0, 16):
+        emp = EmpiricalSlopes.from_sample(sx, sy, np.ones(sx.size), sectors)
+        mx, my = rank_match_empirical(sx, sy, emp)
+        np.testing.assert_allclose(mx, sx, atol=1e-12)
+        np.testing.assert_allclose(my, sy, atol=1e-12)
+        # from any start the matched slopes have the sample's distribution
+        ax, ay = rank_match_empirical(rng.normal(size=5000), rng.normal(size=5000), emp)
+        np.testing.assert_allclose(np.sort(np.hypot(ax, ay)), np.sort(np.hypot(sx, sy)), atol=1e-12)
+
+
+def test_projection_matches_measured_facets_at_finer_bins():
+    from ndf2hf.metrics import evaluate
+    from ndf2hf.projection import project
+
+    t = MeasuredTarget.from_file(_path("di-3.di"))
+    theta_max = float(np.ceil(np.quantile(t.facets.theta_m, 0.99) * 10) / 10)
+    te, pe = uniform_edges(9, 1, theta_max=theta_max)
+    r = project(t, resolution=64, boundary="periodic", theta_edges=te, phi_edges=pe, iterations=60,
+                rtol=0, patience=1000, rng=1)
+    assert r.info["matching"] == "empirical" and (r.info["dx"], r.info["dy"]) == (t.dx, t.dy)
+    ev = evaluate(r.heightfield, t, theta_edges=te, phi_edges=pe, boundary="periodic", dx=t.dx, dy=t.dy)
+    assert ev["heldout_rel_error"] < 2e-3  # 64x64 here; 256x256 reaches ~1.5e-5 (benchmark)
