@@ -35,7 +35,7 @@ def run(name, n, strategy, moves):
     if strategy in ("basic", "theta", "phi"):
         kw.update(iterations=moves, step_size=0.05, schedule=Geometric(0.01, (1e-4) ** (1.0 / moves)))
     elif strategy == "projection":
-        kw.update(iterations=60)
+        kw.update(projection_iters=60)
     else:
         kw.update(iterations=moves, projection_iters=60)
     t0 = time.perf_counter()

@@ -16,11 +16,13 @@ iterations: 1000            # moves
 step_size: 0.5              # maximum height change of one move
 seed: 0
 boundary: open              # open | periodic
-dx: 1.0                     # grid spacing
+dx: null                    # grid spacing along x (null: a measured target's own, else 1)
+dy: null                    # along y (null: a measured target's own, else dx)
 tolerance: 0.0              # stop early once the MSE is at most this (0: only on an exact match)
 time_budget_s: null         # stop after about this many seconds (null: no limit)
 ndf:
-  theta_bins: 9             # loss bins over theta_m in [0, 90] deg
+  theta_bins: 9             # loss bins over theta_m in [0, theta_max] deg
+  theta_max: 90.0           # steeper facets count in the last bin (real surfaces: a few degrees)
   phi_bins: 1               # loss bins over phi_m in [0, 360) deg
   heldout_factor: 4         # held-out metrics use bins this many times finer
 mlflow:

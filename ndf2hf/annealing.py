@@ -29,7 +29,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from . import kernels
-from .geometry import check_boundary, check_dx, check_heightfield, n_cells
+from .geometry import check_boundary, check_dx, check_heightfield, n_cells, resolve_spacing
 from .metrics import mse
 from .ndf import NDF, PHI_RANGE, measure_ndf, uniform_edges
 from .options import AnnealOptions, CommonOptions
@@ -265,7 +265,9 @@ def anneal(
     schedule: Schedule | str = _A.schedule,
     tolerance: float = _C.tolerance,
     boundary: str = _C.boundary,
-    dx: float = _C.dx,
+    dx: float | None = _C.dx,
+    dy: float | None = _C.dy,
+    theta_max: float = _C.theta_max,
     theta_bins: int = _C.theta_bins,
     phi_bins: int = _C.phi_bins,
     theta_edges=None,
@@ -312,6 +314,12 @@ def anneal(
         :class:`~ndf2hf.result.SynthesisResult`; ``checkpoint`` holds the final
         :class:`AnnealState`, from which a later call can ``resume``.
     """
+    dx, dy = resolve_spacing(target, dx, dy)
+    if dy != dx:
+        raise ValueError(f"{strategy}: annealing moves need square pixels (dy == dx), got dx={dx:g}, dy={dy:g}; "
+                         "use strategy projection or spectral")
+    if float(theta_max) != 90.0 and theta_edges is None:
+        raise ValueError(f"{strategy}: theta_max < 90 is supported by the projection and spectral strategies only")
     if isinstance(resolution, (int, np.integer)) and not isinstance(resolution, bool):
         shape = (int(resolution), int(resolution))
     else:

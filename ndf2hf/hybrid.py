@@ -18,7 +18,7 @@ import time
 import numpy as np
 
 from .annealing import Annealer, kernel_seed, normalize_rng, resolve_target, run_annealer
-from .geometry import facet_slopes
+from .geometry import facet_slopes, resolve_spacing
 from .metrics import heldout_edges, mse, rel_error
 from .ndf import measure_ndf
 from .projection import fast_ndf, project
@@ -45,6 +45,7 @@ def hybrid(
     theta_res_deg: float = _H.theta_res_deg,
     phi_sectors_fine: int = _H.phi_sectors_fine,
     stretched_sectors: int = _H.stretched_sectors,
+    empirical_sectors: int = _H.empirical_sectors,
     polish_strategy: str = _H.polish_strategy,
     polish_step: float | None = _H.polish_step,
     polish_schedule: Schedule | str | None = _H.polish_schedule,
@@ -53,7 +54,9 @@ def hybrid(
     guard_patience: int = _H.guard_patience,
     heldout_factor: int = _H.heldout_factor,
     boundary: str = _C.boundary,
-    dx: float = _C.dx,
+    dx: float | None = _C.dx,
+    dy: float | None = _C.dy,
+    theta_max: float = _C.theta_max,
     theta_bins: int = _C.theta_bins,
     phi_bins: int = _C.phi_bins,
     theta_edges=None,
@@ -79,6 +82,12 @@ def hybrid(
         heldout_factor: held-out bins are this many times finer than the loss bins.
         Projection options (``rtol``, ``correlation_length``, ...) as for :func:`ndf2hf.projection.project`.
     """
+    dx, dy = resolve_spacing(target, dx, dy)
+    if dy != dx:
+        raise ValueError(f"{strategy}: annealing moves need square pixels (dy == dx), got dx={dx:g}, dy={dy:g}; "
+                         "use strategy projection or spectral")
+    if float(theta_max) != 90.0 and theta_edges is None:
+        raise ValueError(f"{strategy}: theta_max < 90 is supported by the projection and spectral strategies only")
     rng = normalize_rng(rng)
     t_start = time.perf_counter()
     loss_ndf = resolve_target(target, theta_bins=theta_bins, phi_bins=phi_bins,
@@ -91,7 +100,7 @@ def hybrid(
                    rng=rng, callback=callback, time_budget_s=time_budget_s, record_points=record_points,
                    rtol=rtol, patience=patience, correlation_length=correlation_length,
                    relaxation=relaxation, theta_res_deg=theta_res_deg, phi_sectors_fine=phi_sectors_fine,
-                   stretched_sectors=stretched_sectors)
+                   stretched_sectors=stretched_sectors, empirical_sectors=empirical_sectors)
     h0 = proj.heightfield
     fte, fpe = heldout_edges(loss_ndf.theta_edges, loss_ndf.phi_edges, heldout_factor)
     held_target = target.ndf(fte, fpe) if hasattr(target, "ndf") else None

@@ -67,8 +67,10 @@ class CommonOptions:
     Attributes:
         resolution: points per side of the synthesised heightfield (``h`` has shape (n, n)).
         boundary: ``open`` ((n-1)^2 cells) or ``periodic`` (n^2 cells, the field tiles).
-        dx: grid spacing.
-        theta_bins, phi_bins: loss bins, uniform over theta_m in [0, 90] and phi_m in [0, 360).
+        dx, dy: grid spacing along x (columns) and y (rows). ``dx`` None: the target's own spacing
+            when it has one (a measured target), else 1; ``dy`` None: likewise, else ``dx``.
+        theta_bins, phi_bins: loss bins, uniform over theta_m in [0, theta_max] and phi_m in [0, 360).
+        theta_max: the theta bins' upper edge in degrees (steeper facets count in the last bin).
         tolerance: stop as soon as the loss is at most this (0: only on an exact match).
         time_budget_s: stop after about this many seconds (None: no limit).
         record_points: the history holds about this many records.
@@ -76,9 +78,11 @@ class CommonOptions:
 
     resolution: int = 8
     boundary: str = "open"
-    dx: float = 1.0
+    dx: Optional[float] = None
+    dy: Optional[float] = None
     theta_bins: int = 9
     phi_bins: int = 1
+    theta_max: float = 90.0
     tolerance: float = 0.0
     time_budget_s: Optional[float] = None
     record_points: int = 2000
@@ -86,8 +90,11 @@ class CommonOptions:
     def __post_init__(self):
         _int("resolution", self.resolution, lo=2, hi=MAX_RESOLUTION, what=" (points per side)")
         _choice("boundary", self.boundary, BOUNDARIES)
-        _float("dx", self.dx, lo=0, lo_open=True, what=" (grid spacing)")
+        for name in ("dx", "dy"):
+            if getattr(self, name) is not None:
+                _float(name, getattr(self, name), lo=0, lo_open=True, what=" (grid spacing) or None")
         _int("theta_bins", self.theta_bins, lo=1, hi=MAX_BINS)
+        _float("theta_max", self.theta_max, lo=0, lo_open=True, hi=90.0, what=" (degrees)")
         _int("phi_bins", self.phi_bins, lo=1, hi=MAX_BINS)
         _float("tolerance", self.tolerance, lo=0, what=" (stop once the MSE is at most this)")
         if self.time_budget_s is not None:
@@ -139,6 +146,8 @@ class ProjectionOptions:
         correlation_length: of the Gaussian random starting surface, in cells.
         relaxation: ``h <- h + relaxation * (P(h) - h)``; 1 is plain alternating projection.
         stretched_sectors: azimuth sectors of the 2-D matching of anisotropic Beckmann / GGX.
+        empirical_sectors: azimuth runs of the matching to a target's own facets (measured
+            targets) when ``phi_bins > 1``.
         theta_res_deg: resolution of the target's theta quantile table, in degrees.
         phi_sectors_fine: azimuth sectors of the quantile table of other 2-D targets.
     """
@@ -151,6 +160,7 @@ class ProjectionOptions:
     stretched_sectors: int = 16
     theta_res_deg: float = 0.05
     phi_sectors_fine: int = 72
+    empirical_sectors: int = 64
 
     def __post_init__(self):
         _int("projection_iters", self.projection_iters, lo=0)
@@ -162,6 +172,7 @@ class ProjectionOptions:
         _int("stretched_sectors", self.stretched_sectors, lo=1, hi=3600)
         _float("theta_res_deg", self.theta_res_deg, lo=0, lo_open=True, hi=10.0)
         _int("phi_sectors_fine", self.phi_sectors_fine, lo=1, hi=3600)
+        _int("empirical_sectors", self.empirical_sectors, lo=1, hi=3600)
 
 
 @dataclass(frozen=True)

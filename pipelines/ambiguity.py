@@ -147,7 +147,7 @@ def explore(cfg: DictConfig, *, command_overrides: list[str] | None = None) -> d
                 "correlation_length_option": job.strategy_options.get("correlation_length", math.nan),
                 "best_mse": m["best_mse"], "heldout_rel_error": m.get("heldout_rel_error", math.nan),
                 "wasserstein_theta_deg": m.get("wasserstein_theta_deg", math.nan),
-                "autocorrelation_length": autocorrelation_length(h, dx=c.dx), "height_rms": height_rms(h),
+                "autocorrelation_length": autocorrelation_length(h, dx=job.dx), "height_rms": height_rms(h),
                 "g1_rmse_vs_smith": cur["g1_rmse"],
                 "g1_orientation_spread": orient["orientation_spread_rms"],
                 "brdf_rel_error": render.brdf_rel_error(br) if br is not None else math.nan,

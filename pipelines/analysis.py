@@ -47,13 +47,13 @@ def write_artifacts(out: Path, job: Job, result, details: dict | None = None) ->
     h = np.asarray(result.heightfield, dtype=np.float64)
     np.save(out / "heightfield.npy", h)
     measured = ndf2hf.measure_ndf(h, theta_edges=job.theta_edges, phi_edges=job.phi_edges,
-                                  boundary=c.boundary, dx=c.dx)
+                                  boundary=c.boundary, dx=job.dx, dy=job.dy)
     job.target_ndf.to_csv(out / "target_ndf.csv")
     measured.to_csv(out / "measured_ndf.csv")
     png_lo, png_hi = save_heightfield_png(h, out / "heightfield.png")  # 0 and 65535 stand for these
     plotting.save(plotting.plot_ndf(job.target_ndf, measured, mse=result.loss,
                                     title=f"{job.strategy}: target beside measured NDF"), out / "ndf.png")
-    plotting.save(plotting.plot_heightfield_3d(h, reference=job.target_heightfield, dx=c.dx),
+    plotting.save(plotting.plot_heightfield_3d(h, reference=job.target_heightfield, dx=job.dx),
                   out / "heightfield_3d.png")
     plotting.save(plotting.plot_run_curve(result.history), out / "mse_curve.png")
     if job.target_heightfield is not None:
@@ -64,10 +64,10 @@ def write_artifacts(out: Path, job: Job, result, details: dict | None = None) ->
                delimiter=",", header="iteration,mse,best_mse,temperature,acceptance_rate", comments="",
                fmt=["%d", "%.17g", "%.17g", "%.17g", "%.17g"])
     metrics = ndf2hf.evaluate(h, job.target, theta_edges=job.theta_edges, phi_edges=job.phi_edges,
-                              boundary=c.boundary, dx=c.dx, heldout_factor=c.ndf.heldout_factor,
+                              boundary=c.boundary, dx=job.dx, dy=job.dy, heldout_factor=c.ndf.heldout_factor,
                               measured=measured, target_ndf=job.target_ndf)
     metrics.pop("mse", None)  # == best_mse; the name "mse" is the curve
-    metrics["autocorrelation_length"] = autocorrelation_length(h, dx=c.dx)
+    metrics["autocorrelation_length"] = autocorrelation_length(h, dx=job.dx)
     metrics["height_rms"] = height_rms(h)
     metrics["height_min"], metrics["height_max"] = png_lo, png_hi
     metrics.update(analyse(out, job, h, details))
@@ -126,14 +126,14 @@ def analyse(out: Path, job: Job, h, details: dict | None = None) -> dict[str, fl
     if a.mesh != "none":
         from ndf2hf.mesh import export_mesh
 
-        export_mesh(h, out / f"heightfield.{a.mesh}", dx=c.dx, boundary=c.boundary)
+        export_mesh(h, out / f"heightfield.{a.mesh}", dx=job.dx, boundary=c.boundary)
     if a.masking and c.boundary != "periodic":
         _say_once("masking", "masking is measured on periodic heightfields only (boundary=%s): skipped", c.boundary)
     elif a.masking:
         from ndf2hf.masking import masking_curves, masking_curves_to_csv
 
         theta = np.arange(0.0, 85.0 + 1e-9, a.masking_theta_step)
-        curves = masking_curves(h, job.target, theta_deg=theta, phi_deg=a.masking_phi, dx=c.dx,
+        curves = masking_curves(h, job.target, theta_deg=theta, phi_deg=a.masking_phi, dx=job.dx,
                                 n_samples=masking_samples(a, h), rng=c.seed)
         masking_curves_to_csv(curves, out / "masking.csv")
         plotting.save(plotting.plot_masking(curves), out / "masking.png")
@@ -141,7 +141,7 @@ def analyse(out: Path, job: Job, h, details: dict | None = None) -> dict[str, fl
         metrics["g1_max_abs"] = curves["g1_max_abs"]
         from ndf2hf.masking import masking_by_orientation
 
-        orient = masking_by_orientation(h, ORIENTATION_DIRECTIONS, dx=c.dx, n_samples=masking_samples(a, h),
+        orient = masking_by_orientation(h, ORIENTATION_DIRECTIONS, dx=job.dx, n_samples=masking_samples(a, h),
                                         rng=c.seed)
         metrics["g1_orientation_spread"] = orient["orientation_spread_rms"]  # 0 under Smith's assumption
         details.update(masking=curves, orientation=orient)
@@ -155,7 +155,7 @@ def analyse(out: Path, job: Job, h, details: dict | None = None) -> dict[str, fl
         elif getattr(job.target, "name", None) not in ("beckmann", "ggx"):
             _say_once("render-target", "rendered appearance needs a beckmann or ggx target: skipped")
         else:
-            pairs = render.render_pairs(h, job.target, dx=c.dx, boundary=c.boundary, spp=a.render_spp,
+            pairs = render.render_pairs(h, job.target, dx=job.dx, boundary=c.boundary, spp=a.render_spp,
                                         pixels=a.render_pixels, seed=c.seed, tiles=render_tiles(h))
             table = render.brdf_table(pairs)
             table.to_csv(out / "brdf.csv", index=False)

@@ -145,6 +145,7 @@ class ProjectionStrategyConf(StrategyConf):
     stretched_sectors: int = ProjectionOptions.stretched_sectors
     theta_res_deg: float = ProjectionOptions.theta_res_deg
     phi_sectors_fine: int = ProjectionOptions.phi_sectors_fine
+    empirical_sectors: int = ProjectionOptions.empirical_sectors
 
 
 @dataclass
@@ -339,15 +340,18 @@ TARGET_SCHEMAS: dict[str, type[TargetConf]] = {
 # --- top level ----------------------------------------------------------------------------------
 @dataclass
 class NDFConf:
-    """Loss binning: ``theta_bins`` uniform bins over [0, 90] deg times ``phi_bins`` over [0, 360);
+    """Loss binning: ``theta_bins`` uniform bins over [0, theta_max] deg (steeper facets count in the
+    last bin) times ``phi_bins`` over [0, 360);
     held-out metrics use ``heldout_factor`` times finer bins."""
 
     theta_bins: int = CommonOptions.theta_bins
     phi_bins: int = CommonOptions.phi_bins
+    theta_max: float = CommonOptions.theta_max
     heldout_factor: int = HybridOptions.heldout_factor
 
     def __post_init__(self):
-        _core_check("ndf.", CommonOptions, {"theta_bins": self.theta_bins, "phi_bins": self.phi_bins})
+        _core_check("ndf.", CommonOptions, {"theta_bins": self.theta_bins, "phi_bins": self.phi_bins,
+                                            "theta_max": self.theta_max})
         _check_int("ndf.heldout_factor", self.heldout_factor, lo=2, hi=64)
 
 
@@ -422,7 +426,8 @@ class SynthesizeConfig:
     step_size: float = AnnealOptions.step_size
     seed: int = 0
     boundary: str = CommonOptions.boundary
-    dx: float = CommonOptions.dx
+    dx: Optional[float] = CommonOptions.dx
+    dy: Optional[float] = CommonOptions.dy
     tolerance: float = CommonOptions.tolerance
     time_budget_s: Optional[float] = CommonOptions.time_budget_s
     ndf: NDFConf = field(default_factory=NDFConf)
@@ -441,7 +446,7 @@ class SynthesizeConfig:
         if self.resume is not None and (not isinstance(self.resume, str) or not self.resume.strip()):
             raise ValueError(f"resume must be an MLflow run id or null, got {self.resume!r}")
         _core_check("", CommonOptions, {k: getattr(self, k) for k in (
-            "resolution", "boundary", "dx", "tolerance", "time_budget_s", "record_points")})
+            "resolution", "boundary", "dx", "dy", "tolerance", "time_budget_s", "record_points")})
         _core_check("", AnnealOptions, {"iterations": self.iterations, "step_size": self.step_size})
         _check_int("seed", self.seed, lo=0)
 

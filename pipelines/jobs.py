@@ -84,6 +84,7 @@ class Job:
         strategy: the strategy name.
         strategy_options: the strategy's own keyword options for :func:`ndf2hf.synthesize`.
         target_heightfield: the heightfield a ``heightfield`` target was measured on, else None.
+        dx, dy: the output spacing (``dx``/``dy`` or a measured target's own).
     """
 
     conf: SynthesizeConfig
@@ -95,13 +96,16 @@ class Job:
     strategy: str
     strategy_options: dict
     target_heightfield: np.ndarray | None
+    dx: float = 1.0
+    dy: float = 1.0
 
     def synthesize_kwargs(self) -> dict:
         """Keyword arguments of :func:`ndf2hf.synthesize` besides ``target``, ``callback`` and
         ``rng``: the common options, the top-level keys the strategy uses, its own options."""
         c = self.conf
         kw: dict = dict(strategy=self.strategy, resolution=c.resolution, tolerance=c.tolerance,
-                        boundary=c.boundary, dx=c.dx, theta_bins=c.ndf.theta_bins, phi_bins=c.ndf.phi_bins,
+                        boundary=c.boundary, dx=self.dx, dy=self.dy, theta_bins=c.ndf.theta_bins,
+                        phi_bins=c.ndf.phi_bins, theta_max=c.ndf.theta_max,
                         time_budget_s=c.time_budget_s, record_points=c.record_points)
         if c.uses("iterations"):
             kw["iterations"] = c.iterations
@@ -134,7 +138,7 @@ def target_params(conf: SynthesizeConfig) -> tuple[str, dict, str]:
     t = conf.target
     if isinstance(t, HeightfieldTargetConf):
         boundary = t.boundary if t.boundary is not None else conf.boundary
-        dx = t.dx if t.dx is not None else conf.dx
+        dx = t.dx if t.dx is not None else (conf.dx if conf.dx is not None else 1.0)
         if t.path is not None:
             path = os.path.abspath(os.path.expanduser(t.path))
             return "heightfield", {"path": path, "height_scale": t.height_scale, "boundary": boundary, "dx": dx}, "target.path"
@@ -185,7 +189,8 @@ def prepare(conf: SynthesizeConfig) -> Job:
     except (ValueError, TypeError, OSError) as e:
         raise ConfigError(f"{key}: {describe_error(e)}") from None
     try:
-        theta_edges, phi_edges = ndf2hf.uniform_edges(conf.ndf.theta_bins, conf.ndf.phi_bins)
+        theta_edges, phi_edges = ndf2hf.uniform_edges(conf.ndf.theta_bins, conf.ndf.phi_bins,
+                                                      theta_max=conf.ndf.theta_max)
     except ValueError as e:
         raise ConfigError(f"ndf: {describe_error(e)}") from None
     try:
@@ -207,8 +212,14 @@ def prepare(conf: SynthesizeConfig) -> Job:
         ndf2hf.solvers.check_solver(conf.strategy.name)
     except ValueError as e:
         raise ConfigError(f"strategy.name: {describe_error(e)}") from None
+    from ndf2hf.geometry import resolve_spacing
+
+    dx, dy = resolve_spacing(target, conf.dx, conf.dy)
+    if dy != dx and conf.strategy.name not in ("projection", "spectral"):
+        raise ConfigError(f"dy={dy:g} differs from dx={dx:g}: strategy {conf.strategy.name} needs square pixels "
+                          "(use strategy=projection or spectral, or set dy=dx)")
     h_target = getattr(target, "heightfield", None)
-    return Job(
+    return Job(dx=dx, dy=dy,
         conf=conf, target=target, target_ndf=target_ndf, theta_edges=theta_edges, phi_edges=phi_edges,
         schedule=schedule, strategy=conf.strategy.name, strategy_options=options,
         target_heightfield=None if h_target is None else np.asarray(h_target, dtype=np.float64),

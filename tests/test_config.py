@@ -33,7 +33,8 @@ def test_defaults_are_the_documented_ones():
     c = conf_of()
     assert isinstance(c, C.SynthesizeConfig)
     assert (c.resolution, c.iterations, c.step_size, c.seed) == (8, 1000, 0.5, 0)
-    assert (c.boundary, c.dx, c.tolerance, c.time_budget_s) == ("open", 1.0, 0.0, None)
+    assert (c.boundary, c.dx, c.dy, c.tolerance, c.time_budget_s) == ("open", None, None, 0.0, None)
+    assert (prepare(c).dx, prepare(c).dy) == (1.0, 1.0)  # no measured target: unit spacing
     assert (c.ndf.theta_bins, c.ndf.phi_bins, c.ndf.heldout_factor) == (9, 1, 4)
     assert (c.mlflow.tracking_uri, c.mlflow.experiment) == (None, "ndf2hf")
     assert c.progress is True and c.record_points == 2000

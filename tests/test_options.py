@@ -43,7 +43,7 @@ def test_strategy_schema_fields_and_defaults_come_from_the_core(strategy):
 def test_top_level_schema_defaults_come_from_the_core():
     s = {f.name: f.default for f in dataclasses.fields(C.SynthesizeConfig)}
     for k, v in O.defaults(O.CommonOptions).items():
-        if k in ("theta_bins", "phi_bins"):
+        if k in ("theta_bins", "phi_bins", "theta_max"):
             assert getattr(C.NDFConf(), k) == v
         else:
             assert s[k] == v, k

@@ -1,5 +1,6 @@
 # Rank matching of the facets to the target, then least-squares integration (FFT periodic, DCT open),
-# iterated until the binned MSE stalls (ndf2hf.projection). `iterations` is not used.
+# iterated until the binned MSE stalls (ndf2hf.projection). `iterations`, `step_size` and `schedule`
+# are not used (and not logged). Other options and their defaults: ndf2hf/options.py.
 defaults:
   - /schema/strategy/projection@_here_
   - _self_
