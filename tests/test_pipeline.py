@@ -112,7 +112,8 @@ def test_sweep_groups_runs_under_one_parent(shared, sweep):
     sid = parent.data.tags["sweep_id"]
     assert parent.info.status == "FINISHED"
     assert parent.data.metrics["sweep_n_jobs"] == 3 and parent.data.metrics["sweep_n_failed"] == 0
-    assert parent.data.metrics["best_mse"] == min(r.data.metrics["best_mse"] for r in children)
+    assert parent.data.metrics["sweep_best_mse"] == min(r.data.metrics["best_mse"] for r in children)
+    assert "best_mse" not in parent.data.metrics  # parents sort apart from their jobs
     assert sorted(r.data.tags["strategy"] for r in children) == ["basic", "phi", "theta"]
     for r in children:
         assert r.info.status == "FINISHED"
