@@ -215,7 +215,7 @@ def read_ndf_csv(path):
     data = np.empty((len(rows) - 1, len(CSV_COLUMNS)), dtype=np.float64)
     for i, r in enumerate(rows[1:]):
         for j, (name, c) in enumerate(zip(CSV_COLUMNS, cols)):
-            where = f"NDF table {path}, row {i + 1}, column {name}"
+            where = f"NDF table {path}, data row {i + 1} (below the header), column {name}"
             if c >= len(r) or not r[c].strip():
                 raise ValueError(f"{where}: missing value")
             try:

@@ -53,7 +53,7 @@ SWEEP_FILE = "mlflow_sweep.json"
 MAX_BATCH_METRICS = 1000
 MAX_BATCH_PARAMS = 100
 #: Points per curve sent to MLflow (for its charts); the full record is the artifact history.csv.
-MAX_CURVE_POINTS = 500
+MAX_CURVE_POINTS = 200
 
 
 def _mlflow():

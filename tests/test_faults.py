@@ -27,6 +27,10 @@ def _synth(store, *overrides, run_dir):
                      "progress=false")
 
 
+def _heightfield(store, run, dst):
+    return np.load(store.client().download_artifacts(run.info.run_id, "heightfield.npy", str(dst)))
+
+
 def _artifacts(store, run):
     return {f.path for f in store.client().list_artifacts(run.info.run_id)}
 
@@ -42,10 +46,10 @@ def test_resume_from_a_checkpoint_equals_the_uninterrupted_run(store, tmp_path):
     assert "checkpoint.npz" in _artifacts(store, stopped)
     res = _synth(store, *LONG, f"resume={stopped.info.run_id}", run_dir=tmp_path / "resumed")
     assert res.returncode == 0, res.stderr
-    a = np.load(tmp_path / "full" / "artifacts" / "heightfield.npy")
-    b = np.load(tmp_path / "resumed" / "artifacts" / "heightfield.npy")
-    assert np.array_equal(a, b)
     resumed = [r for r in store.runs() if r.data.tags.get("resumed_from") == stopped.info.run_id]
+    a = _heightfield(store, runs["full"], tmp_path / "a")
+    b = _heightfield(store, resumed[0], tmp_path / "b")
+    assert np.array_equal(a, b)
     assert len(resumed) == 1 and resumed[0].data.metrics["best_mse"] == runs["full"].data.metrics["best_mse"]
 
 
@@ -88,10 +92,12 @@ def test_terminated_run_ends_killed_with_artifacts(store, sig, code):
                             stderr=subprocess.STDOUT, text=True)
     try:
         deadline = time.monotonic() + 60
-        started = store.tmp / "out" / "artifacts" / "config.yaml"  # written once the MLflow run exists
-        while time.monotonic() < deadline and not started.exists():  # (no client here: it would race
-            time.sleep(0.2)                                          #  the child creating the store)
-        assert started.exists()
+        def started():  # config.yaml is written once the MLflow run exists (no client here: it would
+            return list((store.db.parent / "mlruns").glob("*/artifacts/config.yaml"))  # race the child)
+
+        while time.monotonic() < deadline and not started():
+            time.sleep(0.2)
+        assert started()
         time.sleep(1.5)
         proc.send_signal(sig)
         out, _ = proc.communicate(timeout=60)
@@ -112,6 +118,7 @@ def _bad_files(d):
     np.save(d / "pickled.npy", np.array([{"a": 1}], dtype=object), allow_pickle=True)
     np.save(d / "wrong_shape.npy", np.zeros((2, 3, 4)))
     (d / "empty.npy").write_bytes(b"")
+    (d / "random.npy").write_bytes(np.random.default_rng(0).bytes(4096))
     (d / "empty.csv").write_text("")
     hdr = "theta_lo_deg,theta_hi_deg,phi_lo_deg,phi_hi_deg,value\n"
     (d / "negative.csv").write_text(hdr + "0,45,0,360,0.7\n45,90,0,360,-0.1\n")
@@ -123,7 +130,7 @@ def _bad_files(d):
 
 BAD = [
     # (overrides, text the one message must contain)
-    (["strategy=annealing"], "Available options in 'strategy'"),
+    (["strategy=annealing"], "choose one of: basic"),
     (["schedule.t0=0"], "schedule.t0"),
     (["schedule.t0=-5"], "schedule.t0"),
     (["schedule.gamma=0"], "schedule.gamma"),
@@ -136,6 +143,9 @@ BAD = [
     (["target=heightfield", "target.path={d}/nan.npy"], "nan.npy"),
     (["target=heightfield", "target.path={d}/pickled.npy"], "pickled.npy"),
     (["target=heightfield", "target.path={d}/wrong_shape.npy"], "wrong_shape.npy"),
+    (["target=heightfield", "target.path={d}/random.npy"], "header"),          # not "pickled"
+    (["target=tabulated", "target.path={d}/nan.csv"], "data row 1"),         # names the row ...
+    (["target=tabulated", "target.path={d}/nan.csv"], "value"),              # ... and the column
     (["target=tabulated", "target.path={d}/empty.csv"], "empty.csv"),
     (["target=tabulated", "target.path={d}/negative.csv"], "negative.csv"),
     (["target=tabulated", "target.path={d}/nan.csv"], "nan.csv"),
@@ -153,18 +163,19 @@ BAD = [
 def _message(overrides) -> str:
     """The one-line error a run with these overrides stops with, before any MLflow run (in process:
     Hydra composition, the structured config's checks, and building the target)."""
-    from hydra import compose, initialize_config_dir
+    from hydra import initialize_config_dir
     from hydra.errors import HydraException
     from omegaconf.errors import OmegaConfBaseException
 
     from pipelines import config as C
+    from pipelines.cli import UsageError, compose_checked
     from pipelines.jobs import ConfigError, describe_error, load_config, prepare
 
     try:
         with initialize_config_dir(config_dir=str(C.CONF_DIR), version_base="1.3"):
-            cfg = compose(config_name="config", overrides=list(overrides))
+            cfg = compose_checked("config", list(overrides))
         prepare(load_config(cfg))
-    except ConfigError as e:
+    except (ConfigError, UsageError) as e:
         return str(e)
     except (HydraException, OmegaConfBaseException) as e:
         return describe_error(e)
