@@ -562,9 +562,9 @@ def test_moved_names_are_re_exported():
 @pytest.mark.parametrize(
     "rows, where",
     [
-        ([GOOD_ROWS[0], (30, 60, 0, 360, "nan"), GOOD_ROWS[2]], "data row 2 (below the header), column value"),
-        ([GOOD_ROWS[0], GOOD_ROWS[1], (60, "x", 0, 360, 0.2)], "data row 3 (below the header), column theta_hi_deg"),
-        ([(0, 30, "inf", 360, 0.5), *GOOD_ROWS[1:]], "data row 1 (below the header), column phi_lo_deg"),
+        ([GOOD_ROWS[0], (30, 60, 0, 360, "nan"), GOOD_ROWS[2]], r"data row 2 \(below the header\), column value"),
+        ([GOOD_ROWS[0], GOOD_ROWS[1], (60, "x", 0, 360, 0.2)], r"data row 3 \(below the header\), column theta_hi_deg"),
+        ([(0, 30, "inf", 360, 0.5), *GOOD_ROWS[1:]], r"data row 1 \(below the header\), column phi_lo_deg"),
     ],
 )
 def test_bad_table_value_names_row_and_column(tmp_path, rows, where):
