@@ -32,6 +32,8 @@ progress: true              # a throttled one-line progress on stderr
 record_points: 2000         # points of the logged curves
 checkpoint_every_s: 60      # log a resumable checkpoint (checkpoint.npz) this often (null: only at a stop)
 resume: null                # an MLflow run id: continue that run's checkpoint (same overrides) to the same result
+relaunch: skip_finished     # in a sweep: skip jobs FINISHED before with the same config_hash, resume FAILED/KILLED
+                            # ones from their checkpoints (rerun: run every job again)
 debug:
   fail_at_iteration: null   # testing hook: raise once this many moves are made
 analysis:                   # measured on every result besides its NDF

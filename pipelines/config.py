@@ -436,6 +436,7 @@ class SynthesizeConfig:
     record_points: int = CommonOptions.record_points
     checkpoint_every_s: Optional[float] = 60.0
     resume: Optional[str] = None
+    relaunch: str = "skip_finished"
     debug: DebugConf = field(default_factory=DebugConf)
     analysis: AnalysisConf = field(default_factory=AnalysisConf)
 
@@ -445,6 +446,7 @@ class SynthesizeConfig:
                          what=" (seconds between checkpoints) or null")
         if self.resume is not None and (not isinstance(self.resume, str) or not self.resume.strip()):
             raise ValueError(f"resume must be an MLflow run id or null, got {self.resume!r}")
+        _check_choice("relaunch", self.relaunch, ["skip_finished", "rerun"])
         _core_check("", CommonOptions, {k: getattr(self, k) for k in (
             "resolution", "boundary", "dx", "dy", "tolerance", "time_budget_s", "record_points")})
         _core_check("", AnnealOptions, {"iterations": self.iterations, "step_size": self.step_size})

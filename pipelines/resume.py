@@ -6,7 +6,7 @@ from .jobs import ConfigError, run_params
 
 
 #: Config keys that may differ between a run and its resumption.
-RESUME_FREE_KEYS = ("resume", "mlflow.", "progress", "checkpoint_every_s", "time_budget_s", "debug.")
+RESUME_FREE_KEYS = ("resume", "relaunch", "mlflow.", "progress", "checkpoint_every_s", "time_budget_s", "debug.")
 
 
 def load_resume(client, c) -> dict:

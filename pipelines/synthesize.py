@@ -24,6 +24,7 @@ The task returns ``best_mse``, so a Hydra sweeper (e.g. Optuna) can minimise it.
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import math
 import sys
@@ -148,6 +149,13 @@ def run_job(conf: SynthesizeConfig, ctx: JobContext) -> float:
         from .resume import load_resume
 
         resume_state = load_resume(client, c)
+    elif ctx.multirun and c.relaunch == "skip_finished":
+        done, resume_state, resume_from = _relaunch(client, exp_id, job, ctx)
+        if done is not None:
+            return done
+        if resume_from is not None:
+            c = dataclasses.replace(c, resume=resume_from)
+            job = dataclasses.replace(job, conf=c)
     command = tracking.command_line(MODULE, reproduce_overrides(ctx.overrides, c.seed))
     rec = RunRecorder.start(uri, exp_id, run_name=run_name(job, ctx), tags=run_tags(job, ctx, command),
                             params=run_params(c), local_dir=Path(ctx.out_dir) / "artifacts", client=client)
@@ -195,6 +203,41 @@ def run_job(conf: SynthesizeConfig, ctx: JobContext) -> float:
     logger.info("best MSE %.6g (initial %.6g) after %d iterations in %.2f s (%s)", result.loss,
                 result.initial_loss, result.n_iters, result.wall_time_s, result.message)
     return float(result.loss)
+
+
+def _relaunch(client, exp_id: str, job: Job, ctx: JobContext):
+    """A relaunched sweep: ``(best_mse, None, None)`` when this job FINISHED before with the same
+    ``config_hash`` (skipped); ``(None, checkpoint, run_id)`` when it FAILED or was KILLED with a
+    checkpoint to resume; ``(None, None, None)`` to run it (again). Records what was done in the
+    sweep folder, for the parent's counts."""
+    from . import tracking
+    from .resume import load_resume
+
+    c = job.conf
+    prev = tracking.previous_runs(client, exp_id, tracking.config_hash(run_params(c)))
+    sweep_dir = (ctx.sweep or {}).get("sweep_dir")
+    for r in prev:
+        if r.info.status == "FINISHED":
+            logger.info("job %s: FINISHED before with the same config (run %s): skipped", ctx.num, r.info.run_id)
+            if sweep_dir:
+                tracking.record_relaunch(sweep_dir, ctx.num, "skipped", r.info.run_id)
+            return float(r.data.metrics.get("best_mse", math.nan)), None, None
+    broken = [r for r in prev if r.info.status in ("FAILED", "KILLED")]
+    if not broken:
+        return None, None, None
+    rid = broken[0].info.run_id
+    try:
+        state = load_resume(client, dataclasses.replace(c, resume=rid))
+    except ConfigError as e:
+        logger.info("job %s: run %s %s before; running it again (%s)", ctx.num, rid, broken[0].info.status, e)
+        if sweep_dir:
+            tracking.record_relaunch(sweep_dir, ctx.num, "rerun", rid)
+        return None, None, None
+    logger.info("job %s: run %s %s before: resuming its checkpoint (iteration %d)", ctx.num, rid,
+                broken[0].info.status, int(state["iteration"]))
+    if sweep_dir:
+        tracking.record_relaunch(sweep_dir, ctx.num, "resumed", rid)
+    return None, state, rid
 
 
 def solve_and_record(job: Job, rec, *, monitor=None, progress=None, details: dict | None = None, **kwargs):

@@ -221,7 +221,7 @@ def flatten(d: Mapping, prefix: str = "") -> dict[str, str]:
 #: Tag holding the run's environment (JSON): Python, package versions, CPU model and instruction set.
 ENV_TAG = "ndf2hf.env"
 #: Config keys that do not change a run's result (left out of its ``config_hash``).
-HASH_FREE_KEYS = ("mlflow.", "progress", "checkpoint_every_s", "resume", "debug.", "time_budget_s")
+HASH_FREE_KEYS = ("mlflow.", "progress", "checkpoint_every_s", "resume", "relaunch", "debug.")
 _ENV_JSON: str | None = None
 
 
@@ -468,6 +468,11 @@ def finish_sweep(info: dict, *, failed: bool = False) -> str:
     if best:
         metrics["sweep_best_mse"] = min(best)[0]
         set_tags(c, run_id, {"best_run_id": min(best)[1]})
+    relaunch = relaunch_counts(info["sweep_dir"])
+    if relaunch:
+        metrics.update({f"sweep_n_{k}": v for k, v in relaunch.items()})
+        logger.info("sweep %s relaunched: %s", info["sweep_id"],
+                    ", ".join(f"{v} {k}" for k, v in sorted(relaunch.items())))
     log_metrics(c, run_id, metrics)
     log_artifacts(c, run_id, [Path(info["sweep_dir"]) / "multirun.yaml"])
     status = "FAILED" if (failed or n_failed) else "FINISHED"
@@ -475,6 +480,34 @@ def finish_sweep(info: dict, *, failed: bool = False) -> str:
     logger.info("sweep %s: %d jobs, %d failed; parent run %s %s", info["sweep_id"], len(children),
                 n_failed, run_id, status)
     return status
+
+
+RELAUNCH_DIR = "relaunch"
+
+
+def record_relaunch(sweep_dir, num, action: str, run_id: str | None) -> None:
+    """Note what a relaunched sweep's job ``num`` did (``skipped``, ``resumed``, ``rerun``)."""
+    d = Path(sweep_dir) / RELAUNCH_DIR
+    d.mkdir(parents=True, exist_ok=True)
+    (d / f"{num}.json").write_text(json.dumps({"action": action, "run_id": run_id}), encoding="utf-8")
+
+
+def relaunch_counts(sweep_dir) -> dict[str, int]:
+    out: dict[str, int] = {}
+    for p in sorted((Path(sweep_dir) / RELAUNCH_DIR).glob("*.json")):
+        try:
+            a = json.loads(p.read_text(encoding="utf-8"))["action"]
+        except (OSError, ValueError, KeyError):
+            continue
+        out[a] = out.get(a, 0) + 1
+    return out
+
+
+def previous_runs(c, experiment_id: str, config_hash_: str):
+    """Synthesis runs of the experiment with this config hash, newest first."""
+    return c.search_runs([experiment_id], filter_string=(f"tags.config_hash = '{config_hash_}' and "
+                                                         f"tags.`{KIND_TAG}` = 'synthesize'"),
+                         order_by=["attributes.start_time DESC"], max_results=100)
 
 
 def _finish_open_sweeps_at_exit() -> None:
