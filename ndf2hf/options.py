@@ -13,8 +13,8 @@ outside its range raises ``ValueError`` naming the option and what is allowed, t
 the library and on the command line. The Hydra schemas in ``pipelines/config.py`` take their
 defaults from here too, and a test proves they agree.
 
-:data:`SOLVER_OPTIONS` maps each strategy to its options class: an option a strategy does not
-take is not a field of its class, so ``synthesize(..., strategy="projection", step_size=0.1)``
+:data:`ndf2hf.solvers.SOLVER_OPTIONS` maps each strategy to its options class (a new solver keeps
+its own options class in its own module): an option a strategy does not take is not a field of its class, so ``synthesize(..., strategy="projection", step_size=0.1)``
 is an error, not silently ignored.
 """
 
@@ -29,14 +29,15 @@ CHAIN_MODES = ("independent", "tempering")
 POLISH_STRATEGIES = ("basic", "theta")
 
 
-# --- checks (each raises ValueError naming the option and the allowed range) ----------------------
-def _int(name: str, v, *, lo: int, hi: int | None = None, what: str = "") -> None:
+# --- checks (each raises ValueError naming the option and the allowed range; used by the pipelines'
+# schemas too, so one wording) ----------------------------------------------------------------------
+def check_int(name: str, v, *, lo: int, hi: int | None = None, what: str = "") -> None:
     if isinstance(v, bool) or not isinstance(v, int) or v < lo or (hi is not None and v > hi):
         allowed = f"an integer >= {lo}" if hi is None else f"an integer from {lo} to {hi}"
         raise ValueError(f"{name} must be {allowed}{what}, got {v!r}")
 
 
-def _float(name: str, v, *, lo: float | None = None, lo_open: bool = False, hi: float | None = None,
+def check_float(name: str, v, *, lo: float | None = None, lo_open: bool = False, hi: float | None = None,
            what: str = "") -> None:
     ok = isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
     if ok and lo is not None and not (v > lo if lo_open else v >= lo):
@@ -54,7 +55,7 @@ def _float(name: str, v, *, lo: float | None = None, lo_open: bool = False, hi: 
         raise ValueError(f"{name} must be {allowed}{what}, got {v!r}")
 
 
-def _choice(name: str, v, choices) -> None:
+def check_choice(name: str, v, choices) -> None:
     if v not in choices:
         raise ValueError(f"{name} must be one of {list(choices)}, got {v!r}")
 
@@ -88,18 +89,18 @@ class CommonOptions:
     record_points: int = 2000
 
     def __post_init__(self):
-        _int("resolution", self.resolution, lo=2, hi=MAX_RESOLUTION, what=" (points per side)")
-        _choice("boundary", self.boundary, BOUNDARIES)
+        check_int("resolution", self.resolution, lo=2, hi=MAX_RESOLUTION, what=" (points per side)")
+        check_choice("boundary", self.boundary, BOUNDARIES)
         for name in ("dx", "dy"):
             if getattr(self, name) is not None:
-                _float(name, getattr(self, name), lo=0, lo_open=True, what=" (grid spacing) or None")
-        _int("theta_bins", self.theta_bins, lo=1, hi=MAX_BINS)
-        _float("theta_max", self.theta_max, lo=0, lo_open=True, hi=90.0, what=" (degrees)")
-        _int("phi_bins", self.phi_bins, lo=1, hi=MAX_BINS)
-        _float("tolerance", self.tolerance, lo=0, what=" (stop once the MSE is at most this)")
+                check_float(name, getattr(self, name), lo=0, lo_open=True, what=" (grid spacing) or None")
+        check_int("theta_bins", self.theta_bins, lo=1, hi=MAX_BINS)
+        check_float("theta_max", self.theta_max, lo=0, lo_open=True, hi=90.0, what=" (degrees)")
+        check_int("phi_bins", self.phi_bins, lo=1, hi=MAX_BINS)
+        check_float("tolerance", self.tolerance, lo=0, what=" (stop once the MSE is at most this)")
         if self.time_budget_s is not None:
-            _float("time_budget_s", self.time_budget_s, lo=0, lo_open=True, what=" (seconds) or None")
-        _int("record_points", self.record_points, lo=1, hi=100_000)
+            check_float("time_budget_s", self.time_budget_s, lo=0, lo_open=True, what=" (seconds) or None")
+        check_int("record_points", self.record_points, lo=1, hi=100_000)
 
 
 @dataclass(frozen=True)
@@ -126,13 +127,13 @@ class AnnealOptions:
     ladder_ratio: float = 10.0
 
     def __post_init__(self):
-        _int("iterations", self.iterations, lo=0, what=" (moves to make)")
-        _float("step_size", self.step_size, lo=0, lo_open=True, what=" (the maximum height change per move)")
-        _int("phi_sectors", self.phi_sectors, lo=1, hi=360, what=" (sectors around the centre)")
-        _int("chains", self.chains, lo=1, hi=64, what=" (parallel annealing chains)")
-        _choice("chain_mode", self.chain_mode, CHAIN_MODES)
-        _int("swap_every", self.swap_every, lo=1, what=" (moves between tempering swaps)")
-        _float("ladder_ratio", self.ladder_ratio, lo=1.0, what=" (hottest / coldest chain temperature)")
+        check_int("iterations", self.iterations, lo=0, what=" (moves to make)")
+        check_float("step_size", self.step_size, lo=0, lo_open=True, what=" (the maximum height change per move)")
+        check_int("phi_sectors", self.phi_sectors, lo=1, hi=360, what=" (sectors around the centre)")
+        check_int("chains", self.chains, lo=1, hi=64, what=" (parallel annealing chains)")
+        check_choice("chain_mode", self.chain_mode, CHAIN_MODES)
+        check_int("swap_every", self.swap_every, lo=1, what=" (moves between tempering swaps)")
+        check_float("ladder_ratio", self.ladder_ratio, lo=1.0, what=" (hottest / coldest chain temperature)")
 
 
 @dataclass(frozen=True)
@@ -163,16 +164,16 @@ class ProjectionOptions:
     empirical_sectors: int = 64
 
     def __post_init__(self):
-        _int("projection_iters", self.projection_iters, lo=0)
-        _float("rtol", self.rtol, lo=0)
-        _int("patience", self.patience, lo=1)
-        _float("correlation_length", self.correlation_length, lo=0, lo_open=True,
+        check_int("projection_iters", self.projection_iters, lo=0)
+        check_float("rtol", self.rtol, lo=0)
+        check_int("patience", self.patience, lo=1)
+        check_float("correlation_length", self.correlation_length, lo=0, lo_open=True,
                what=" (of the starting surface, in cells)")
-        _float("relaxation", self.relaxation, lo=0, lo_open=True, hi=2.0)
-        _int("stretched_sectors", self.stretched_sectors, lo=1, hi=3600)
-        _float("theta_res_deg", self.theta_res_deg, lo=0, lo_open=True, hi=10.0)
-        _int("phi_sectors_fine", self.phi_sectors_fine, lo=1, hi=3600)
-        _int("empirical_sectors", self.empirical_sectors, lo=1, hi=3600)
+        check_float("relaxation", self.relaxation, lo=0, lo_open=True, hi=2.0)
+        check_int("stretched_sectors", self.stretched_sectors, lo=1, hi=3600)
+        check_float("theta_res_deg", self.theta_res_deg, lo=0, lo_open=True, hi=10.0)
+        check_int("phi_sectors_fine", self.phi_sectors_fine, lo=1, hi=3600)
+        check_int("empirical_sectors", self.empirical_sectors, lo=1, hi=3600)
 
 
 @dataclass(frozen=True)
@@ -206,15 +207,15 @@ class HybridOptions(ProjectionOptions):
 
     def __post_init__(self):
         super().__post_init__()
-        _int("iterations", self.iterations, lo=0, what=" (polish moves)")
-        _choice("polish_strategy", self.polish_strategy, POLISH_STRATEGIES)
+        check_int("iterations", self.iterations, lo=0, what=" (polish moves)")
+        check_choice("polish_strategy", self.polish_strategy, POLISH_STRATEGIES)
         if self.polish_step is not None:
-            _float("polish_step", self.polish_step, lo=0, lo_open=True)
-        _int("polish_refine", self.polish_refine, lo=1, hi=3, what=" (polish bins per loss bin)")
+            check_float("polish_step", self.polish_step, lo=0, lo_open=True)
+        check_int("polish_refine", self.polish_refine, lo=1, hi=3, what=" (polish bins per loss bin)")
         if self.guard_every is not None:
-            _int("guard_every", self.guard_every, lo=1)
-        _int("guard_patience", self.guard_patience, lo=1)
-        _int("heldout_factor", self.heldout_factor, lo=2, hi=64)
+            check_int("guard_every", self.guard_every, lo=1)
+        check_int("guard_patience", self.guard_patience, lo=1)
+        check_int("heldout_factor", self.heldout_factor, lo=2, hi=64)
         if self.heldout_factor <= self.polish_refine:
             raise ValueError(f"heldout_factor ({self.heldout_factor}) must exceed polish_refine "
                              f"({self.polish_refine}): the guard must judge on bins the polish did not fit")
@@ -223,15 +224,6 @@ class HybridOptions(ProjectionOptions):
 # Generous upper bounds: they catch typos (an extra zero or three), not real experiments.
 MAX_RESOLUTION = 4096
 MAX_BINS = 3600
-
-#: strategy -> the class of its own options (beside :class:`CommonOptions`).
-SOLVER_OPTIONS: dict[str, type] = {
-    "basic": AnnealOptions,
-    "theta": AnnealOptions,
-    "phi": AnnealOptions,
-    "projection": ProjectionOptions,
-    "hybrid": HybridOptions,
-}
 
 #: Options of a strategy's class that only some of its strategies use.
 STRATEGY_ONLY = {"phi_sectors": ("phi",)}
@@ -246,9 +238,18 @@ def defaults(cls) -> dict[str, Any]:
     return {f.name: f.default for f in fields(cls)}
 
 
+def solver_options(strategy: str) -> type:
+    """The options class of ``strategy`` (:data:`ndf2hf.solvers.SOLVER_OPTIONS`)."""
+    from .solvers import SOLVER_OPTIONS
+
+    if strategy not in SOLVER_OPTIONS:
+        raise ValueError(f"unknown strategy {strategy!r}; choose one of {sorted(SOLVER_OPTIONS)}")
+    return SOLVER_OPTIONS[strategy]
+
+
 def used_options(strategy: str) -> tuple[str, ...]:
     """Every option ``strategy`` uses: the common ones, then its own."""
-    own = tuple(n for n in option_names(SOLVER_OPTIONS[strategy])
+    own = tuple(n for n in option_names(solver_options(strategy))
                 if strategy in STRATEGY_ONLY.get(n, (strategy,)))
     return option_names(CommonOptions) + own
 
@@ -256,10 +257,8 @@ def used_options(strategy: str) -> tuple[str, ...]:
 def check(strategy: str, options: dict[str, Any]) -> tuple[CommonOptions, Any]:
     """Validate ``options`` for ``strategy``: unknown names and out-of-range values raise
     ``ValueError`` (one line naming the option and what is allowed). Returns the two dataclasses."""
-    if strategy not in SOLVER_OPTIONS:
-        raise ValueError(f"unknown strategy {strategy!r}; choose one of {sorted(SOLVER_OPTIONS)}")
+    own_cls = solver_options(strategy)
     common_names = set(option_names(CommonOptions))
-    own_cls = SOLVER_OPTIONS[strategy]
     allowed = set(used_options(strategy))
     unknown = sorted(set(options) - allowed)
     if unknown:
@@ -274,5 +273,6 @@ def check(strategy: str, options: dict[str, Any]) -> tuple[CommonOptions, Any]:
     return common, own
 
 
-__all__ = ["CommonOptions", "AnnealOptions", "ProjectionOptions", "HybridOptions", "SOLVER_OPTIONS",
-           "used_options", "check", "defaults", "option_names", "BOUNDARIES"]
+__all__ = ["CommonOptions", "AnnealOptions", "ProjectionOptions", "HybridOptions", "solver_options",
+           "used_options", "check", "defaults", "option_names", "BOUNDARIES", "check_int", "check_float",
+           "check_choice"]

@@ -1,28 +1,41 @@
 """Every solver by name: :func:`synthesize` checks the options and dispatches on ``strategy``.
 
 All solvers take the target first and keyword-only options: the common ones
-(:class:`ndf2hf.options.CommonOptions`) plus their own (:data:`ndf2hf.options.SOLVER_OPTIONS`),
+(:class:`ndf2hf.options.CommonOptions`) plus their own (:data:`SOLVER_OPTIONS`),
 and ``x0``, ``rng``, ``callback`` (and ``resume``/``workers`` for annealing, explicit
 ``theta_edges``/``phi_edges`` for all). They return a :class:`~ndf2hf.result.SynthesisResult`.
 
-To add a solver: write ``ndf2hf/<name>.py`` with its function, add its options class to
-:mod:`ndf2hf.options` and one line to :data:`SOLVERS` here.
+To add a solver: write ``ndf2hf/<name>.py`` with its function (keyword-only options, their defaults
+read from a frozen options dataclass in the same module, checked in ``__post_init__``) and add
+one line to :data:`SOLVERS` and one to :data:`SOLVER_OPTIONS` here. The command line derives its
+``strategy=<name>`` schema from the options class (:mod:`pipelines.config`).
 """
 
 from __future__ import annotations
 
 from .annealing import anneal
 from .hybrid import hybrid
+from .options import AnnealOptions, HybridOptions, ProjectionOptions
 from .options import check as check_options
 from .projection import project
 from .result import SynthesisResult
 
+#: strategy -> solver function.
 SOLVERS = {
     "basic": anneal,
     "theta": anneal,
     "phi": anneal,
     "projection": project,
     "hybrid": hybrid,
+}
+
+#: strategy -> the class of its own options (beside :class:`ndf2hf.options.CommonOptions`).
+SOLVER_OPTIONS: dict[str, type] = {
+    "basic": AnnealOptions,
+    "theta": AnnealOptions,
+    "phi": AnnealOptions,
+    "projection": ProjectionOptions,
+    "hybrid": HybridOptions,
 }
 
 #: Arguments that are not options (no default to keep in one place, not logged as params).

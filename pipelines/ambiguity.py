@@ -171,7 +171,7 @@ def explore(cfg: DictConfig, *, command_overrides: list[str] | None = None) -> d
         out = parent.local_dir
         surf.to_csv(out / "surfaces.csv", index=False)
         pairs.to_csv(out / "pairs.csv", index=False)
-        plotting.save(plotting.plot_grid_3d([(h, n) for h, n in zip(hs, names)], dx=c0.dx, ncols=min(4, len(hs))),
+        plotting.save(plotting.plot_grid_3d([(h, n) for h, n in zip(hs, names)], dx=jobs[0][2].dx, ncols=min(4, len(hs))),
                       out / "surfaces.png")
         plotting.save(plotting.plot_masking_overlay(list(zip(names, curves))), out / "masking_overlay.png")
         md = ambiguity_markdown(surf, pairs, c0)

@@ -4,19 +4,59 @@
 the evaluation metrics; :func:`analyse` adds masking, rendered appearance and the mesh
 (``analysis.*``). The result's NDF is measured once here and shared by the files and metrics.
 
-To add a per-run analysis: a function in the core (``ndf2hf/``) that measures it, and a block in
-:func:`analyse` (behind an ``analysis.*`` key of :class:`pipelines.config.AnalysisConf`) that writes
-its file and returns its metrics.
+To add a per-run analysis (two files): a function in the core (``ndf2hf/``) that measures it, and
+here an ``analysis.*`` key in :class:`AnalysisConf` plus a block in :func:`analyse` that writes its
+file and returns its metrics.
 """
 
 from __future__ import annotations
 
 import logging
+from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING, Optional
 
-from .jobs import Job
+from ndf2hf.options import check_choice, check_float, check_int
+
+if TYPE_CHECKING:
+    from .jobs import Job
 
 logger = logging.getLogger(__name__)
+
+
+@dataclass
+class AnalysisConf:
+    """What each run measures on its heightfield besides the NDF (``ndf2hf.masking``,
+    ``pipelines.render``, ``ndf2hf.mesh``).
+
+    ``masking``: ray-cast masking against the target's Smith G1 (periodic runs only) on incidences
+    0..85 degrees every ``masking_theta_step`` at azimuths ``masking_phi``, with ``masking_samples``
+    points (null: the module's default). ``render``: ``auto`` (if Mitsuba is installed), ``on``
+    (required) or ``off``; ``render_spp`` samples per pixel, ``render_pixels`` per side.
+    ``mesh``: export the heightfield as ``ply``, ``obj`` or ``none``.
+    """
+
+    masking: bool = True
+    masking_theta_step: float = 5.0
+    masking_phi: list = field(default_factory=lambda: [0.0, 45.0, 90.0])
+    masking_samples: Optional[int] = None
+    render: str = "auto"
+    render_spp: int = 16
+    render_pixels: int = 64
+    mesh: str = "ply"
+
+    def __post_init__(self):
+        check_float("analysis.masking_theta_step", self.masking_theta_step, lo=0.0, lo_open=True, hi=85.0)
+        if not self.masking_phi or not all(isinstance(v, (int, float)) for v in self.masking_phi):
+            raise ValueError(f"analysis.masking_phi must be a non-empty list of azimuths in degrees, got {self.masking_phi!r}")
+        if self.masking_samples is not None:
+            check_int("analysis.masking_samples", self.masking_samples, lo=1)
+        check_choice("analysis.render", self.render, ["auto", "on", "off"])
+        check_int("analysis.render_spp", self.render_spp, lo=1, hi=4096)
+        check_int("analysis.render_pixels", self.render_pixels, lo=4, hi=2048)
+        check_choice("analysis.mesh", self.mesh, ["ply", "obj", "none"])
+
+
 
 
 def summary_metrics(result) -> dict[str, float]:

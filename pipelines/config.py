@@ -24,8 +24,8 @@ from typing import Any, Dict, Optional
 from hydra.core.config_store import ConfigStore
 from omegaconf import MISSING
 
-from ndf2hf.options import (MAX_RESOLUTION, AnnealOptions, CommonOptions, HybridOptions,
-                            ProjectionOptions)
+from ndf2hf.options import (MAX_RESOLUTION, AnnealOptions, CommonOptions, HybridOptions, ProjectionOptions,
+                            check_choice, check_float, check_int)
 from ndf2hf.schedules import Geometric, Linear, Schedule
 
 #: The folder holding ``conf/``: the default MLflow store is ``sqlite:///<PROJECT_ROOT>/mlflow.db``.
@@ -35,39 +35,15 @@ CONF_DIR = PROJECT_ROOT / "conf"
 from ndf2hf.options import BOUNDARIES  # noqa: E402
 
 
-# --- checks -------------------------------------------------------------------------------------
-def _check_int(key: str, value, *, lo: int, hi: int | None = None, what: str = "") -> None:
-    """Raise ValueError unless ``lo <= value (<= hi)``; the message names ``key`` and the range."""
-    if isinstance(value, bool) or not isinstance(value, int) or value < lo or (hi is not None and value > hi):
-        allowed = f"an integer >= {lo}" if hi is None else f"an integer from {lo} to {hi}"
-        raise ValueError(f"{key} must be {allowed}{what}, got {value!r}")
+# --- checks: the core's (ndf2hf.options), so the library and the command line word them alike ---------
+_check_int = check_int
+_check_choice = check_choice
 
 
-def _check_float(key: str, value, *, positive: bool = False, nonneg: bool = False,
-                 upper: float | None = None, upper_closed: bool = True, what: str = "") -> None:
+def _check_float(key: str, value, *, positive: bool = False, nonneg: bool = False, upper: float | None = None,
+                 what: str = "") -> None:
     """Raise ValueError unless ``value`` is a finite number in the stated range."""
-    ok = isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
-    if ok and positive and not value > 0:
-        ok = False
-    if ok and nonneg and not value >= 0:
-        ok = False
-    if ok and upper is not None and not (value <= upper if upper_closed else value < upper):
-        ok = False
-    if not ok:
-        if positive and upper is not None:
-            allowed = f"a number in (0, {upper:g}{']' if upper_closed else ')'}"
-        elif positive:
-            allowed = "a positive finite number"
-        elif nonneg:
-            allowed = "a non-negative finite number"
-        else:
-            allowed = "a finite number"
-        raise ValueError(f"{key} must be {allowed}{what}, got {value!r}")
-
-
-def _check_choice(key: str, value, choices) -> None:
-    if value not in choices:
-        raise ValueError(f"{key} must be one of {list(choices)}, got {value!r}")
+    check_float(key, value, lo=0.0 if (positive or nonneg) else None, lo_open=positive, hi=upper, what=what)
 
 
 # --- strategy -----------------------------------------------------------------------------------
@@ -91,7 +67,7 @@ class StrategyConf:
         from ndf2hf import SOLVERS
 
         _check_choice("strategy.name", self.name, sorted(SOLVERS))
-        from ndf2hf.options import SOLVER_OPTIONS
+        from ndf2hf.solvers import SOLVER_OPTIONS
 
         _core_check("strategy.", SOLVER_OPTIONS[self.name], self.options())
 
@@ -329,12 +305,33 @@ class TabulatedTargetConf(TargetConf):
             raise ValueError(f"target.path must be a CSV file, got {self.path!r}")
 
 
+@dataclass
+class MeasuredTargetConf(TargetConf):
+    """A measured topography (``ndf2hf.targets.MeasuredTarget``): any 2-D file SurfaceTopography
+    reads (AFM, optical profilers, ...), its spacing and unit from the file; ``detrend``: ``plane``
+    (least-squares plane removed), ``none`` or ``curvature``."""
+
+    name: str = "measured"
+    path: str = MISSING
+    detrend: str = "plane"
+
+    def __post_init__(self):
+        super().__post_init__()
+        if not isinstance(self.path, str) or not self.path.strip():
+            raise ValueError(f"target.path must be a topography file, got {self.path!r}")
+        _check_choice("target.detrend", self.detrend, ["plane", "none", "curvature"])
+
+
 TARGET_SCHEMAS: dict[str, type[TargetConf]] = {
     "heightfield": HeightfieldTargetConf,
+    "measured": MeasuredTargetConf,
     "beckmann": BeckmannTargetConf,
     "ggx": GGXTargetConf,
     "tabulated": TabulatedTargetConf,
 }
+
+
+from .analysis import AnalysisConf  # noqa: E402 - the per-run analyses keep their own options
 
 
 # --- top level ----------------------------------------------------------------------------------
@@ -367,39 +364,6 @@ class MLflowConf:
             raise ValueError(f"mlflow.tracking_uri must be a tracking URI or null, got {self.tracking_uri!r}")
         if not isinstance(self.experiment, str) or not self.experiment.strip():
             raise ValueError(f"mlflow.experiment must be a non-empty name, got {self.experiment!r}")
-
-
-@dataclass
-class AnalysisConf:
-    """What each run measures on its heightfield besides the NDF (``ndf2hf.masking``,
-    ``pipelines.render``, ``ndf2hf.mesh``).
-
-    ``masking``: ray-cast masking against the target's Smith G1 (periodic runs only) on incidences
-    0..85 degrees every ``masking_theta_step`` at azimuths ``masking_phi``, with ``masking_samples``
-    points (null: the module's default). ``render``: ``auto`` (if Mitsuba is installed), ``on``
-    (required) or ``off``; ``render_spp`` samples per pixel, ``render_pixels`` per side.
-    ``mesh``: export the heightfield as ``ply``, ``obj`` or ``none``.
-    """
-
-    masking: bool = True
-    masking_theta_step: float = 5.0
-    masking_phi: list = field(default_factory=lambda: [0.0, 45.0, 90.0])
-    masking_samples: Optional[int] = None
-    render: str = "auto"
-    render_spp: int = 16
-    render_pixels: int = 64
-    mesh: str = "ply"
-
-    def __post_init__(self):
-        _check_float("analysis.masking_theta_step", self.masking_theta_step, positive=True, upper=85.0)
-        if not self.masking_phi or not all(isinstance(v, (int, float)) for v in self.masking_phi):
-            raise ValueError(f"analysis.masking_phi must be a non-empty list of azimuths in degrees, got {self.masking_phi!r}")
-        if self.masking_samples is not None:
-            _check_int("analysis.masking_samples", self.masking_samples, lo=1)
-        _check_choice("analysis.render", self.render, ["auto", "on", "off"])
-        _check_int("analysis.render_spp", self.render_spp, lo=1, hi=4096)
-        _check_int("analysis.render_pixels", self.render_pixels, lo=4, hi=2048)
-        _check_choice("analysis.mesh", self.mesh, ["ply", "obj", "none"])
 
 
 @dataclass
@@ -546,9 +510,65 @@ class AmbiguityConfig:
                              "[[strategy=projection, seed=0], [strategy=projection, seed=1]]")
 
 
+def derived_strategy_schema(name: str) -> type[StrategyConf]:
+    """The schema of a strategy that the core registers without one here: one field per option of
+    its options class (:data:`ndf2hf.solvers.SOLVER_OPTIONS`), same defaults, except the options
+    that are top-level keys (``iterations``, ``step_size``, ``schedule``) or ``ndf.heldout_factor``."""
+    import typing
+    from dataclasses import make_dataclass
+
+    from ndf2hf.solvers import SOLVER_OPTIONS
+
+    cls = SOLVER_OPTIONS[name]
+    hints = typing.get_type_hints(cls)
+    specs: list = [("name", str, field(default=name))]
+    for f in fields(cls):
+        if f.name in STRATEGY_TOP_LEVEL_KEYS or f.name == "heldout_factor":
+            continue
+        typ = hints.get(f.name, Any)
+        specs.append((f.name, typ, field(default=f.default)))
+    return make_dataclass(f"{name.title()}StrategyConf", specs, bases=(StrategyConf,))
+
+
+def derived_target_schema(name: str) -> type[TargetConf] | None:
+    """The schema of an analytic (microfacet) target the core registers without one here."""
+    from dataclasses import make_dataclass
+
+    from ndf2hf.targets import TARGETS, MicrofacetTarget
+
+    cls = TARGETS[name]
+    if not (isinstance(cls, type) and issubclass(cls, MicrofacetTarget)):
+        return None
+    return make_dataclass(f"{cls.__name__}Conf", [("name", str, field(default=name))], bases=(MicrofacetTargetConf,))
+
+
+def _derive_missing_schemas() -> list[tuple[str, str]]:
+    """Schemas for strategies and analytic targets of the core that have none here; returns the
+    ``(group, name)`` pairs that also have no YAML file (registered as options directly)."""
+    from ndf2hf.solvers import SOLVERS
+    from ndf2hf.targets import TARGETS
+
+    bare = []
+    for name in SOLVERS:
+        if name not in STRATEGY_SCHEMAS:
+            STRATEGY_SCHEMAS[name] = derived_strategy_schema(name)
+            if not (CONF_DIR / "strategy" / f"{name}.yaml").exists():
+                bare.append(("strategy", name))
+    for name in TARGETS:
+        if name not in TARGET_SCHEMAS:
+            schema = derived_target_schema(name)
+            if schema is not None:
+                TARGET_SCHEMAS[name] = schema
+                if not (CONF_DIR / "target" / f"{name}.yaml").exists():
+                    bare.append(("target", name))
+    return bare
+
+
 def register_configs() -> None:
-    """Store every schema in Hydra's ConfigStore (idempotent)."""
+    """Store every schema in Hydra's ConfigStore (idempotent). A strategy or analytic target of
+    the core with no YAML file here is registered as a group option directly."""
     cs = ConfigStore.instance()
+    bare = _derive_missing_schemas()
     cs.store(name="synthesize_schema", node=SynthesizeConfig)
     cs.store(name="report_schema", node=ReportConfig)
     cs.store(name="tune_schema", node=TuneConfig)
@@ -557,6 +577,8 @@ def register_configs() -> None:
                            ("target", TARGET_SCHEMAS)):
         for name, node in schemas.items():
             cs.store(group=f"schema/{group}", name=name, node=node)
+    for group, name in bare:
+        cs.store(group=group, name=name, node=STRATEGY_SCHEMAS[name] if group == "strategy" else TARGET_SCHEMAS[name])
 
 
 register_configs()

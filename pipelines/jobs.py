@@ -24,7 +24,8 @@ from omegaconf.errors import MissingMandatoryValue, OmegaConfBaseException
 
 from ndf2hf.options import used_options
 
-from .config import STRATEGY_TOP_LEVEL_KEYS, HeightfieldTargetConf, SynthesizeConfig, TabulatedTargetConf
+from .config import (STRATEGY_TOP_LEVEL_KEYS, HeightfieldTargetConf, MeasuredTargetConf, SynthesizeConfig,
+                     TabulatedTargetConf)
 
 logger = logging.getLogger(__name__)
 
@@ -170,6 +171,8 @@ def target_params(conf: SynthesizeConfig) -> tuple[str, dict, str]:
         return "heightfield", params, "target.generator"
     if isinstance(t, TabulatedTargetConf):
         return "tabulated", {"path": os.path.abspath(os.path.expanduser(t.path))}, "target.path"
+    if isinstance(t, MeasuredTargetConf):
+        return "measured", {"path": os.path.abspath(os.path.expanduser(t.path)), "detrend": t.detrend}, "target.path"
     params = {k: v for k, v in dataclasses.asdict(t).items() if k != "name"}
     return t.name, params, "target"
 
@@ -218,6 +221,7 @@ def prepare(conf: SynthesizeConfig) -> Job:
     if dy != dx and conf.strategy.name not in ("projection", "spectral"):
         raise ConfigError(f"dy={dy:g} differs from dx={dx:g}: strategy {conf.strategy.name} needs square pixels "
                           "(use strategy=projection or spectral, or set dy=dx)")
+    conf = dataclasses.replace(conf, dx=dx, dy=dy)  # the run records the spacing it used
     h_target = getattr(target, "heightfield", None)
     return Job(dx=dx, dy=dy,
         conf=conf, target=target, target_ndf=target_ndf, theta_edges=theta_edges, phi_edges=phi_edges,

@@ -114,6 +114,8 @@ def run_tags(job: Job, ctx: JobContext, command: str) -> dict:
     }
     if c.uses("schedule"):
         tags["schedule"] = c.schedule.name
+    if getattr(job.target, "unit", None):
+        tags["unit"] = job.target.unit  # of heights, dx and dy (a measured target's)
     if ctx.preset:
         tags["experiment_preset"] = ctx.preset
     if ctx.sweep is not None:

@@ -53,7 +53,8 @@ def test_defaults_are_the_documented_ones():
 def test_strategy_options(name, cls):
     """The YAML of each strategy sets its schema's (hence the core's) defaults, and the job passes
     them on unchanged."""
-    from ndf2hf.options import SOLVER_OPTIONS, defaults
+    from ndf2hf.options import defaults
+    from ndf2hf.solvers import SOLVER_OPTIONS
 
     c = conf_of(f"strategy={name}")
     assert type(c.strategy) is cls and c.strategy.name == name

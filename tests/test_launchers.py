@@ -19,6 +19,7 @@ from hydra import compose, initialize_config_dir
 
 from pipeline_support import Store
 from pipelines import config as C
+from pipelines import tracking
 from pipelines.synthesize import ARTIFACTS
 
 LAUNCHERS = C.CONF_DIR / "hydra" / "launcher"
@@ -58,7 +59,12 @@ def _check_complete_sweep(store: Store, n: int, launcher: str):
         assert set(ARTIFACTS) <= names, set(ARTIFACTS) - names
         assert {"config.yaml", "hydra.yaml", "overrides.yaml"} <= {
             Path(a.path).name for a in c.list_artifacts(r.info.run_id, "hydra")}
-        assert len(c.get_metric_history(r.info.run_id, "mse")) == 301
+        # the UI's curve is thinned (first and last kept); the full record is history.csv
+        curve = c.get_metric_history(r.info.run_id, "mse")
+        assert len(curve) <= tracking.MAX_CURVE_POINTS and {m.step for m in curve} >= {0, 300}
+        hist = np.loadtxt(c.download_artifacts(r.info.run_id, "history.csv", str(store.tmp / "h" / r.info.run_id)),
+                          delimiter=",", skiprows=1)
+        assert hist.shape[0] == 301 and hist[-1, 0] == 300
     assert sorted(r.data.params["seed"] for r in children) == [str(k) for k in range(n)]
     h = np.load(c.download_artifacts(children[0].info.run_id, "heightfield.npy", str(store.tmp / "dl")))
     assert h.dtype == np.float64 and h.shape == (8, 8)

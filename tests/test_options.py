@@ -11,7 +11,7 @@ import pytest
 
 import ndf2hf
 from ndf2hf import options as O
-from ndf2hf.solvers import RUN_ARGUMENTS, SOLVERS
+from ndf2hf.solvers import RUN_ARGUMENTS, SOLVER_OPTIONS, SOLVERS
 from ndf2hf.targets import GGXTarget
 from pipelines import config as C
 
@@ -21,7 +21,7 @@ def test_solver_signature_defaults_are_the_options_defaults(strategy):
     sig = inspect.signature(SOLVERS[strategy])
     params = {k: p.default for k, p in sig.parameters.items()
               if p.kind is p.KEYWORD_ONLY and k not in RUN_ARGUMENTS and k != "strategy"}
-    want = {**O.defaults(O.CommonOptions), **O.defaults(O.SOLVER_OPTIONS[strategy])}
+    want = {**O.defaults(O.CommonOptions), **O.defaults(SOLVER_OPTIONS[strategy])}
     assert set(params) == set(want), set(params) ^ set(want)
     assert params == want
     assert not any(p.kind is p.VAR_KEYWORD for p in sig.parameters.values()), "no **unused"
@@ -31,7 +31,7 @@ def test_solver_signature_defaults_are_the_options_defaults(strategy):
 def test_strategy_schema_fields_and_defaults_come_from_the_core(strategy):
     schema = C.STRATEGY_SCHEMAS[strategy]
     own = {f.name: f.default for f in dataclasses.fields(schema) if f.name != "name"}
-    core = O.defaults(O.SOLVER_OPTIONS[strategy])
+    core = O.defaults(SOLVER_OPTIONS[strategy])
     assert set(own) <= set(core), set(own) - set(core)
     assert own == {k: core[k] for k in own}
     # every core option of the strategy is settable: in its group, at the top level, or ndf.*
@@ -107,3 +107,33 @@ def test_params_hold_only_the_options_the_strategy_uses(strategy, absent, presen
     params = run_params(load_config(cfg))
     assert not set(absent) & set(params)
     assert set(present) <= set(params)
+
+
+def test_a_new_strategy_needs_only_its_module_and_a_registry_line(monkeypatch):
+    """A solver registered in ndf2hf.solvers with its own options class gets a command-line schema
+    derived from that class: no edit of pipelines/ or conf/."""
+    import ndf2hf.solvers as S
+
+    @dataclasses.dataclass(frozen=True)
+    class ToyOptions:
+        iterations: int = 7
+        sharpness: float = 2.5
+        mode: str = "soft"
+
+    monkeypatch.setitem(S.SOLVERS, "toy", lambda target, **kw: None)
+    monkeypatch.setitem(S.SOLVER_OPTIONS, "toy", ToyOptions)
+    schema = C.derived_strategy_schema("toy")
+    conf = schema()
+    assert conf.name == "toy" and conf.options() == {"sharpness": 2.5, "mode": "soft"}  # iterations: top level
+    assert O.used_options("toy")[-3:] == ("iterations", "sharpness", "mode")
+
+
+def test_a_new_analytic_target_gets_a_schema(monkeypatch):
+    import ndf2hf.targets as T
+
+    class Toy(T.BeckmannTarget):
+        name = "toy"
+
+    monkeypatch.setitem(T.TARGETS, "toy", Toy)
+    schema = C.derived_target_schema("toy")
+    assert schema().name == "toy" and schema().alpha == C.MicrofacetTargetConf.alpha

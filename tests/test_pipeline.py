@@ -79,11 +79,19 @@ def test_single_run_params_tags_metrics(shared, single):
     assert m["best_over_initial"] == pytest.approx(m["best_mse"] / m["initial_mse"])
     hist = shared.client().get_metric_history(r.info.run_id, "mse")
     steps = sorted(h.step for h in hist)
-    assert steps[0] == 0 and steps[-1] == 300 and len(steps) == len(set(steps)) == 301
+    # the UI's curves are thinned (first and last kept), the full record is history.csv
+    from pipelines.tracking import MAX_CURVE_POINTS
+
+    assert steps[0] == 0 and steps[-1] == 300 and len(steps) == len(set(steps)) <= MAX_CURVE_POINTS
     first = min(hist, key=lambda h: h.step)
     assert first.value == pytest.approx(m["initial_mse"])
     for key in ("temperature", "acceptance_rate"):
-        assert len(shared.client().get_metric_history(r.info.run_id, key)) == 301
+        assert len(shared.client().get_metric_history(r.info.run_id, key)) == len(steps)
+    full = np.loadtxt(shared.client().download_artifacts(r.info.run_id, "history.csv", str(shared.tmp / "hc")),
+                      delimiter=",", skiprows=1)
+    assert full.shape == (301, 5) and list(full[:, 0]) == list(range(301))
+    on_ui = {h.step: h.value for h in hist}
+    assert all(full[int(k), 1] == v for k, v in on_ui.items())  # the UI's points are the record's
 
 
 def test_single_run_artifacts_reproduce_best_mse(shared, single, tmp_path):

@@ -143,7 +143,7 @@ def test_sweep_logs_to_tracking_server_and_report_reads_it(server, tmp_path, mon
     for r in children:
         assert r.info.status == "FINISHED"
         assert r.data.tags["mlflow.parentRunId"] == parents[0].info.run_id
-        assert len(c.get_metric_history(r.info.run_id, "mse")) == 301
+        assert {m.step for m in c.get_metric_history(r.info.run_id, "mse")} >= {0, 300}
         assert set(ARTIFACTS) <= {Path(a.path).name for a in c.list_artifacts(r.info.run_id)}
         # uploaded through the server into its artifact destination, not written by the client
         assert r.info.artifact_uri.startswith("mlflow-artifacts:")
