@@ -238,41 +238,6 @@ def defaults(cls) -> dict[str, Any]:
     return {f.name: f.default for f in fields(cls)}
 
 
-def solver_options(strategy: str) -> type:
-    """The options class of ``strategy`` (:data:`ndf2hf.solvers.SOLVER_OPTIONS`)."""
-    from .solvers import SOLVER_OPTIONS
-
-    if strategy not in SOLVER_OPTIONS:
-        raise ValueError(f"unknown strategy {strategy!r}; choose one of {sorted(SOLVER_OPTIONS)}")
-    return SOLVER_OPTIONS[strategy]
-
-
-def used_options(strategy: str) -> tuple[str, ...]:
-    """Every option ``strategy`` uses: the common ones, then its own."""
-    own = tuple(n for n in option_names(solver_options(strategy))
-                if strategy in STRATEGY_ONLY.get(n, (strategy,)))
-    return option_names(CommonOptions) + own
-
-
-def check(strategy: str, options: dict[str, Any]) -> tuple[CommonOptions, Any]:
-    """Validate ``options`` for ``strategy``: unknown names and out-of-range values raise
-    ``ValueError`` (one line naming the option and what is allowed). Returns the two dataclasses."""
-    own_cls = solver_options(strategy)
-    common_names = set(option_names(CommonOptions))
-    allowed = set(used_options(strategy))
-    unknown = sorted(set(options) - allowed)
-    if unknown:
-        import difflib
-
-        hints = [f"{u!r} (did you mean {m[0]!r}?)" if (m := difflib.get_close_matches(u, sorted(allowed), 1))
-                 else repr(u) for u in unknown]
-        raise ValueError(f"strategy {strategy!r} does not take option(s) {', '.join(hints)}; "
-                         f"it takes {sorted(allowed)}")
-    common = CommonOptions(**{k: v for k, v in options.items() if k in common_names})
-    own = own_cls(**{k: v for k, v in options.items() if k not in common_names})
-    return common, own
-
-
-__all__ = ["CommonOptions", "AnnealOptions", "ProjectionOptions", "HybridOptions", "solver_options",
-           "used_options", "check", "defaults", "option_names", "BOUNDARIES", "check_int", "check_float",
+__all__ = ["CommonOptions", "AnnealOptions", "ProjectionOptions", "HybridOptions", "defaults",
+           "option_names", "BOUNDARIES", "check_int", "check_float",
            "check_choice"]

@@ -13,10 +13,11 @@ one line to :data:`SOLVERS` and one to :data:`SOLVER_OPTIONS` here. The command 
 
 from __future__ import annotations
 
+from typing import Any
+
 from .annealing import anneal
 from .hybrid import hybrid
-from .options import AnnealOptions, HybridOptions, ProjectionOptions
-from .options import check as check_options
+from .options import STRATEGY_ONLY, AnnealOptions, CommonOptions, HybridOptions, ProjectionOptions, option_names
 from .projection import project
 from .result import SynthesisResult
 
@@ -42,6 +43,39 @@ SOLVER_OPTIONS: dict[str, type] = {
 RUN_ARGUMENTS = ("x0", "rng", "callback", "resume", "workers", "theta_edges", "phi_edges")
 
 
+def solver_options(strategy: str) -> type:
+    """The options class of ``strategy`` (:data:`ndf2hf.solvers.SOLVER_OPTIONS`)."""
+    if strategy not in SOLVER_OPTIONS:
+        raise ValueError(f"unknown strategy {strategy!r}; choose one of {sorted(SOLVER_OPTIONS)}")
+    return SOLVER_OPTIONS[strategy]
+
+
+def used_options(strategy: str) -> tuple[str, ...]:
+    """Every option ``strategy`` uses: the common ones, then its own."""
+    own = tuple(n for n in option_names(solver_options(strategy))
+                if strategy in STRATEGY_ONLY.get(n, (strategy,)))
+    return option_names(CommonOptions) + own
+
+
+def check(strategy: str, options: dict[str, Any]) -> tuple[CommonOptions, Any]:
+    """Validate ``options`` for ``strategy``: unknown names and out-of-range values raise
+    ``ValueError`` (one line naming the option and what is allowed). Returns the two dataclasses."""
+    own_cls = solver_options(strategy)
+    common_names = set(option_names(CommonOptions))
+    allowed = set(used_options(strategy))
+    unknown = sorted(set(options) - allowed)
+    if unknown:
+        import difflib
+
+        hints = [f"{u!r} (did you mean {m[0]!r}?)" if (m := difflib.get_close_matches(u, sorted(allowed), 1))
+                 else repr(u) for u in unknown]
+        raise ValueError(f"strategy {strategy!r} does not take option(s) {', '.join(hints)}; "
+                         f"it takes {sorted(allowed)}")
+    common = CommonOptions(**{k: v for k, v in options.items() if k in common_names})
+    own = own_cls(**{k: v for k, v in options.items() if k not in common_names})
+    return common, own
+
+
 def check_solver(strategy: str) -> str:
     if strategy not in SOLVERS:
         raise ValueError(f"unknown strategy {strategy!r}; choose one of {sorted(SOLVERS)}")
@@ -62,5 +96,5 @@ def synthesize(target, *, strategy: str = "basic", **options) -> SynthesisResult
         opts.pop("resolution")  # (ny, nx): checked by the solver
     if sched is not None and not isinstance(sched, str):
         opts.pop("schedule")  # a Schedule instance checked itself
-    check_options(strategy, opts)
+    check(strategy, opts)
     return SOLVERS[strategy](target, strategy=strategy, **options, **run_args)

@@ -14,12 +14,9 @@ from __future__ import annotations
 import logging
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING, Optional
+from typing import Optional
 
 from ndf2hf.options import check_choice, check_float, check_int
-
-if TYPE_CHECKING:
-    from .jobs import Job
 
 logger = logging.getLogger(__name__)
 
@@ -72,7 +69,7 @@ def summary_metrics(result) -> dict[str, float]:
     }
 
 
-def write_artifacts(out: Path, job: Job, result, details: dict | None = None) -> dict[str, float]:
+def write_artifacts(out: Path, job, result, details: dict | None = None) -> dict[str, float]:
     """Write every artifact into ``out``; return the evaluation metrics."""
     import numpy as np
 
@@ -148,7 +145,7 @@ def render_tiles(h) -> int:
     return 3 if 2 * 9 * h.size <= MAX_RENDER_TRIANGLES else 1
 
 
-def analyse(out: Path, job: Job, h, details: dict | None = None) -> dict[str, float]:
+def analyse(out: Path, job, h, details: dict | None = None) -> dict[str, float]:
     """Masking against Smith G1, rendered appearance and the mesh export (``analysis.*``); writes
     ``masking.csv``/``.png``, ``brdf.csv``, ``appearance.png`` and ``heightfield.<ply|obj>``.
 

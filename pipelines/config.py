@@ -419,7 +419,7 @@ class SynthesizeConfig:
     def uses(self, key: str) -> bool:
         """Whether the run's strategy uses the top-level key ``key`` (``iterations``,
         ``step_size``, ``schedule``; every other key is used by every strategy)."""
-        from ndf2hf.options import used_options
+        from ndf2hf.solvers import used_options
 
         return key not in STRATEGY_TOP_LEVEL_KEYS or key in used_options(self.strategy.name)
 

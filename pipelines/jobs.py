@@ -22,7 +22,7 @@ from hydra.errors import CompactHydraException
 from omegaconf import DictConfig, OmegaConf
 from omegaconf.errors import MissingMandatoryValue, OmegaConfBaseException
 
-from ndf2hf.options import used_options
+from ndf2hf.solvers import used_options
 
 from .config import (STRATEGY_TOP_LEVEL_KEYS, HeightfieldTargetConf, MeasuredTargetConf, SynthesizeConfig,
                      TabulatedTargetConf)

@@ -1,7 +1,6 @@
 """Faults and bad input: failed, interrupted and terminated runs keep what they had; checkpoints
 resume to the uninterrupted result bit for bit; every bad input gets one clear message."""
 
-import os
 import signal
 import subprocess
 import sys

@@ -11,6 +11,7 @@ import pytest
 
 import ndf2hf
 from ndf2hf import options as O
+from ndf2hf import solvers as S_
 from ndf2hf.solvers import RUN_ARGUMENTS, SOLVER_OPTIONS, SOLVERS
 from ndf2hf.targets import GGXTarget
 from pipelines import config as C
@@ -36,7 +37,7 @@ def test_strategy_schema_fields_and_defaults_come_from_the_core(strategy):
     assert own == {k: core[k] for k in own}
     # every core option of the strategy is settable: in its group, at the top level, or ndf.*
     top = {"iterations", "step_size", "schedule", "heldout_factor"}
-    used = set(O.used_options(strategy)) - set(O.defaults(O.CommonOptions))
+    used = set(S_.used_options(strategy)) - set(O.defaults(O.CommonOptions))
     assert used <= set(own) | top, used - set(own) - top
 
 
@@ -125,7 +126,7 @@ def test_a_new_strategy_needs_only_its_module_and_a_registry_line(monkeypatch):
     schema = C.derived_strategy_schema("toy")
     conf = schema()
     assert conf.name == "toy" and conf.options() == {"sharpness": 2.5, "mode": "soft"}  # iterations: top level
-    assert O.used_options("toy")[-3:] == ("iterations", "sharpness", "mode")
+    assert S_.used_options("toy")[-3:] == ("iterations", "sharpness", "mode")
 
 
 def test_a_new_analytic_target_gets_a_schema(monkeypatch):
