@@ -349,6 +349,44 @@ def starting_surface(shape, *, rng, correlation_length: float, dx: float, alpha_
                                 correlation_length=correlation_length, dx=dx)
 
 
+def make_matcher(target, loss_ndf: NDF, *, theta_res_deg: float = 0.05, phi_sectors_fine: int = 72,
+                 stretched_sectors: int = 16, empirical_sectors: int = 64):
+    """The rank-matching step for ``target``: ``(mode, match)`` with ``match(sx, sy) -> (sx', sy')``.
+
+    ``mode`` is ``"empirical"`` (the target's own facets, :func:`rank_match_empirical`),
+    ``"stretched"`` (anisotropic Beckmann / GGX, :func:`rank_match_stretched`), ``"theta"`` or
+    ``"polar"`` (a tabulated fine distribution, :func:`rank_match`).
+    """
+    has_facets = callable(getattr(target, "facet_sample", None))
+    if has_facets:
+        mode = "empirical"
+        sample = target.facet_sample()
+        emp = EmpiricalSlopes.from_sample(sample.s_x, sample.s_y, sample.weight,
+                                          empirical_sectors if loss_ndf.phi_bins > 1 else 0)
+
+        def match(sx, sy):
+            return rank_match_empirical(sx, sy, emp)
+    elif hasattr(target, "alpha_x") and hasattr(target, "alpha_y") and not (
+            target.alpha_x == target.alpha_y and loss_ndf.phi_bins == 1):
+        mode = "stretched"
+        unit = type(target)(1.0)
+        unit_dist = slope_distribution(unit, loss_ndf=loss_ndf, isotropic=True, theta_res_deg=theta_res_deg)
+        def tan_q(q):
+            return np.tan(np.radians(unit_dist.theta_quantiles(q)))
+
+        def match(sx, sy):
+            return rank_match_stretched(sx, sy, tan_q, target.alpha_x, target.alpha_y, stretched_sectors)
+    else:
+        mode = "theta" if loss_ndf.phi_bins == 1 else "polar"
+        dist = slope_distribution(target, loss_ndf=loss_ndf, isotropic=mode == "theta",
+                                  theta_res_deg=theta_res_deg, phi_sectors_fine=phi_sectors_fine)
+
+        def match(sx, sy):
+            return rank_match(sx, sy, dist)
+
+    return mode, match
+
+
 def project(
     target,
     *,
@@ -433,31 +471,8 @@ def project(
     else:
         h = check_heightfield(x0, name="starting heightfield").copy()
     shape = h.shape
-    if has_facets:
-        mode = "empirical"
-        sample = target.facet_sample()
-        emp = EmpiricalSlopes.from_sample(sample.s_x, sample.s_y, sample.weight,
-                                          empirical_sectors if loss_ndf.phi_bins > 1 else 0)
-
-        def match(sx, sy):
-            return rank_match_empirical(sx, sy, emp)
-    elif hasattr(target, "alpha_x") and hasattr(target, "alpha_y") and not (
-            target.alpha_x == target.alpha_y and loss_ndf.phi_bins == 1):
-        mode = "stretched"
-        unit = type(target)(1.0)
-        unit_dist = slope_distribution(unit, loss_ndf=loss_ndf, isotropic=True, theta_res_deg=theta_res_deg)
-        def tan_q(q):
-            return np.tan(np.radians(unit_dist.theta_quantiles(q)))
-
-        def match(sx, sy):
-            return rank_match_stretched(sx, sy, tan_q, target.alpha_x, target.alpha_y, stretched_sectors)
-    else:
-        mode = "theta" if loss_ndf.phi_bins == 1 else "polar"
-        dist = slope_distribution(target, loss_ndf=loss_ndf, isotropic=mode == "theta",
-                                  theta_res_deg=theta_res_deg, phi_sectors_fine=phi_sectors_fine)
-
-        def match(sx, sy):
-            return rank_match(sx, sy, dist)
+    mode, match = make_matcher(target, loss_ndf, theta_res_deg=theta_res_deg, phi_sectors_fine=phi_sectors_fine,
+                               stretched_sectors=stretched_sectors, empirical_sectors=empirical_sectors)
 
     t_start = time.perf_counter()
     loss = _measure_loss(h, loss_ndf, boundary, dx, dy)
@@ -516,5 +531,5 @@ def project(
     )
 
 
-__all__ = ["project", "rank_match", "rank_match_stretched", "rank_match_empirical", "EmpiricalSlopes",
+__all__ = ["project", "make_matcher", "rank_match", "rank_match_stretched", "rank_match_empirical", "EmpiricalSlopes",
            "edge_targets", "integrate", "fast_ndf", "slope_distribution", "SlopeDistribution"]

@@ -1,0 +1,366 @@
+"""Spectral solver: match the target's power spectrum and its NDF together.
+
+Alternating projections between two sets of heightfields:
+
+1. **spectrum**: keep the phases of ``FFT(h)`` and impose the target's power spectral density
+   magnitude (radially averaged), scaled so that the mean squared gradient of ``h`` is kept;
+2. **NDF**: rank-match the facet slopes to the target (as :func:`ndf2hf.projection.project` does:
+   a measured target's own facets, or the analytic distribution) and integrate back by least squares.
+
+The start is a Gaussian random field with the target spectrum (random phases from ``rng``). Every
+iteration ends with the NDF step; the result is the iterate with the lowest NDF loss.
+
+The target spectrum of a measured (or heightfield) target at its own spacing, at least as large as
+the output: its 2-D periodogram at exactly the output grid's wavenumbers (tiles of the output
+shape, averaged: Welch's method), plain at the lowest wavenumbers (which set the autocorrelation
+length) and Hann-windowed above (free of the tile edges' leakage), so its anisotropy and
+autocorrelation carry over; at another spacing or a larger output, its
+radially averaged PSD (:func:`ndf2hf.statistics.radial_psd`, Hann-windowed for a measurement),
+interpolated in log-log onto the output grid's wavenumbers (flat below the lowest it resolves, the
+end power law above its Nyquist). An analytic target has no spectrum, so the model is used: Gaussian autocorrelation
+``exp(-r^2 / l^2)`` with ``l = correlation_length`` cells (``C(q) ~ exp(-q^2 l^2 / 4)``), or, with
+``hurst`` H, self-affine ``C(q) ~ (1 + (q l)^2)^-(1 + H)`` (rolled off below ``1 / l``).
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import time
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.fft
+
+from .annealing import normalize_rng, resolve_target
+from .geometry import check_boundary, check_dx, check_dy, check_heightfield, facet_slopes
+from .metrics import mse
+from .ndf import NDF, measure_ndf, uniform_edges
+from .projection import edge_targets, fast_ndf, integrate, make_matcher
+from .result import CallbackState, History, SynthesisResult
+from .statistics import psd_log_rmse, radial_psd
+
+logger = logging.getLogger(__name__)
+
+__all__ = ["SpectralOptions", "spectral", "target_psd"]
+
+_FFT_WORKERS = 2
+
+
+@dataclass(frozen=True)
+class SpectralOptions:
+    """The spectral solver's own options (one default each).
+
+    Attributes:
+        iterations: maximum alternations (spectrum step then NDF step).
+        correlation_length: cells; the Gaussian (or self-affine roll-off) model for analytic targets.
+        hurst: None for the Gaussian model, else the Hurst exponent (0, 1] of a self-affine one.
+        ndf_steps: NDF projections (rank match + integrate) per alternation.
+        rtol, patience: stop when the NDF loss improved by less than ``rtol`` (relative) for
+            ``patience`` alternations in a row.
+        empirical_sectors: azimuth runs when matching a measured target's facets with phi bins.
+        psd_rings: log-spaced rings of the target's radially averaged PSD (other spacing or size).
+        plain_rings: ``|k|`` (grid index units) up to which a measurement's plain periodogram is
+            used, blended into the Hann-windowed one up to twice that (see :func:`target_psd`).
+        theta_res_deg, phi_sectors_fine, stretched_sectors: as for the projection solver.
+    """
+
+    iterations: int = 40
+    correlation_length: float = 4.0
+    hurst: float | None = None
+    ndf_steps: int = 1
+    rtol: float = 1e-4
+    patience: int = 8
+    empirical_sectors: int = 64
+    psd_rings: int = 60
+    plain_rings: float = 3.0
+    theta_res_deg: float = 0.05
+    phi_sectors_fine: int = 72
+    stretched_sectors: int = 16
+
+    def __post_init__(self):
+        for name in ("iterations", "ndf_steps", "patience", "empirical_sectors", "psd_rings",
+                     "phi_sectors_fine", "stretched_sectors"):
+            v = getattr(self, name)
+            lo = 0 if name == "iterations" else 1
+            if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < lo:
+                raise ValueError(f"strategy.{name} must be an integer >= {lo}, got {v!r}")
+        for name in ("correlation_length", "theta_res_deg", "plain_rings"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, float, np.number)) or not (
+                    math.isfinite(v) and v > 0):
+                raise ValueError(f"strategy.{name} must be a positive number, got {v!r}")
+        if not (isinstance(self.rtol, (int, float)) and not isinstance(self.rtol, bool) and 0 <= self.rtol < 1):
+            raise ValueError(f"strategy.rtol must be in [0, 1), got {self.rtol!r}")
+        if self.hurst is not None and (isinstance(self.hurst, bool) or not isinstance(
+                self.hurst, (int, float, np.number)) or not (0.0 < self.hurst <= 1.0)):
+            raise ValueError(f"strategy.hurst must be None or in (0, 1], got {self.hurst!r}")
+
+
+_D = SpectralOptions()
+
+
+def _wavenumbers(shape, dx: float, dy: float) -> np.ndarray:
+    ny, nx = shape
+    qy = 2.0 * np.pi * np.fft.fftfreq(ny, dy)
+    qx = 2.0 * np.pi * np.fft.fftfreq(nx, dx)
+    return np.hypot(qy[:, None], qx[None, :])
+
+
+def target_psd(target, shape, *, dx: float, dy: float, correlation_length: float = _D.correlation_length,
+               hurst: float | None = _D.hurst, psd_rings: int = _D.psd_rings,
+               plain_rings: float = _D.plain_rings) -> tuple[np.ndarray, str]:
+    """The target's PSD shape on the output grid, ``(C, source)``: ``C`` of shape ``(ny, nx)`` in
+    FFT order (``C[0, 0] = 0``; arbitrary overall scale) and ``source`` ``"measured"`` or ``"model"``.
+    """
+    q = _wavenumbers(shape, dx, dy)
+    h_t = getattr(target, "heightfield", None)
+    if h_t is not None:
+        tdx = float(target.dx)
+        tdy = float(getattr(target, "dy", tdx))
+        periodic = getattr(target, "boundary", "open") == "periodic" and not np.isnan(h_t).any()
+        if (np.isclose(tdx, dx, rtol=1e-9) and np.isclose(tdy, dy, rtol=1e-9)
+                and h_t.shape[0] >= shape[0] and h_t.shape[1] >= shape[1]):
+            return _psd_measured(h_t, shape, plain_rings), "measured"
+        tny, tnx = h_t.shape
+        lo = 2.0 * np.pi / max(tnx * tdx, tny * tdy) * (1.0 if periodic else 3.0)
+        hi = np.pi / max(tdx, tdy)
+        edges = np.geomspace(lo, hi, int(psd_rings) + 1)
+        qc, c = radial_psd(h_t, dx=tdx, dy=tdy, periodic=periodic, q_edges=edges)
+        ok = np.isfinite(c) & (c > 0)
+        if ok.sum() >= 2:
+            lq, lc = np.log(qc[ok]), np.log(c[ok])
+            with np.errstate(divide="ignore"):
+                x = np.log(np.where(q > 0, q, 1.0))
+            out = np.interp(x, lq, lc)
+            k = max(2, lq.size // 6)  # end power law from the last sixth of the rings
+            slope = np.polyfit(lq[-k:], lc[-k:], 1)[0]
+            out = np.where(x > lq[-1], lc[-1] + slope * (x - lq[-1]), out)
+            out = np.exp(out)
+            out[0, 0] = 0.0
+            return out, "measured"
+        logger.info("target PSD has fewer than 2 usable rings; using the model spectrum")
+    ell = float(correlation_length) * dx
+    if hurst is None:
+        c = np.exp(-0.25 * (q * ell) ** 2)
+    else:
+        c = (1.0 + (q * ell) ** 2) ** (-(1.0 + float(hurst)))
+    c[0, 0] = 0.0
+    return c, "model"
+
+
+def _psd_tiles(h_t: np.ndarray, shape, hann: bool = False) -> np.ndarray:
+    """The target's periodogram at exactly the output grid's wavenumbers: ``|FFT|^2`` of its tiles
+    of the output shape (half-overlapping, each mean-removed, missing points at the mean), averaged
+    (Welch's method without a window; one tile when the shapes agree). Shape ``shape``, FFT order,
+    arbitrary scale, ``C[0, 0] = 0``."""
+    ny, nx = shape
+    tny, tnx = h_t.shape
+    ys = sorted(set(list(range(0, tny - ny + 1, max(1, ny // 2))) + [tny - ny]))
+    xs = sorted(set(list(range(0, tnx - nx + 1, max(1, nx // 2))) + [tnx - nx]))
+    acc = np.zeros(shape)
+    window = None
+    if hann:
+        window = np.outer(np.hanning(ny + 2)[1:-1], np.hanning(nx + 2)[1:-1])
+    for y0 in ys:
+        for x0 in xs:
+            tile = h_t[y0:y0 + ny, x0:x0 + nx]
+            ok = np.isfinite(tile)
+            a = np.where(ok, tile - tile[ok].mean(), 0.0)
+            if window is not None:
+                a = a * window
+            acc += np.abs(scipy.fft.fft2(a, workers=_FFT_WORKERS)) ** 2
+    acc /= len(ys) * len(xs)
+    acc[0, 0] = 0.0
+    return acc
+
+
+def _psd_measured(h_t: np.ndarray, shape, plain_rings: float) -> np.ndarray:
+    """The output-grid PSD of a measurement: the plain tile periodogram (:func:`_psd_tiles`) at the
+    lowest wavenumbers, whose power a window would blur away (it sets the autocorrelation length),
+    and the Hann-windowed one above, free of the leakage of the tiles' edges (which the high
+    wavenumbers would otherwise inherit as roughness); blended linearly in ``|k|`` (grid index
+    units) between ``plain_rings`` and twice that. Normalised alike (the window's mean square)."""
+    ny, nx = shape
+    raw = _psd_tiles(h_t, shape, hann=False)
+    win = np.outer(np.hanning(ny + 2)[1:-1], np.hanning(nx + 2)[1:-1])
+    hann = _psd_tiles(h_t, shape, hann=True) / float(np.mean(win * win))
+    k = np.hypot(np.fft.fftfreq(ny)[:, None] * ny, np.fft.fftfreq(nx)[None, :] * nx)
+    t = np.clip((k - plain_rings) / plain_rings, 0.0, 1.0)
+    return (1.0 - t) * raw + t * hann
+
+
+def _grad_power(H: np.ndarray, q2: np.ndarray) -> float:
+    return float(np.sum(q2 * np.abs(H) ** 2))
+
+
+def _impose_psd(h: np.ndarray, amp: np.ndarray, q2: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    """``h`` with ``|FFT(h)|`` replaced by ``amp`` (scaled to keep the gradient power), phases kept."""
+    H = scipy.fft.fft2(h, workers=_FFT_WORKERS)
+    mag = np.abs(H)
+    zero = mag == 0.0
+    phase = np.where(zero, np.exp(2j * np.pi * rng.random(H.shape)), H / np.where(zero, 1.0, mag))
+    target = amp * phase
+    p_t = _grad_power(target, q2)
+    if p_t > 0:
+        target *= math.sqrt(_grad_power(H, q2) / p_t)
+    target[0, 0] = H[0, 0]
+    return scipy.fft.ifft2(target, workers=_FFT_WORKERS).real
+
+
+def spectral(
+    target,
+    *,
+    strategy: str = "spectral",
+    resolution: int | tuple[int, int] = 256,
+    x0=None,
+    boundary: str = "periodic",
+    dx: float | None = None,
+    dy: float | None = None,
+    theta_bins: int = 9,
+    phi_bins: int = 1,
+    theta_max: float = 90.0,
+    theta_edges=None,
+    phi_edges=None,
+    iterations: int = _D.iterations,
+    correlation_length: float = _D.correlation_length,
+    hurst: float | None = _D.hurst,
+    ndf_steps: int = _D.ndf_steps,
+    rtol: float = _D.rtol,
+    patience: int = _D.patience,
+    empirical_sectors: int = _D.empirical_sectors,
+    psd_rings: int = _D.psd_rings,
+    plain_rings: float = _D.plain_rings,
+    theta_res_deg: float = _D.theta_res_deg,
+    phi_sectors_fine: int = _D.phi_sectors_fine,
+    stretched_sectors: int = _D.stretched_sectors,
+    tolerance: float = 0.0,
+    time_budget_s: float | None = None,
+    record_points: int = 2000,
+    rng=None,
+    callback=None,
+) -> SynthesisResult:
+    """Synthesise a heightfield matching the target's NDF and power spectrum (module docstring).
+
+    Args:
+        target: a target object (measured, heightfield, analytic, tabulated) or an NDF.
+        resolution: points per side, or ``(ny, nx)``; ignored with ``x0``.
+        x0: optional starting heightfield instead of the random field with the target spectrum.
+        boundary: ``"periodic"`` (the spectrum step is exact) or ``"open"``.
+        dx, dy: output spacing; None: the target's own (a measured target's ``dx``/``dy``; a
+            heightfield target's ``dx``), else 1; ``dy`` None: the target's ``dy`` or ``dx``.
+        theta_bins, phi_bins, theta_max, theta_edges, phi_edges: the loss binning.
+        iterations, correlation_length, hurst, ndf_steps, rtol, patience, empirical_sectors,
+            psd_rings, plain_rings, theta_res_deg, phi_sectors_fine, stretched_sectors: see
+            :class:`SpectralOptions`.
+        tolerance: stop once the NDF loss (``mse``) is at most this.
+        time_budget_s, record_points, rng, callback: as for the other solvers (``callback`` gets a
+            :class:`~ndf2hf.result.CallbackState` after every alternation; True stops).
+
+    Returns:
+        :class:`~ndf2hf.result.SynthesisResult`; ``info`` holds ``matching``, ``psd_source``, ``dx``,
+        ``dy`` and ``psd_log_rmse`` (of the result against the target's heightfield, when it has one).
+    """
+    opts = SpectralOptions(iterations=iterations, correlation_length=correlation_length, hurst=hurst,
+                           ndf_steps=ndf_steps, rtol=rtol, patience=patience,
+                           empirical_sectors=empirical_sectors, psd_rings=psd_rings, plain_rings=plain_rings,
+                           theta_res_deg=theta_res_deg, phi_sectors_fine=phi_sectors_fine,
+                           stretched_sectors=stretched_sectors)
+    boundary = check_boundary(boundary)
+    own = getattr(target, "heightfield", None) is not None and hasattr(target, "dx")
+    dx = check_dx(dx if dx is not None else (target.dx if own else 1.0))
+    dy = check_dy(dy if dy is not None else (getattr(target, "dy", dx) if own and dx == target.dx else dx), dx)
+    rng = normalize_rng(rng)
+    if theta_edges is None and float(theta_max) != 90.0:
+        theta_edges = uniform_edges(theta_bins, phi_bins, theta_max=theta_max)[0]
+    loss_ndf = resolve_target(target, theta_bins=theta_bins, phi_bins=phi_bins,
+                              theta_edges=theta_edges, phi_edges=phi_edges)
+    if x0 is None:
+        shape = (int(resolution), int(resolution)) if np.isscalar(resolution) else tuple(int(r) for r in resolution)
+        if len(shape) != 2 or min(shape) < 2:
+            raise ValueError(f"resolution must be at least 2 points per side, got {resolution!r}")
+    else:
+        shape = check_heightfield(x0, name="starting heightfield").shape
+    ndf_target = target if not isinstance(target, NDF) else loss_ndf
+    mode, match = make_matcher(ndf_target, loss_ndf, theta_res_deg=opts.theta_res_deg,
+                               phi_sectors_fine=opts.phi_sectors_fine, stretched_sectors=opts.stretched_sectors,
+                               empirical_sectors=opts.empirical_sectors)
+    psd, psd_source = target_psd(target, shape, dx=dx, dy=dy, correlation_length=opts.correlation_length,
+                                 hurst=opts.hurst, psd_rings=opts.psd_rings, plain_rings=opts.plain_rings)
+    amp = np.sqrt(psd)
+    q2 = _wavenumbers(shape, dx, dy) ** 2
+    if x0 is None:
+        noise = scipy.fft.fft2(rng.standard_normal(shape), workers=_FFT_WORKERS)
+        h = scipy.fft.ifft2(amp * noise, workers=_FFT_WORKERS).real
+    else:
+        h = check_heightfield(x0, name="starting heightfield").copy()
+
+    def ndf_step(h):
+        for _ in range(opts.ndf_steps):
+            sx, sy = facet_slopes(h, boundary=boundary, dx=dx, dy=dy)
+            mx, my = match(sx, sy)
+            u, v = edge_targets(mx, my, shape, boundary, dx, dy)
+            h = integrate(u, v, shape, boundary, mean=float(h.mean()))
+        return h
+
+    def loss_of(h):
+        return mse(fast_ndf(h, loss_ndf.theta_edges, loss_ndf.phi_edges, boundary, dx, dy), loss_ndf)
+
+    t_start = time.perf_counter()
+    h = ndf_step(h)
+    loss = loss_of(h)
+    initial = loss
+    best, best_h = loss, h.copy()
+    its, losses, bests = [0], [loss], [loss]
+    status, message = "max_iterations", f"reached {opts.iterations} spectral alternations"
+    stall = 0
+    k = 0
+    try:
+        while k < opts.iterations:
+            if best <= tolerance:
+                status, message = "converged", f"loss {best:.6g} <= tolerance {tolerance:g}"
+                break
+            h = ndf_step(_impose_psd(h, amp, q2, rng))
+            k += 1
+            loss = loss_of(h)
+            stall = stall + 1 if loss > best * (1.0 - opts.rtol) else 0
+            if loss < best:
+                best, best_h = loss, h.copy()
+            its.append(k)
+            losses.append(loss)
+            bests.append(best)
+            elapsed = time.perf_counter() - t_start
+            logger.debug("spectral %d: mse %.6g", k, loss)
+            snap = (lambda b=best_h: {"best_h": b.copy()})
+            if callback is not None and callback(CallbackState(k, opts.iterations, loss, best, 0.0, k, elapsed,
+                                                               "spectral", snapshot=snap)):
+                status, message = "callback", f"stopped by callback after {k} alternations"
+                break
+            if stall >= opts.patience:
+                status, message = "converged", f"loss stalled (rtol {opts.rtol:g}) after {k} alternations"
+                break
+            if time_budget_s is not None and elapsed >= time_budget_s:
+                status, message = "time_budget", f"time budget {time_budget_s:g} s used after {k} alternations"
+                break
+    except KeyboardInterrupt:
+        status, message = "interrupted", f"interrupted after {k} alternations"
+    wall = time.perf_counter() - t_start
+    n = len(its)
+    step = max(1, math.ceil(n / max(1, int(record_points))))
+    sel = np.unique(np.concatenate([np.arange(0, n, step), [n - 1]]))
+    hist = History(np.asarray(its)[sel], np.asarray(losses)[sel], np.asarray(bests)[sel],
+                   np.zeros(sel.size), np.ones(sel.size))
+    info = {"matching": mode, "psd_source": psd_source, "dx": dx, "dy": dy}
+    h_t = getattr(target, "heightfield", None)
+    if h_t is not None:
+        info["psd_log_rmse"] = psd_log_rmse(
+            best_h, h_t, dx, dy, periodic=boundary == "periodic", target_dx=float(target.dx),
+            target_dy=float(getattr(target, "dy", target.dx)),
+            target_periodic=getattr(target, "boundary", "open") == "periodic" and not np.isnan(h_t).any())
+    return SynthesisResult(
+        heightfield=best_h, initial_loss=float(initial),
+        loss=mse(measure_ndf(best_h, theta_edges=loss_ndf.theta_edges, phi_edges=loss_ndf.phi_edges,
+                             boundary=boundary, dx=dx, dy=dy), loss_ndf),
+        n_iters=k, n_accepted=k, history=hist, message=message, success=status != "interrupted",
+        status=status, wall_time_s=wall, strategy=strategy, info=info,
+    )
