@@ -121,6 +121,8 @@ def target_psd(target, shape, *, dx: float, dy: float, correlation_length: float
         periodic = getattr(target, "boundary", "open") == "periodic" and not np.isnan(h_t).any()
         if (np.isclose(tdx, dx, rtol=1e-9) and np.isclose(tdy, dy, rtol=1e-9)
                 and h_t.shape[0] >= shape[0] and h_t.shape[1] >= shape[1]):
+            if periodic:  # a periodic target has no edges to leak: its plain periodogram
+                return _psd_tiles(h_t, shape, hann=False), "measured"
             return _psd_measured(h_t, shape, plain_rings), "measured"
         tny, tnx = h_t.shape
         lo = 2.0 * np.pi / max(tnx * tdx, tny * tdy) * (1.0 if periodic else 3.0)

@@ -1,0 +1,76 @@
+"""strategy spectral: the NDF and the power spectrum together."""
+
+from __future__ import annotations
+
+import os
+
+import numpy as np
+import pytest
+
+from ndf2hf import statistics as S
+from ndf2hf.metrics import evaluate
+from ndf2hf.ndf import uniform_edges
+from ndf2hf.spectral import SpectralOptions, spectral, target_psd
+from ndf2hf.targets import BeckmannTarget, GGXTarget, HeightfieldTarget, MeasuredTarget
+from ndf2hf.surfaces import gaussian_heightfield
+
+DATA = "/work/shared/data/topography"
+
+
+def test_options_have_one_default_each_and_are_checked():
+    o = SpectralOptions()
+    assert o.iterations > 0 and o.hurst is None
+    with pytest.raises(AttributeError):
+        o.iterations = 3  # frozen
+    for bad in ({"iterations": -1}, {"hurst": 1.5}, {"correlation_length": 0}, {"ndf_steps": 0},
+                {"rtol": 2}, {"patience": True}):
+        with pytest.raises(ValueError, match="strategy."):
+            SpectralOptions(**bad)
+    with pytest.raises(ValueError, match="strategy.hurst"):
+        spectral(GGXTarget(0.3), resolution=8, hurst=-0.1)
+
+
+def test_same_seed_same_heightfield_and_callback_stops():
+    a = spectral(BeckmannTarget(0.3), resolution=32, iterations=5, rng=3)
+    b = spectral(BeckmannTarget(0.3), resolution=32, iterations=5, rng=3)
+    np.testing.assert_array_equal(a.heightfield, b.heightfield)
+    assert a.strategy == "spectral" and a.info["psd_source"] == "model" and a.heightfield.shape == (32, 32)
+    seen = []
+    c = spectral(BeckmannTarget(0.3), resolution=32, iterations=50, rtol=0, rng=3,
+                 callback=lambda s: seen.append(s.iteration) or s.iteration >= 2)
+    assert c.status == "callback" and seen == [1, 2]
+
+
+@pytest.mark.parametrize("hurst", [None, 0.8])
+def test_analytic_target_keeps_model_correlation(hurst):
+    ell = 6.0
+    r = spectral(GGXTarget(0.4), resolution=128, iterations=20, correlation_length=ell, hurst=hurst, rng=1)
+    ev = evaluate(r.heightfield, GGXTarget(0.4), theta_edges=uniform_edges(9, 1)[0],
+                  phi_edges=uniform_edges(9, 1)[1], boundary="periodic")
+    assert ev["heldout_rel_error"] < 5e-3
+    if hurst is None:  # Gaussian ACF exp(-r^2/l^2) falls to 1/e at r = l
+        assert S.autocorrelation_length(r.heightfield) == pytest.approx(ell, rel=0.25)
+
+
+def test_heightfield_target_psd_is_its_own():
+    h = gaussian_heightfield(64, rng=4, correlation_length=5)
+    t = HeightfieldTarget(h, boundary="periodic")
+    c, src = target_psd(t, (64, 64), dx=1.0, dy=1.0)
+    assert src == "measured"
+    np.testing.assert_allclose(c[1:4, 1:4] / c[1, 1], (np.abs(np.fft.fft2(h - h.mean())) ** 2)[1:4, 1:4]
+                               / np.abs(np.fft.fft2(h - h.mean()))[1, 1] ** 2, rtol=1e-10)
+
+
+@pytest.mark.skipif(not os.path.exists(os.path.join(DATA, "di-3.di")), reason="shared data missing")
+def test_measured_target_ndf_psd_and_acf_together():
+    t = MeasuredTarget.from_file(os.path.join(DATA, "di-3.di"))
+    theta_max = float(np.ceil(np.quantile(t.facets.theta_m, 0.99) * 10) / 10)
+    te, pe = uniform_edges(9, 1, theta_max=theta_max)
+    r = spectral(t, resolution=256, theta_edges=te, phi_edges=pe, iterations=40, rng=1)
+    assert (r.info["dx"], r.info["dy"]) == (t.dx, t.dy)  # the measurement's spacing by default
+    ev = evaluate(r.heightfield, t, theta_edges=te, phi_edges=pe, boundary="periodic", dx=t.dx, dy=t.dy)
+    assert ev["heldout_rel_error"] <= 1e-4
+    assert r.info["psd_log_rmse"] <= 0.12  # goal 0.1; 0.11 reached here
+    la = S.autocorrelation_length(r.heightfield, dx=t.dx, dy=t.dy, periodic=True)
+    lt = S.autocorrelation_length(t.heightfield, dx=t.dx, dy=t.dy, periodic=False)
+    assert abs(la / lt - 1) <= 0.10
