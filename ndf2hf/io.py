@@ -18,8 +18,12 @@ from .geometry import check_heightfield
 __all__ = [
     "HEIGHTFIELD_SUFFIXES",
     "MeasuredTopography",
+    "TOPOGRAPHY_SUFFIXES",
     "load_heightfield",
     "read_topography",
+    "vertex_normals",
+    "write_maps",
+    "write_topography",
     "read_ndf_csv",
     "save_heightfield_png",
 ]
@@ -319,3 +323,106 @@ def read_topography(path) -> MeasuredTopography:
     a.setflags(write=False)
     return MeasuredTopography(heights=a, dx=sizes[0] / nb[0], dy=sizes[1] / nb[1],
                               unit=str(unit) if unit else "", source=path, periodic=periodic)
+
+
+#: Suffixes :func:`write_topography` writes (both read back by SurfaceTopography).
+TOPOGRAPHY_SUFFIXES = (".nc", ".x3p")
+
+
+def write_topography(path, h, *, dx: float, dy: float | None = None, unit: str = "", periodic: bool = False) -> str:
+    """Write heights ``h[y, x]`` with spacings ``dx`` (along x) and ``dy`` (along y, default ``dx``)
+    and their length unit as a topography that SurfaceTopography reads: NetCDF (``.nc``, exact,
+    keeps ``periodic``) or ISO 25178-72 XML 3-D (``.x3p``, which SurfaceTopography stores in metres).
+    :func:`read_topography` gives back ``h``, ``dx``, ``dy`` and ``unit`` (``.nc``). Returns the path.
+    """
+    from .geometry import check_dx, check_dy
+
+    path = os.fspath(path)
+    suffix = os.path.splitext(path)[1].lower()
+    if suffix not in TOPOGRAPHY_SUFFIXES:
+        raise ValueError(f"topography file {path}: can write only {list(TOPOGRAPHY_SUFFIXES)}, not {suffix or '(none)'!r}")
+    a = check_heightfield(h, name="heights to write")
+    dx = check_dx(dx)
+    dy = check_dy(dy, dx)
+    import SurfaceTopography
+
+    ny, nx = a.shape
+    topo = SurfaceTopography.Topography(a.T.copy(), physical_sizes=(nx * dx, ny * dy), unit=unit or None,
+                                        periodic=bool(periodic))
+    if suffix == ".nc":
+        topo.to_netcdf(path)
+    else:
+        topo.to_x3p(path)
+    return path
+
+
+def _write_png16(path: str, rgb: np.ndarray) -> None:
+    """A 16-bit-per-channel RGB PNG (Pillow writes only 8-bit RGB), rows top to bottom."""
+    import struct
+    import zlib
+
+    h, w, _ = rgb.shape
+    raw = np.empty((h, 1 + w * 6), dtype=np.uint8)
+    raw[:, 0] = 0  # filter: none
+    raw[:, 1:] = rgb.astype(">u2").view(np.uint8).reshape(h, w * 6)
+
+    def chunk(tag: bytes, data: bytes) -> bytes:
+        return struct.pack(">I", len(data)) + tag + data + struct.pack(">I", zlib.crc32(tag + data) & 0xFFFFFFFF)
+
+    with open(path, "wb") as f:
+        f.write(b"\x89PNG\r\n\x1a\n")
+        f.write(chunk(b"IHDR", struct.pack(">IIBBBBB", w, h, 16, 2, 0, 0, 0)))
+        f.write(chunk(b"IDAT", zlib.compress(raw.tobytes(), 6)))
+        f.write(chunk(b"IEND", b""))
+
+
+def vertex_normals(h, *, dx: float = 1.0, dy: float | None = None, periodic: bool = True) -> np.ndarray:
+    """Unit upward normals at the grid points, shape ``(ny, nx, 3)``, from central differences
+    (one-sided at the edges of a non-periodic field): ``(-dh/dx, -dh/dy, 1) / norm``."""
+    from .geometry import check_dx, check_dy
+
+    a = check_heightfield(h)
+    dx = check_dx(dx)
+    dy = check_dy(dy, dx)
+    if periodic:
+        gx = (np.roll(a, -1, axis=1) - np.roll(a, 1, axis=1)) / (2.0 * dx)
+        gy = (np.roll(a, -1, axis=0) - np.roll(a, 1, axis=0)) / (2.0 * dy)
+    else:
+        gy, gx = np.gradient(a, dy, dx)
+    n = np.stack([-gx, -gy, np.ones_like(a)], axis=-1)
+    return n / np.linalg.norm(n, axis=-1, keepdims=True)
+
+
+def write_maps(stem, h, *, dx: float, dy: float | None = None, unit: str = "", periodic: bool = True) -> dict:
+    """Write a 16-bit height map ``STEM_height.png`` (min..max of ``h`` as 0..65535), a 16-bit RGB
+    normal map ``STEM_normal.png`` (:func:`vertex_normals`, each component ``n`` as
+    ``(n + 1) / 2 * 65535``; +x right, +y down the image rows, +z out) and ``STEM_maps.json``
+    with their scale: ``height_min``, ``height_max`` (in ``unit``), ``dx``, ``dy``, ``unit``,
+    ``periodic`` and the encodings. Row 0 of the images is ``y = 0``. Returns that JSON's content.
+    """
+    import json
+
+    from .geometry import check_dx, check_dy
+
+    stem = os.fspath(stem)
+    dx = check_dx(dx)
+    dy = check_dy(dy, dx)
+    lo, hi = save_heightfield_png(h, stem + "_height.png")
+    n = vertex_normals(h, dx=dx, dy=dy, periodic=periodic)
+    _write_png16(stem + "_normal.png", np.clip(np.rint((n + 1.0) * 0.5 * 65535.0), 0, 65535))
+    meta = {
+        "height_png": os.path.basename(stem + "_height.png"),
+        "normal_png": os.path.basename(stem + "_normal.png"),
+        "height_min": lo,
+        "height_max": hi,
+        "height_encoding": "h = height_min + value / 65535 * (height_max - height_min)",
+        "normal_encoding": "n = value / 65535 * 2 - 1, (x, y, z) in (R, G, B); x along columns, y along rows",
+        "dx": dx,
+        "dy": dy,
+        "unit": unit,
+        "periodic": bool(periodic),
+        "shape": [int(v) for v in np.shape(h)],
+    }
+    with open(stem + "_maps.json", "w", encoding="utf-8") as f:
+        json.dump(meta, f, indent=2)
+    return meta

@@ -217,3 +217,74 @@ def test_projection_matches_measured_facets_at_finer_bins():
     assert r.info["matching"] == "empirical" and (r.info["dx"], r.info["dy"]) == (t.dx, t.dy)
     ev = evaluate(r.heightfield, t, theta_edges=te, phi_edges=pe, boundary="periodic", dx=t.dx, dy=t.dy)
     assert ev["heldout_rel_error"] < 2e-3  # 64x64 here; 256x256 reaches ~1.5e-5 (benchmark)
+
+
+# --- round trip and non-square pixels --------------------------------------------------------
+def test_synthesized_tile_round_trips_through_a_measured_target(tmp_path):
+    from ndf2hf.io import read_topography, write_maps, write_topography
+    from ndf2hf.projection import project
+
+    src = MeasuredTarget.from_file(_path("top-1.top"))
+    r = project(src, resolution=48, boundary="periodic", iterations=5, rng=2)
+    h = r.heightfield
+    p = write_topography(tmp_path / "tile.nc", h, dx=src.dx, dy=src.dy, unit=src.unit, periodic=True)
+    back = read_topography(p)
+    assert (back.dx, back.dy, back.unit, back.periodic) == (src.dx, src.dy, src.unit, True)
+    np.testing.assert_array_equal(back.heights, h)
+    t = make_target("measured", path=str(p), detrend="none")
+    te, pe = uniform_edges(18, 8, theta_max=40.0)
+    want = measure_ndf(h, theta_edges=te, phi_edges=pe, boundary="open", dx=src.dx, dy=src.dy)
+    np.testing.assert_allclose(t.ndf(te, pe).values, want.values, rtol=0, atol=1e-14)
+    # x3p: SurfaceTopography stores metres; the NDF does not depend on the length unit
+    x = make_target("measured", path=write_topography(tmp_path / "tile.x3p", h, dx=src.dx, unit="nm"),
+                    detrend="none")
+    assert x.dx == pytest.approx(src.dx * 1e-9)
+    np.testing.assert_allclose(x.ndf(te, pe).values, want.values, atol=1e-9)
+    # 16-bit height and normal maps with their scale
+    from PIL import Image
+
+    meta = write_maps(tmp_path / "tile", h, dx=src.dx, unit=src.unit)
+    assert meta["height_min"] == h.min() and meta["height_max"] == h.max() and meta["unit"] == src.unit
+    with Image.open(tmp_path / "tile_height.png") as im:
+        v = np.asarray(im).astype(float)
+    np.testing.assert_allclose(meta["height_min"] + v / 65535 * (meta["height_max"] - meta["height_min"]), h,
+                               atol=(h.max() - h.min()) / 65535)
+    import zlib
+
+    data = (tmp_path / "tile_normal.png").read_bytes()
+    assert data[:8] == b"\x89PNG\r\n\x1a\n" and data[24:26] == bytes([16, 2])  # 16-bit RGB
+    i = data.index(b"IDAT")
+    n = int.from_bytes(data[i - 4:i], "big")
+    raw = np.frombuffer(zlib.decompress(data[i + 4:i + 4 + n]), dtype=np.uint8).reshape(48, 1 + 48 * 6)
+    rgb = raw[:, 1:].copy().view(">u2").reshape(48, 48, 3) / 65535 * 2 - 1
+    gx = (np.roll(h, -1, 1) - np.roll(h, 1, 1)) / (2 * src.dx)
+    np.testing.assert_allclose(rgb[..., 0], -gx / np.sqrt(1 + gx**2 + ((np.roll(h, -1, 0) - np.roll(h, 1, 0))
+                                                                       / (2 * src.dx)) ** 2), atol=2e-5)
+
+
+def test_non_square_pixels_from_a_resampled_file(tmp_path):
+    """di-3 resampled along y to half as many rows (dy = 2 dx), written and read back: dy is along
+    rows; a tilted plane added along y shows up in the NDF at the azimuth and angle of dh/dy."""
+    from ndf2hf.io import read_topography, write_topography
+
+    src = read_topography(_path("di-3.di"))
+    h = 0.5 * (src.heights[0::2] + src.heights[1::2])  # y resampled: 128 rows, 256 columns
+    dx, dy = src.dx, 2 * src.dy
+    p = write_topography(tmp_path / "aniso.nc", h, dx=dx, dy=dy, unit=src.unit)
+    back = read_topography(p)
+    assert back.heights.shape == (128, 256) and (back.dx, back.dy) == (dx, dy)
+    # a pure tilt along y with that spacing: every facet has s_x = 0, s_y = 0.7
+    ny, nx = back.heights.shape
+    tilt = 0.7 * np.arange(ny)[:, None] * dy + np.zeros((1, nx))
+    p2 = write_topography(tmp_path / "tilt.nc", tilt, dx=dx, dy=dy, unit=src.unit)
+    t = make_target("measured", path=str(p2), detrend="none")
+    ndf = t.ndf(*uniform_edges(90, 360))
+    i, j = np.unravel_index(np.argmax(ndf.values), ndf.shape)
+    assert ndf.values[i, j] == 1.0
+    assert i == int(np.degrees(np.arctan(0.7))) and j == 270  # normal leans to -y
+    # swapped spacings would give s_y = 0.7 * dy / dx = 1.4, a steeper angle
+    assert int(np.degrees(np.arctan(1.4))) != i
+    # and the resampled measurement's NDF matches the independent reference with these spacings
+    te, pe = uniform_edges(18, 4, theta_max=45.0)
+    m = make_target("measured", path=str(p))
+    np.testing.assert_allclose(m.ndf(te, pe).values, _reference_ndf(_reference_plane(h), dx, dy, te, pe), atol=1e-9)
