@@ -8,7 +8,9 @@ Alternating projections between two sets of heightfields:
    a measured target's own facets, or the analytic distribution) and integrate back by least squares.
 
 The start is a Gaussian random field with the target spectrum (random phases from ``rng``). Every
-iteration ends with the NDF step; the result is the iterate with the lowest NDF loss.
+alternation ends with the NDF step; after the last, ``polish_steps`` plain NDF projections follow
+(the projection keeps the rank order, hence the texture, of its start). The result is the iterate
+with the lowest NDF loss.
 
 The target spectrum of a measured (or heightfield) target at its own spacing, at least as large as
 the output: its 2-D periodogram at exactly the output grid's wavenumbers (tiles of the output
@@ -56,6 +58,8 @@ class SpectralOptions:
         correlation_length: cells; the Gaussian (or self-affine roll-off) model for analytic targets.
         hurst: None for the Gaussian model, else the Hurst exponent (0, 1] of a self-affine one.
         ndf_steps: NDF projections (rank match + integrate) per alternation.
+        polish_steps: NDF projections after the last alternation (from its iterate), which pin the
+            NDF down while the start's spectrum, hence texture, survives.
         rtol, patience: stop when the NDF loss improved by less than ``rtol`` (relative) for
             ``patience`` alternations in a row.
         empirical_sectors: azimuth runs when matching a measured target's facets with phi bins.
@@ -74,15 +78,16 @@ class SpectralOptions:
     empirical_sectors: int = 64
     psd_rings: int = 60
     plain_rings: float = 3.0
+    polish_steps: int = 20
     theta_res_deg: float = 0.05
     phi_sectors_fine: int = 72
     stretched_sectors: int = 16
 
     def __post_init__(self):
-        for name in ("iterations", "ndf_steps", "patience", "empirical_sectors", "psd_rings",
+        for name in ("iterations", "polish_steps", "ndf_steps", "patience", "empirical_sectors", "psd_rings",
                      "phi_sectors_fine", "stretched_sectors"):
             v = getattr(self, name)
-            lo = 0 if name == "iterations" else 1
+            lo = 0 if name in ("iterations", "polish_steps") else 1
             if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < lo:
                 raise ValueError(f"strategy.{name} must be an integer >= {lo}, got {v!r}")
         for name in ("correlation_length", "theta_res_deg", "plain_rings"):
@@ -233,6 +238,7 @@ def spectral(
     empirical_sectors: int = _D.empirical_sectors,
     psd_rings: int = _D.psd_rings,
     plain_rings: float = _D.plain_rings,
+    polish_steps: int = _D.polish_steps,
     theta_res_deg: float = _D.theta_res_deg,
     phi_sectors_fine: int = _D.phi_sectors_fine,
     stretched_sectors: int = _D.stretched_sectors,
@@ -266,6 +272,7 @@ def spectral(
     opts = SpectralOptions(iterations=iterations, correlation_length=correlation_length, hurst=hurst,
                            ndf_steps=ndf_steps, rtol=rtol, patience=patience,
                            empirical_sectors=empirical_sectors, psd_rings=psd_rings, plain_rings=plain_rings,
+                           polish_steps=polish_steps,
                            theta_res_deg=theta_res_deg, phi_sectors_fine=phi_sectors_fine,
                            stretched_sectors=stretched_sectors)
     boundary = check_boundary(boundary)
@@ -344,6 +351,14 @@ def spectral(
             if time_budget_s is not None and elapsed >= time_budget_s:
                 status, message = "time_budget", f"time budget {time_budget_s:g} s used after {k} alternations"
                 break
+        for j in range(opts.polish_steps if status not in ("callback", "time_budget") else 0):
+            h = ndf_step(h)
+            loss = loss_of(h)
+            if loss < best:
+                best, best_h = loss, h.copy()
+            its.append(k + j + 1)
+            losses.append(loss)
+            bests.append(best)
     except KeyboardInterrupt:
         status, message = "interrupted", f"interrupted after {k} alternations"
     wall = time.perf_counter() - t_start

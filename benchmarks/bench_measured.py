@@ -1,0 +1,74 @@
+"""Measured targets: projection and spectral on the shared instrument files, as a Markdown table.
+
+    python benchmarks/bench_measured.py [--dir /work/shared/data/topography] [--resolution 256]
+                                        [--iterations 60] [--quantile 0.99] [--phi-bins 1]
+
+For every file: the measured target (plane detrended), loss on 9 theta bins over [0, theta_max]
+with theta_max the ``--quantile`` of the measured facets' theta_m (rounded up to 0.1 degree), a
+periodic ``--resolution`` square tile at the measurement's spacing, ``projection`` (iterations
+without a stall stop) and ``spectral`` (same number of alternations). Columns: held-out relative
+NDF error at 4x finer bins (ndf2hf.metrics.evaluate), psd_log_rmse (radially averaged PSD, log10,
+over the common band), autocorrelation length of the tile (periodic) against the measurement's
+(zero-padded, missing-point aware) as a relative error, and the solver's own seconds. Sequential,
+one process.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import time
+
+import numpy as np
+
+from ndf2hf.metrics import evaluate
+from ndf2hf.ndf import uniform_edges
+from ndf2hf.projection import project
+from ndf2hf.spectral import spectral
+from ndf2hf.statistics import autocorrelation_length, psd_log_rmse
+from ndf2hf.targets import MeasuredTarget
+
+FILES = ["di-3.di", "top-1.top", "sur-2.sur", "plu-1.plu"]
+
+
+def run(target, strategy, n, iterations, te, pe):
+    kw = dict(resolution=n, boundary="periodic", theta_edges=te, phi_edges=pe, rng=0)
+    if strategy == "projection":
+        r = project(target, iterations=iterations, rtol=0, patience=iterations + 1, **kw)
+    else:
+        r = spectral(target, iterations=iterations, **kw)
+    h = r.heightfield
+    ev = evaluate(h, target, theta_edges=te, phi_edges=pe, boundary="periodic", dx=target.dx, dy=target.dy)
+    psd = psd_log_rmse(h, target.heightfield, target.dx, target.dy, periodic=True, target_periodic=False)
+    la = autocorrelation_length(h, dx=target.dx, dy=target.dy, periodic=True)
+    lt = autocorrelation_length(target.heightfield, dx=target.dx, dy=target.dy, periodic=False)
+    return ev["heldout_rel_error"], psd, la / lt - 1.0, r.wall_time_s
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--dir", default="/work/shared/data/topography")
+    ap.add_argument("--resolution", type=int, default=256)
+    ap.add_argument("--iterations", type=int, default=60)
+    ap.add_argument("--quantile", type=float, default=0.99)
+    ap.add_argument("--phi-bins", type=int, default=1)
+    a = ap.parse_args(argv)
+    print(f"resolution {a.resolution} periodic, {a.iterations} iterations, 9 x {a.phi_bins} bins over "
+          f"[0, theta_max], theta_max = {a.quantile} quantile of the measured theta_m\n")
+    print("| file | size (nx x ny) | pixel | theta_max | strategy | NDF held-out | PSD log-RMSE | ACF length error | seconds |")
+    print("|---|---|---|---|---|---|---|---|---|")
+    for name in FILES:
+        path = os.path.join(a.dir, name)
+        if not os.path.exists(path):
+            continue
+        t = MeasuredTarget.from_file(path)
+        tmax = float(np.ceil(np.quantile(t.facets.theta_m, a.quantile) * 10) / 10)
+        te, pe = uniform_edges(9, a.phi_bins, theta_max=tmax)
+        for strategy in ("projection", "spectral"):
+            held, psd, acf, sec = run(t, strategy, a.resolution, a.iterations, te, pe)
+            print(f"| {name} | {t.shape[1]} x {t.shape[0]} | {t.dx:.4g} {t.unit} | {tmax:g} | {strategy} | "
+                  f"{held:.2e} | {psd:.3f} | {acf:+.1%} | {sec:.1f} |", flush=True)
+
+
+if __name__ == "__main__":
+    main()
