@@ -19,8 +19,6 @@ import argparse
 import os
 import time
 
-import numpy as np
-
 from ndf2hf.metrics import evaluate
 from ndf2hf.ndf import uniform_edges
 from ndf2hf.projection import project
@@ -62,7 +60,7 @@ def main(argv=None):
         if not os.path.exists(path):
             continue
         t = MeasuredTarget.from_file(path)
-        tmax = float(np.ceil(np.quantile(t.facets.theta_m, a.quantile) * 10) / 10)
+        tmax = t.theta_quantile(a.quantile)
         te, pe = uniform_edges(9, a.phi_bins, theta_max=tmax)
         for strategy in ("projection", "spectral"):
             held, psd, acf, sec = run(t, strategy, a.resolution, a.iterations, te, pe)

@@ -244,6 +244,15 @@ class MeasuredTarget:
         """The valid facets (:class:`ndf2hf.geometry.Facets`, open boundary)."""
         return self._facets
 
+    def theta_quantile(self, q: float = 0.99, *, round_to: float = 0.1) -> float:
+        """The ``q`` quantile of the valid facets' ``theta_m`` (degrees; by projected area, i.e. by
+        count), rounded up to a multiple of ``round_to``: a ``theta_max`` that spends the theta bins
+        on the slopes the measurement has (very smooth files have all their facets below 1 degree)."""
+        if not (0.0 < float(q) <= 1.0):
+            raise ValueError(f"theta quantile must be in (0, 1], got {q!r}")
+        t = float(np.quantile(self._facets.theta_m, float(q)))
+        return float(min(90.0, max(round_to, np.ceil(t / round_to) * round_to)))
+
     def facet_sample(self) -> FacetSample:
         """The valid facets' slopes and projected areas (see :class:`FacetSample`)."""
         f = self._facets

@@ -210,7 +210,8 @@ def test_projection_matches_measured_facets_at_finer_bins():
     from ndf2hf.projection import project
 
     t = MeasuredTarget.from_file(_path("di-3.di"))
-    theta_max = float(np.ceil(np.quantile(t.facets.theta_m, 0.99) * 10) / 10)
+    theta_max = t.theta_quantile(0.99)
+    assert theta_max == float(np.ceil(np.quantile(t.facets.theta_m, 0.99) * 10) / 10)
     te, pe = uniform_edges(9, 1, theta_max=theta_max)
     r = project(t, resolution=64, boundary="periodic", theta_edges=te, phi_edges=pe, iterations=60,
                 rtol=0, patience=1000, rng=1)
