@@ -431,8 +431,8 @@ def project(
         empirical_sectors: azimuth runs of :func:`rank_match_empirical`, used when the target has
             its own facets (``target.facet_sample()``, a measured target) and ``phi_bins > 1``;
             with one phi bin the matching is by theta only (facets keep their azimuths).
-        dx, dy: output spacing along x and y. ``dx`` None: the target's own ``dx`` for a target with
-            its own facets (a measured one), else 1. ``dy`` None: likewise the target's ``dy``, else ``dx``.
+        dx, dy: output spacing along x and y. ``dx`` None: the target's own ``dx`` and (``dy`` None)
+            ``dy`` for a target with its own facets (a measured one), else 1; ``dy`` None otherwise: ``dx``.
         theta_max: the uniform theta bins (``theta_bins``) cover [0, theta_max] degrees; steeper
             facets count in the last bin. Ignored with ``theta_edges``.
         Other arguments as for :func:`ndf2hf.annealing.anneal`. Annealing-only options
@@ -444,10 +444,9 @@ def project(
     """
     boundary = check_boundary(boundary)
     has_facets = callable(getattr(target, "facet_sample", None))
-    dx = check_dx(dx if dx is not None else (target.dx if has_facets else 1.0))
-    if dy is None:
-        dy = target.dy if has_facets else dx
-    dy = check_dy(dy, dx)
+    own_spacing = dx is None and has_facets  # the measurement's spacing, both axes
+    dx = check_dx(target.dx if own_spacing else (1.0 if dx is None else dx))
+    dy = check_dy(target.dy if own_spacing and dy is None else dy, dx)
     n_max = int(projection_iters if projection_iters is not None else iterations)
     if n_max < 0:
         raise ValueError(f"projection iterations must be non-negative, got {n_max}")

@@ -215,6 +215,13 @@ def _impose_psd(h: np.ndarray, amp: np.ndarray, q2: np.ndarray, rng: np.random.G
     return scipy.fft.ifft2(target, workers=_FFT_WORKERS).real
 
 
+def _psd_error_or_nan(*args, **kwargs) -> float:
+    try:
+        return psd_log_rmse(*args, **kwargs)
+    except ValueError:  # no common band (a tiny output)
+        return math.nan
+
+
 def spectral(
     target,
     *,
@@ -255,8 +262,8 @@ def spectral(
         resolution: points per side, or ``(ny, nx)``; ignored with ``x0``.
         x0: optional starting heightfield instead of the random field with the target spectrum.
         boundary: ``"periodic"`` (the spectrum step is exact) or ``"open"``.
-        dx, dy: output spacing; None: the target's own (a measured target's ``dx``/``dy``; a
-            heightfield target's ``dx``), else 1; ``dy`` None: the target's ``dy`` or ``dx``.
+        dx, dy: output spacing. ``dx`` None: the target's own ``dx`` and (``dy`` None) ``dy`` (a
+            measured target's, a heightfield target's ``dx``), else 1; ``dy`` None otherwise: ``dx``.
         theta_bins, phi_bins, theta_max, theta_edges, phi_edges: the loss binning.
         iterations, correlation_length, hurst, ndf_steps, rtol, patience, empirical_sectors,
             psd_rings, plain_rings, theta_res_deg, phi_sectors_fine, stretched_sectors: see
@@ -277,8 +284,9 @@ def spectral(
                            stretched_sectors=stretched_sectors)
     boundary = check_boundary(boundary)
     own = getattr(target, "heightfield", None) is not None and hasattr(target, "dx")
-    dx = check_dx(dx if dx is not None else (target.dx if own else 1.0))
-    dy = check_dy(dy if dy is not None else (getattr(target, "dy", dx) if own and dx == target.dx else dx), dx)
+    own_spacing = dx is None and own  # the target's spacing, both axes
+    dx = check_dx(target.dx if own_spacing else (1.0 if dx is None else dx))
+    dy = check_dy(getattr(target, "dy", dx) if own_spacing and dy is None else dy, dx)
     rng = normalize_rng(rng)
     if theta_edges is None and float(theta_max) != 90.0:
         theta_edges = uniform_edges(theta_bins, phi_bins, theta_max=theta_max)[0]
@@ -370,7 +378,7 @@ def spectral(
     info = {"matching": mode, "psd_source": psd_source, "dx": dx, "dy": dy}
     h_t = getattr(target, "heightfield", None)
     if h_t is not None:
-        info["psd_log_rmse"] = psd_log_rmse(
+        info["psd_log_rmse"] = _psd_error_or_nan(
             best_h, h_t, dx, dy, periodic=boundary == "periodic", target_dx=float(target.dx),
             target_dy=float(getattr(target, "dy", target.dx)),
             target_periodic=getattr(target, "boundary", "open") == "periodic" and not np.isnan(h_t).any())

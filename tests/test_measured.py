@@ -289,3 +289,18 @@ def test_non_square_pixels_from_a_resampled_file(tmp_path):
     te, pe = uniform_edges(18, 4, theta_max=45.0)
     m = make_target("measured", path=str(p))
     np.testing.assert_allclose(m.ndf(te, pe).values, _reference_ndf(_reference_plane(h), dx, dy, te, pe), atol=1e-9)
+
+
+def test_explicit_dx_does_not_take_the_measurements_dy():
+    from ndf2hf.projection import project
+    from ndf2hf.spectral import spectral
+
+    h = np.random.default_rng(1).normal(size=(20, 24))
+    t = MeasuredTarget(h, dx=2.0, dy=3.0)
+    for solve in (project, spectral):
+        assert (solve(t, resolution=8, iterations=1, rng=0).info["dx"],
+                solve(t, resolution=8, iterations=1, rng=0).info["dy"]) == (2.0, 3.0)
+        r = solve(t, resolution=8, iterations=1, dx=1.0, rng=0)
+        assert (r.info["dx"], r.info["dy"]) == (1.0, 1.0)
+        r = solve(t, resolution=8, iterations=1, dx=1.0, dy=5.0, rng=0)
+        assert (r.info["dx"], r.info["dy"]) == (1.0, 5.0)
