@@ -1,7 +1,7 @@
 """Measured targets: projection and spectral on the shared instrument files, as a Markdown table.
 
     python benchmarks/bench_measured.py [--dir /work/shared/data/topography] [--resolution 256]
-                                        [--iterations 60] [--quantile 0.99] [--phi-bins 1]
+                                        [--iterations 60] [--quantile 0.99] [--phi-bins 1] [--native]
 
 For every file: the measured target (plane detrended), loss on 9 theta bins over [0, theta_max]
 with theta_max the ``--quantile`` of the measured facets' theta_m (rounded up to 0.1 degree), a
@@ -50,10 +50,12 @@ def main(argv=None):
     ap.add_argument("--iterations", type=int, default=60)
     ap.add_argument("--quantile", type=float, default=0.99)
     ap.add_argument("--phi-bins", type=int, default=1)
+    ap.add_argument("--native", action="store_true",
+                    help="synthesize at each measurement's own size (ny, nx) instead of --resolution")
     a = ap.parse_args(argv)
-    print(f"resolution {a.resolution} periodic, {a.iterations} iterations, 9 x {a.phi_bins} bins over "
+    print(f"resolution {'native' if a.native else a.resolution} periodic, {a.iterations} iterations, 9 x {a.phi_bins} bins over "
           f"[0, theta_max], theta_max = {a.quantile} quantile of the measured theta_m\n")
-    print("| file | size (nx x ny) | pixel | theta_max | strategy | NDF held-out | PSD log-RMSE | ACF length error | seconds |")
+    print("| file | size (nx x ny) -> tile | pixel | theta_max | strategy | NDF held-out | PSD log-RMSE | ACF length error | seconds |")
     print("|---|---|---|---|---|---|---|---|---|")
     for name in FILES:
         path = os.path.join(a.dir, name)
@@ -63,8 +65,10 @@ def main(argv=None):
         tmax = t.theta_quantile(a.quantile)
         te, pe = uniform_edges(9, a.phi_bins, theta_max=tmax)
         for strategy in ("projection", "spectral"):
-            held, psd, acf, sec = run(t, strategy, a.resolution, a.iterations, te, pe)
-            print(f"| {name} | {t.shape[1]} x {t.shape[0]} | {t.dx:.4g} {t.unit} | {tmax:g} | {strategy} | "
+            res = t.shape if a.native else a.resolution
+            held, psd, acf, sec = run(t, strategy, res, a.iterations, te, pe)
+            out = f"{res[1]} x {res[0]}" if a.native else f"{res} x {res}"
+            print(f"| {name} | {t.shape[1]} x {t.shape[0]} -> {out} | {t.dx:.4g} {t.unit} | {tmax:g} | {strategy} | "
                   f"{held:.2e} | {psd:.3f} | {acf:+.1%} | {sec:.1f} |", flush=True)
 
 
