@@ -74,15 +74,12 @@ def check_dy(dy, dx: float) -> float:
 
 
 def resolve_spacing(target, dx: float | None, dy: float | None) -> tuple[float, float]:
-    """The output spacing ``(dx, dy)``: as given, else a measured target's own (a target with its own
-    facets, ``target.facet_sample()``, and ``target.dx``/``target.dy``), else ``dx = 1``, ``dy = dx``."""
-    own = callable(getattr(target, "facet_sample", None))
-    if dx is None:
-        dx = getattr(target, "dx", 1.0) if own else 1.0
-    dx = check_dx(dx)
-    if dy is None and own:
-        dy = getattr(target, "dy", None)
-    return dx, check_dy(dy, dx)
+    """The output spacing ``(dx, dy)``. ``dx`` None: the target's own ``dx`` and (``dy`` None) ``dy``
+    when it is a surface (a measured or heightfield target: ``target.heightfield`` and ``target.dx``),
+    else 1; ``dy`` None otherwise: ``dx`` (square pixels)."""
+    own = dx is None and getattr(target, "heightfield", None) is not None and hasattr(target, "dx")
+    dx = check_dx(getattr(target, "dx", 1.0) if own else (1.0 if dx is None else dx))
+    return dx, check_dy(getattr(target, "dy", None) if own and dy is None else dy, dx)
 
 
 def n_cells(shape: tuple[int, int], boundary: str) -> tuple[int, int]:

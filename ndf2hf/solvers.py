@@ -20,6 +20,7 @@ from .hybrid import hybrid
 from .options import STRATEGY_ONLY, AnnealOptions, CommonOptions, HybridOptions, ProjectionOptions, option_names
 from .projection import project
 from .result import SynthesisResult
+from .spectral import SpectralOptions, spectral
 
 #: strategy -> solver function.
 SOLVERS = {
@@ -28,6 +29,7 @@ SOLVERS = {
     "phi": anneal,
     "projection": project,
     "hybrid": hybrid,
+    "spectral": spectral,
 }
 
 #: strategy -> the class of its own options (beside :class:`ndf2hf.options.CommonOptions`).
@@ -37,6 +39,7 @@ SOLVER_OPTIONS: dict[str, type] = {
     "phi": AnnealOptions,
     "projection": ProjectionOptions,
     "hybrid": HybridOptions,
+    "spectral": SpectralOptions,
 }
 
 #: Arguments that are not options (no default to keep in one place, not logged as params).

@@ -9,6 +9,8 @@ import sys
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
+#: The real instrument files the tests read (the project's shared data, beside the checkout).
+TOPOGRAPHY_DIR = Path(os.environ.get("NDF2HF_TOPOGRAPHY_DIR", ROOT.parent / "shared" / "data" / "topography"))
 
 
 class Store:

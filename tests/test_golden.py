@@ -36,6 +36,9 @@ def _case(name):
     if name == "hybrid":
         return ndf2hf.synthesize(GGXTarget(0.5), strategy="hybrid", resolution=32, boundary="periodic",
                                  projection_iters=3, iterations=50000, theta_bins=18, rng=7)
+    if name == "spectral":
+        return ndf2hf.synthesize(GGXTarget(0.5), strategy="spectral", resolution=32, boundary="periodic",
+                                 alternations=5, rng=7)
     if name == "anisotropic":
         from ndf2hf.targets import BeckmannTarget
 
@@ -57,6 +60,7 @@ GOLDEN = {
     "projection": "c702189844dec4ec",
     "hybrid": "54fa815888290f07",
     "anisotropic": "0cb90af24684571b",
+    "spectral": "b7ae48e984a3ec4e",
 }
 
 
@@ -73,5 +77,5 @@ def test_golden_covers_every_solver():
 
 
 if __name__ == "__main__":  # python tests/test_golden.py prints the current hashes
-    for n in ("basic", "theta", "phi", "chains", "projection", "hybrid", "anisotropic"):
+    for n in ("basic", "theta", "phi", "chains", "projection", "hybrid", "anisotropic", "spectral"):
         print(f'    "{n}": "{digest(_case(n).heightfield)}",')
