@@ -336,53 +336,8 @@ def height_rms(h) -> float:
 
 
 def autocorrelation_length(h, *, dx: float = 1.0) -> float:
-    """Lag at which the radially averaged autocorrelation of ``h`` first falls below ``1/e``.
+    """The contract's ``autocorrelation_length`` of a periodic heightfield (see
+    :func:`ndf2hf.statistics.autocorrelation_length`, its one home)."""
+    from .statistics import autocorrelation_length as acl
 
-    The autocorrelation of the mean-removed field is computed periodically (FFT) and normalised to 1
-    at lag 0. It is averaged over rings of lag radius ``k - 1/2 <= r < k + 1/2`` (grid cells) for
-    ``k = 0, 1, ...`` up to half the shorter side; the crossing of ``1/e`` is linearly interpolated
-    between the two rings around it. For the ``gaussian`` generator this is close to
-    ``correlation_length``.
-
-    Parameters
-    ----------
-    h : array_like
-        Heights ``h[y, x]``, shape ``(ny, nx)``.
-    dx : float
-        Grid spacing; the result is in these units.
-
-    Returns
-    -------
-    float
-        The length, or NaN for a constant field or when the autocorrelation stays above ``1/e`` up
-        to half the shorter side.
-    """
-    from .geometry import check_dx, check_heightfield
-
-    a = check_heightfield(h)
-    dx = check_dx(dx)
-    a = a - a.mean()
-    var = float(np.mean(a * a))
-    if not var > 0:
-        return math.nan
-    ny, nx = a.shape
-    spec = np.fft.fft2(a)
-    acf = np.fft.ifft2(spec * np.conj(spec)).real / (a.size * var)
-    lag_y = np.fft.fftfreq(ny) * ny
-    lag_x = np.fft.fftfreq(nx) * nx
-    r = np.hypot(lag_y[:, None], lag_x[None, :])
-    ring = np.rint(r).astype(np.int64).ravel()
-    k_max = min(ny, nx) // 2
-    keep = ring <= k_max
-    sums = np.bincount(ring[keep], weights=acf.ravel()[keep], minlength=k_max + 1)
-    counts = np.bincount(ring[keep], minlength=k_max + 1)
-    radial = sums / np.maximum(counts, 1)
-    level = math.exp(-1.0)
-    below = np.nonzero(radial < level)[0]
-    if below.size == 0:
-        return math.nan
-    k = int(below[0])  # k >= 1 because radial[0] == 1
-    r0, r1 = k - 1, k
-    c0, c1 = radial[r0], radial[r1]
-    lag = r0 + (c0 - level) / (c0 - c1) * (r1 - r0)
-    return float(lag * dx)
+    return acl(h, dx=dx, periodic=True)

@@ -74,7 +74,8 @@ def write_artifacts(out: Path, job, result, details: dict | None = None) -> dict
     import numpy as np
 
     import ndf2hf
-    from ndf2hf.surfaces import autocorrelation_length, height_rms
+    from ndf2hf.statistics import autocorrelation_length
+    from ndf2hf.surfaces import height_rms
     from ndf2hf.targets import save_heightfield_png
 
     from . import plotting
@@ -104,11 +105,41 @@ def write_artifacts(out: Path, job, result, details: dict | None = None) -> dict
                               boundary=c.boundary, dx=job.dx, dy=job.dy, heldout_factor=c.ndf.heldout_factor,
                               measured=measured, target_ndf=job.target_ndf)
     metrics.pop("mse", None)  # == best_mse; the name "mse" is the curve
-    metrics["autocorrelation_length"] = autocorrelation_length(h, dx=job.dx)
+    periodic = c.boundary == "periodic"
+    metrics["autocorrelation_length"] = autocorrelation_length(h, dx=job.dx, dy=job.dy, periodic=periodic)
     metrics["height_rms"] = height_rms(h)
+    metrics.update(second_order(job, h, periodic))
+    if getattr(job.target, "unit", None) is not None:  # a measured target: a tile in its units
+        from ndf2hf.io import write_maps, write_topography
+
+        write_topography(out / "heightfield.nc", h, dx=job.dx, dy=job.dy, unit=job.target.unit, periodic=periodic)
+        write_maps(out / "heightfield", h, dx=job.dx, dy=job.dy, unit=job.target.unit, periodic=periodic)
     metrics["height_min"], metrics["height_max"] = png_lo, png_hi
     metrics.update(analyse(out, job, h, details))
     return metrics
+
+
+def second_order(job, h, periodic: bool) -> dict[str, float]:
+    """Against a target that is a surface (measured or heightfield): ``psd_log_rmse`` (over the band
+    both resolve) and ``target_autocorrelation_length`` (contract definitions); else nothing."""
+    import math
+
+    from ndf2hf.statistics import autocorrelation_length, psd_log_rmse
+
+    t = job.target
+    th = getattr(t, "heightfield", None)
+    if th is None or min(h.shape) < 16 or min(th.shape) < 16:
+        return {}
+    t_periodic = getattr(t, "boundary", "open") == "periodic"
+    t_dy = getattr(t, "dy", None) or getattr(t, "dx", 1.0)
+    out = {"target_autocorrelation_length": autocorrelation_length(th, dx=t.dx, dy=t_dy, periodic=t_periodic)}
+    try:
+        out["psd_log_rmse"] = psd_log_rmse(h, th, job.dx, job.dy, periodic=periodic, target_dx=t.dx,
+                                           target_dy=t_dy, target_periodic=t_periodic)
+    except ValueError as e:  # no common band (very different scales)
+        logger.info("psd_log_rmse not measured: %s", e)
+        out["psd_log_rmse"] = math.nan
+    return out
 
 
 _SAID: set[str] = set()
