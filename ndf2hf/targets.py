@@ -63,6 +63,27 @@ __all__ = [
 
 
 
+def binned_once(method):
+    """Decorate a target's ``ndf(theta_edges, phi_edges)``: each binning is computed once per target
+    object and reused (a job bins its target for the loss, the solver, the held-out metrics and the
+    artifacts; analytic targets integrate per bin). Keyed by the edges' values; at most 16 kept."""
+    import functools
+
+    @functools.wraps(method)
+    def ndf(self, theta_edges, phi_edges) -> NDF:
+        te = np.ascontiguousarray(theta_edges, dtype=np.float64)
+        pe = np.ascontiguousarray(phi_edges, dtype=np.float64)
+        key = (te.tobytes(), pe.tobytes())
+        cache = self.__dict__.setdefault("_binned", {})
+        if key not in cache:
+            if len(cache) >= 16:
+                cache.pop(next(iter(cache)))
+            cache[key] = method(self, te, pe)
+        return cache[key]
+
+    return ndf
+
+
 @runtime_checkable
 class Target(Protocol):
     """What every target provides (see the module docstring)."""
@@ -144,6 +165,7 @@ class HeightfieldTarget:
             **self.info,
         }
 
+    @binned_once
     def ndf(self, theta_edges, phi_edges) -> NDF:
         """The area-weighted NDF of the heightfield in the given bins (degrees), shape ``(T, P)``."""
         te, pe = _check_edges_pair(theta_edges, phi_edges)
@@ -271,6 +293,7 @@ class MeasuredTarget:
             "n_missing": self.n_missing,
         }
 
+    @binned_once
     def ndf(self, theta_edges, phi_edges) -> NDF:
         """The true-area histogram of the valid facets in the given bins (degrees), shape ``(T, P)``;
         facets steeper than the last theta edge count in the last bin."""
@@ -418,6 +441,7 @@ class MicrofacetTarget:
                 out_theta[s : s + _THETA_CHUNK] = np.add.reduceat(f * wpsi[None, :], psi_starts, axis=1)
         return np.add.reduceat(out_theta * wth[:, None], th_starts, axis=0)
 
+    @binned_once
     def ndf(self, theta_edges, phi_edges) -> NDF:
         """Relative frequency of true facet area in every bin (edges in degrees), shape ``(T, P)``.
 
@@ -526,6 +550,7 @@ class TabulatedTarget:
             "phi_edges": [float(v) for v in self.table.phi_edges],
         }
 
+    @binned_once
     def ndf(self, theta_edges, phi_edges) -> NDF:
         """The table itself if the edges match, a rebinned table if they are a subset of its edges."""
         te, pe = _check_edges_pair(theta_edges, phi_edges)

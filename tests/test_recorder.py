@@ -95,3 +95,29 @@ def test_a_failing_ambiguity_surface_ends_failed(store):
     assert status["ambiguity"] == ["FAILED"]
     assert sorted(status["synthesize"]) == ["FAILED", "FINISHED"]
     assert all(r.info.status != "RUNNING" for r in runs)
+
+
+def test_a_job_bins_its_target_once_per_binning_and_measures_the_result_once(store, tmp_path, monkeypatch):
+    """A hybrid job needs the target at the loss bins, the polish's finer bins and the held-out bins:
+    each is integrated once (it was five times), and the result's NDF at the loss bins once."""
+    import ndf2hf
+    from ndf2hf import targets as T
+
+    calls, measures = [], []
+    real_bins, real_measure = T.MicrofacetTarget._bin_integrals, ndf2hf.measure_ndf
+
+    def bins(self, te, pe):
+        calls.append((len(te), len(pe)))
+        return real_bins(self, te, pe)
+
+    def measure(h, **kw):
+        measures.append(len(kw["theta_edges"]))
+        return real_measure(h, **kw)
+
+    monkeypatch.setattr(T.MicrofacetTarget, "_bin_integrals", bins)
+    monkeypatch.setattr(ndf2hf, "measure_ndf", measure)
+    run_job(conf(store, "strategy=hybrid", "target=ggx", "resolution=24", "boundary=periodic", "iterations=20000",
+                 "analysis.masking=false", "analysis.render=off", "analysis.mesh=none"),
+            JobContext(out_dir=tmp_path / "job"))
+    assert len(calls) == len(set(calls)), calls  # no binning twice
+    assert measures.count(10) <= 1, measures     # the loss bins (9 theta bins -> 10 edges): once
