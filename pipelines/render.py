@@ -225,7 +225,10 @@ class _Scene:
             "light": light,
             **surface,
         })
-        self.params = mi.traverse(self.scene)
+        # re-aiming touches only the sensor and the light: traversing those alone keeps
+        # ``update()`` from rebuilding the surface's acceleration structure (0.6 s at 1024^2)
+        self.sensor_params = mi.traverse(self.scene.sensors()[0])
+        self.light_params = mi.traverse(self.scene.emitters()[0])
 
     def _aim(self, light: np.ndarray, view: np.ndarray) -> None:
         mi = self.mi
@@ -239,15 +242,17 @@ class _Scene:
         m[:3, 1] = (0.0, -0.5 * ly, 0.0)
         m[:3, 2] = -view
         m[:3, 3] = self.center + dist * view
-        self.params["sensor.to_world"] = mi.ScalarTransform4f(m.tolist())
-        self.params["sensor.far_clip"] = float(2.0 * dist + 4.0 * self.extent)
+        sp, lp = self.sensor_params, self.light_params
+        sp["to_world"] = mi.ScalarTransform4f(m.tolist())
+        sp["far_clip"] = float(2.0 * dist + 4.0 * self.extent)
         if self.light_size == 0.0:
-            self.params["light.to_world"] = _look(mi, (0.0, 0.0, 0.0), -light)
+            lp["to_world"] = _look(mi, (0.0, 0.0, 0.0), -light)
         else:
             far = 1e3 * self.extent
             radius = far * math.tan(math.radians(self.light_size))
-            self.params["light.to_world"] = _look(mi, self.center + far * light, -light, (radius, radius, 1.0))
-        self.params.update()
+            lp["to_world"] = _look(mi, self.center + far * light, -light, (radius, radius, 1.0))
+        sp.update()
+        lp.update()
 
     def render(self, light_dir, view_dir) -> np.ndarray:
         self._aim(direction(*light_dir), direction(*view_dir))
