@@ -1,11 +1,18 @@
 """Every figure of the pipelines (matplotlib, Agg backend; nothing is shown on screen).
 
-- :func:`plot_ndf`: target beside measured, as in the seed paper's figures 4-8 (bar charts of the
-  relative frequency in percent over ``theta_m``; for 2-D NDFs also theta x phi heat maps).
+Figures are meant for a paper: constrained layout (no ``bbox_inches="tight"``, which draws every
+figure twice), units on every axis, one colour and z scale wherever surfaces are compared, and a
+stable colour per level name (:func:`color_for`) so a strategy has the same colour in every report.
+
+- :func:`plot_ndf`: target and measured NDF overlaid, with a residual panel (measured - target);
+  for 2-D NDFs also theta x phi heat maps of target, measured and residual.
 - :func:`plot_heightfield`: a heightfield as an image.
-- :func:`plot_heightfield_3d`: a 3-D surface coloured green (low) to red (high), as the paper's
-  figures 7 and 9; optionally beside a reference (the target's heightfield).
+- :func:`plot_heightfield_3d`: 3-D surface(s) at true aspect (or a stated vertical exaggeration),
+  green (low) to red (high) as the paper's figures 7 and 9, one colour bar; with a reference, both
+  on one colour and z scale.
+- :func:`plot_grid_3d`: several surfaces, optionally on one shared scale.
 - :func:`plot_curves`: loss curves (MSE against iteration, log y), one or many overlaid.
+- :func:`plot_median_curves`: per level, the median curve with its interquartile band.
 
 Every function returns a :class:`matplotlib.figure.Figure`; :func:`save` writes and closes it.
 """
@@ -13,8 +20,10 @@ Every function returns a :class:`matplotlib.figure.Figure`; :func:`save` writes 
 from __future__ import annotations
 
 import io
+import math
 import os
-from collections.abc import Sequence
+import zlib
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
 import matplotlib
@@ -27,131 +36,265 @@ from matplotlib.figure import Figure  # noqa: E402
 
 #: Low = green, high = red (the paper's figures 7 and 9).
 HEIGHT_CMAP = "RdYlGn_r"
+RESIDUAL_CMAP = "RdBu_r"
 TARGET_COLOR = "#4c72b0"
 MEASURED_COLOR = "#dd8452"
 
+#: A fixed, colour-blind-friendly palette (Okabe-Ito, then Tol's muted) for :func:`color_for`.
+PALETTE = ("#0072B2", "#E69F00", "#009E73", "#CC79A7", "#D55E00", "#56B4E9", "#8C6D1F", "#332288",
+           "#117733", "#882255", "#44AA99", "#999933", "#AA4499", "#6699CC", "#000000")
+#: Names with a colour of their own (the strategies), so they never collide.
+FIXED_COLORS = {"basic": PALETTE[0], "theta": PALETTE[1], "phi": PALETTE[2], "projection": PALETTE[3],
+                "hybrid": PALETTE[4], "spectral": PALETTE[5]}
+
+#: Larger heightfields are drawn as their corner of this many points per side (a crop keeps the
+#: real facets; striding would alias them), which also keeps plot_surface fast at 1024^2.
+MAX_SURFACE_POINTS = 48
+
+GGX_CAPTION = ("GGX's heavy tail puts area in the steepest theta bins; a heightfield can only supply "
+               "it with near-vertical facets, so expect cliffs in the surface.")
+
+
+def color_for(name) -> str:
+    """The colour of a level name: the same in every figure and every report (a fixed colour for
+    the strategies, else a CRC-32 hash of the name into :data:`PALETTE`)."""
+    name = str(name)
+    if name in FIXED_COLORS:
+        return FIXED_COLORS[name]
+    return PALETTE[zlib.crc32(name.encode("utf-8")) % len(PALETTE)]
+
 
 def save(fig: Figure, path: os.PathLike | str, *, dpi: int = 110) -> None:
-    """Write ``fig`` as PNG and close it."""
-    fig.savefig(os.fspath(path), format="png", dpi=dpi, bbox_inches="tight")
+    """Write ``fig`` as PNG and close it (one draw: the figures use constrained layout)."""
+    fig.savefig(os.fspath(path), format="png", dpi=dpi)
     plt.close(fig)
 
 
 def to_png_bytes(fig: Figure, *, dpi: int = 110) -> bytes:
     """``fig`` as PNG bytes (the figure is closed)."""
     buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=dpi, bbox_inches="tight")
+    fig.savefig(buf, format="png", dpi=dpi)
     plt.close(fig)
     return buf.getvalue()
 
 
-def _theta_bars(ax, ndf, color: str, title: str, ymax: float) -> None:
-    pct = ndf.percent().sum(axis=1)
-    edges = np.asarray(ndf.theta_edges)
-    ax.bar(edges[:-1], pct, width=np.diff(edges), align="edge", color=color, edgecolor="black", linewidth=0.5)
-    ax.set_xlim(edges[0], edges[-1])
-    ax.set_ylim(0, ymax)
-    ax.set_xticks(edges if edges.size <= 19 else np.linspace(0, 90, 10))
-    ax.set_xlabel("theta_m (deg)")
-    ax.set_ylabel("relative frequency (%)")
-    ax.set_title(title)
-    ax.grid(axis="y", alpha=0.3)
+# --- NDF ----------------------------------------------------------------------------------------
+def _is_heavy_tailed(target) -> bool:
+    """More than 2 % of the target's area beyond 60 degrees."""
+    edges = np.asarray(target.theta_edges, dtype=np.float64)
+    pct = target.percent().sum(axis=1)
+    return float(pct[edges[:-1] >= 60.0].sum()) > 2.0
 
 
-def _heat(ax, ndf, title: str, vmax: float):
-    im = ax.pcolormesh(ndf.phi_edges, ndf.theta_edges, ndf.percent(), cmap="viridis", vmin=0, vmax=vmax,
-                       shading="flat")
-    ax.set_xlabel("phi_m (deg)")
-    ax.set_ylabel("theta_m (deg)")
-    ax.set_title(title)
-    return im
+def plot_ndf(target, measured, *, mse: float | None = None, title: str | None = None,
+             caption: str | None = None) -> Figure:
+    """Target and measured NDF (both :class:`ndf2hf.NDF` with the same bins) overlaid, with a
+    residual panel below (measured - target, percentage points).
 
-
-def plot_ndf(target, measured, *, mse: float | None = None, title: str | None = None) -> Figure:
-    """Target NDF beside measured NDF (both :class:`ndf2hf.NDF` with the same bins).
-
-    Bars of the relative frequency (%) over ``theta_m`` (summed over phi); when the NDFs have more
-    than one phi bin, a second row shows both as theta x phi heat maps on one colour scale.
+    Target as filled bars, measured as an outlined step over them, both in relative frequency (%)
+    over ``theta_m`` (summed over phi). With more than one phi bin a second row shows target,
+    measured (one colour scale) and the residual (symmetric diverging scale) as theta x phi maps.
+    ``caption`` is printed under the figure; ``caption="auto"`` prints :data:`GGX_CAPTION` when the
+    target is heavy-tailed (more than 2 % of its area beyond 60 degrees).
     """
     two_d = target.phi_bins > 1 or measured.phi_bins > 1
-    fig, axes = plt.subplots(2 if two_d else 1, 2, figsize=(10, 7.6 if two_d else 3.8), squeeze=False,
-                             layout="constrained")
-    ymax = 1.1 * max(target.percent().sum(axis=1).max(), measured.percent().sum(axis=1).max(), 1e-9)
-    _theta_bars(axes[0, 0], target, TARGET_COLOR, "target NDF", ymax)
-    _theta_bars(axes[0, 1], measured, MEASURED_COLOR,
-                "measured NDF" + ("" if mse is None else f" (MSE {mse:.4g})"), ymax)
+    if caption == "auto":
+        caption = GGX_CAPTION if _is_heavy_tailed(target) else None
+    # a fixed layout (one draw, no layout engine): this figure is drawn for every run
+    height = 7.6 if two_d else 4.4
+    fig = plt.figure(figsize=(7.0, height))
+    foot = (0.34 if caption else 0.0) / height  # room for the caption line
+    head = (0.42 if title else 0.12) / height
+    if two_d:
+        top = fig.add_gridspec(2, 1, height_ratios=[2.2, 1.0], hspace=0.0, left=0.11, right=0.97,
+                               top=1 - head, bottom=0.50)
+        bottom = fig.add_gridspec(1, 3, left=0.08, right=0.9, top=0.38, bottom=0.07 + foot, wspace=0.45)
+    else:
+        top = fig.add_gridspec(2, 1, height_ratios=[2.2, 1.0], hspace=0.0, left=0.11, right=0.97,
+                               top=1 - head, bottom=0.125 + foot)
+    ax = fig.add_subplot(top[0])
+    axr = fig.add_subplot(top[1], sharex=ax)
+    edges = np.asarray(target.theta_edges, dtype=np.float64)
+    t_pct = target.percent().sum(axis=1)
+    m_pct = measured.percent().sum(axis=1)
+    ax.bar(edges[:-1], t_pct, width=np.diff(edges), align="edge", color=TARGET_COLOR, alpha=0.45,
+           edgecolor=TARGET_COLOR, linewidth=0.6, label="target")
+    ax.stairs(m_pct, edges, color=MEASURED_COLOR, linewidth=1.8,
+              label="measured" + ("" if mse is None else f" (MSE {mse:.4g})"))
+    ax.set_ylim(0, 1.12 * max(t_pct.max(), m_pct.max(), 1e-9))
+    ax.set_ylabel("relative frequency (%)")
+    ax.legend(fontsize=8, frameon=False)
+    ax.grid(axis="y", alpha=0.3)
+    ax.tick_params(labelbottom=False)
+    res = m_pct - t_pct
+    axr.bar(edges[:-1], res, width=np.diff(edges), align="edge", color=np.where(res >= 0, MEASURED_COLOR, TARGET_COLOR),
+            edgecolor="black", linewidth=0.4)
+    axr.axhline(0, color="black", lw=0.6)
+    lim = max(float(np.abs(res).max()), 1e-6) * 1.15
+    axr.set_ylim(-lim, lim)
+    axr.set_ylabel("measured - target\n(% points)", fontsize=8)
+    axr.set_xlim(edges[0], edges[-1])
+    axr.set_xticks(edges if edges.size <= 19 else np.linspace(edges[0], edges[-1], 10))
+    axr.set_xlabel(r"$\theta_m$ (deg, angle of the facet normal with +z)")
+    axr.grid(axis="y", alpha=0.3)
     if two_d:
         vmax = max(target.percent().max(), measured.percent().max(), 1e-9)
-        _heat(axes[1, 0], target, "target, theta x phi (%)", vmax)
-        im = _heat(axes[1, 1], measured, "measured, theta x phi (%)", vmax)
-        fig.colorbar(im, ax=axes[1, :].tolist(), label="relative frequency (%)")
+        resid = measured.percent() - target.percent()
+        rlim = max(float(np.abs(resid).max()), 1e-9)
+        for k, (data, name, cmap, lo, hi) in enumerate((
+                (target.percent(), "target (%)", "viridis", 0, vmax),
+                (measured.percent(), "measured (%)", "viridis", 0, vmax),
+                (resid, "measured - target", RESIDUAL_CMAP, -rlim, rlim))):
+            a = fig.add_subplot(bottom[k])
+            im = a.pcolormesh(target.phi_edges, target.theta_edges, data, cmap=cmap, vmin=lo, vmax=hi, shading="flat")
+            a.set_title(name, fontsize=9)
+            a.set_xlabel(r"$\phi_m$ (deg)")
+            if k == 0:
+                a.set_ylabel(r"$\theta_m$ (deg)")
+            if k >= 1:
+                fig.colorbar(im, ax=a, fraction=0.08, pad=0.03)
+    if caption:
+        fig.text(0.5, 0.08 / height, caption, ha="center", va="bottom", fontsize=7.5, style="italic", wrap=True)
     if title:
-        fig.suptitle(title)
+        fig.suptitle(title, fontsize=10)
     return fig
 
 
-def plot_heightfield(h, *, title: str = "heightfield", dx: float = 1.0) -> Figure:
+def plot_heightfield(h, *, title: str = "heightfield", dx: float = 1.0, unit: str = "") -> Figure:
     """``h[y, x]`` as an image (x to the right, y down as in the array), with a colour bar."""
     h = np.asarray(h, dtype=np.float64)
     ny, nx = h.shape
-    fig, ax = plt.subplots(figsize=(4.6, 4))
+    fig, ax = plt.subplots(figsize=(4.6, 4), layout="constrained")
     im = ax.imshow(h, cmap=HEIGHT_CMAP, origin="upper", interpolation="nearest",
                    extent=(-0.5 * dx, (nx - 0.5) * dx, (ny - 0.5) * dx, -0.5 * dx))
-    fig.colorbar(im, ax=ax, label="height")
-    ax.set_xlabel("x")
-    ax.set_ylabel("y")
+    u = _unit(unit)
+    fig.colorbar(im, ax=ax, label=f"height ({u})")
+    ax.set_xlabel(f"x ({u})")
+    ax.set_ylabel(f"y ({u})")
     ax.set_title(title)
     return fig
 
 
-#: Larger heightfields are drawn as their corner of this many points per side (a crop keeps the
-#: real facets; striding would alias them), which also keeps plot_surface fast at 1024^2.
-MAX_SURFACE_POINTS = 96
+# --- 3-D surfaces -------------------------------------------------------------------------------
+def _unit(unit: str) -> str:
+    return unit or "units of dx"
 
 
-def _surface(ax, h, title: str, dx: float, zlim=None) -> None:
+def _crop(h):
     h = np.asarray(h, dtype=np.float64)
     if max(h.shape) > MAX_SURFACE_POINTS:
-        title = f"{title}\n({min(h.shape[0], MAX_SURFACE_POINTS)}x{min(h.shape[1], MAX_SURFACE_POINTS)} corner of {h.shape[0]}x{h.shape[1]})"
-        h = h[:MAX_SURFACE_POINTS, :MAX_SURFACE_POINTS]
+        note = f"{min(h.shape[0], MAX_SURFACE_POINTS)}x{min(h.shape[1], MAX_SURFACE_POINTS)} corner of {h.shape[0]}x{h.shape[1]}"
+        return h[:MAX_SURFACE_POINTS, :MAX_SURFACE_POINTS], note
+    return h, ""
+
+
+def _nice_exaggeration(lateral: float, zrange: float, min_ratio: float = 0.2) -> float:
+    """1 (true aspect) when the relief is at least ``min_ratio`` of the lateral size, else the
+    smallest of 2, 5, 10, 20, 50, ... that makes it so."""
+    if zrange <= 0 or lateral <= 0 or zrange >= min_ratio * lateral:
+        return 1.0
+    need = min_ratio * lateral / zrange
+    k = 10 ** math.floor(math.log10(need))
+    for m in (1, 2, 5, 10):
+        if m * k >= need:
+            return float(m * k)
+    return float(10 * k)
+
+
+def shared_scale(fields: Sequence, *, dx: float = 1.0, exaggeration: float | None = None):
+    """``(zlim, exaggeration)`` common to several heightfields (as drawn, i.e. cropped)."""
+    crops = [_crop(h)[0] for h in fields]
+    lo = min(float(c.min()) for c in crops)
+    hi = max(float(c.max()) for c in crops)
+    if not hi > lo:
+        hi = lo + 1.0
+    lateral = max(max(c.shape) for c in crops) * dx
+    ex = _nice_exaggeration(lateral, hi - lo) if exaggeration is None else float(exaggeration)
+    return (lo, hi), ex
+
+
+def _surface(ax, h, title: str, dx: float, zlim, exaggeration: float, unit: str = "", zlabel: bool = True):
+    h, note = _crop(h)
+    if note:
+        title = f"{title}\n({note})"
     ny, nx = h.shape
     X, Y = np.meshgrid(np.arange(nx) * dx, np.arange(ny) * dx)
-    lo, hi = float(h.min()), float(h.max())
-    norm = matplotlib.colors.Normalize(lo, hi if hi > lo else lo + 1.0)
-    # plot_surface colours the quad starting at [i, j] with facecolors[i, j]: use the quad's mean
-    quad = h.copy()
-    if ny > 1 and nx > 1:
-        quad[:-1, :-1] = 0.25 * (h[:-1, :-1] + h[1:, :-1] + h[:-1, 1:] + h[1:, 1:])
-    colors = plt.get_cmap(HEIGHT_CMAP)(norm(quad))
+    norm = matplotlib.colors.Normalize(*zlim)
+    # cmap + norm colours each quad by its mean height (much cheaper than facecolors)
     edges = max(ny, nx) <= 32
-    ax.plot_surface(X, Y, h, facecolors=colors, rstride=1, cstride=1, linewidth=0.2 if edges else 0.0,
-                    edgecolor="k" if edges else None, antialiased=True, shade=not edges)
-    ax.set_xlabel("x")
-    ax.set_ylabel("y")
-    ax.set_zlabel("height")
-    if zlim is not None:
-        ax.set_zlim(*zlim)
-    ax.set_title(title)
+    ax.plot_surface(X, Y, h, cmap=HEIGHT_CMAP, norm=norm, rstride=1, cstride=1, linewidth=0.2 if edges else 0.0,
+                    edgecolor="k" if edges else None, antialiased=False, shade=False)
+    u = _unit(unit)
+    ax.set_xlabel(f"x ({u})", fontsize=8, labelpad=-2)
+    ax.set_ylabel(f"y ({u})", fontsize=8, labelpad=-2)
+    if zlabel:
+        ax.set_zlabel(f"height ({u})", fontsize=8, labelpad=-2)
+    ax.tick_params(labelsize=7, pad=0)
+    ax.set_zlim(*zlim)
+    ax.set_box_aspect((max(nx - 1, 1) * dx, max(ny - 1, 1) * dx, (zlim[1] - zlim[0]) * exaggeration))
+    ax.set_title(title, fontsize=9)
     ax.view_init(elev=35, azim=-60)
+    return matplotlib.cm.ScalarMappable(norm=norm, cmap=HEIGHT_CMAP)
+
+
+def _aspect_note(exaggeration: float) -> str:
+    return "true aspect" if exaggeration == 1 else f"vertical exaggeration x{exaggeration:g}"
 
 
 def plot_heightfield_3d(h, *, reference=None, title: str = "output heightfield",
-                        reference_title: str = "target heightfield", dx: float = 1.0) -> Figure:
-    """``h`` as a 3-D surface, green (low) to red (high); with ``reference``, the two side by side
-    (reference first) on one height axis, as the paper's figure 9."""
+                        reference_title: str = "target heightfield", dx: float = 1.0,
+                        exaggeration: float | None = None, unit: str = "") -> Figure:
+    """``h`` as a 3-D surface, green (low) to red (high), at true aspect unless the relief is
+    under a fifth of the lateral size (then a stated vertical exaggeration of 2, 5, 10, ...);
+    with ``reference``, the two side by side (reference first) on one colour and z scale, as the
+    paper's figure 9. One colour bar; axes in the unit of ``dx``."""
     panels = [(reference, reference_title)] if reference is not None else []
     panels.append((h, title))
-    zs = np.concatenate([np.ravel(p) for p, _ in panels])
-    zlim = (float(zs.min()), float(zs.max()) if zs.max() > zs.min() else float(zs.min()) + 1.0)
-    fig = plt.figure(figsize=(5.2 * len(panels), 4.4))
+    zlim, ex = shared_scale([p for p, _ in panels], dx=dx, exaggeration=exaggeration)
+    # a fixed layout (one draw, no layout engine): this figure is drawn for every run
+    width = 4.2 * len(panels) + 0.9
+    fig = plt.figure(figsize=(width, 3.9))
+    right = 1.0 - 0.9 / width
+    fig.subplots_adjust(left=0.0, right=right, bottom=0.02, top=0.9, wspace=0.05)
     for i, (a, t) in enumerate(panels):
-        _surface(fig.add_subplot(1, len(panels), i + 1, projection="3d"), a, t, dx, zlim)
+        sm = _surface(fig.add_subplot(1, len(panels), i + 1, projection="3d"), a, t, dx, zlim, ex, unit, zlabel=i == 0)
+    cax = fig.add_axes((right + 0.15 / width, 0.2, 0.12 / width, 0.6))
+    fig.colorbar(sm, cax=cax, label=f"height ({_unit(unit)})")
+    fig.text(0.01, 0.98, _aspect_note(ex), fontsize=8, va="top")
     return fig
 
 
+def plot_grid_3d(fields: Sequence[tuple[np.ndarray, str]], *, dx: float = 1.0, ncols: int = 3,
+                 shared: bool = True, exaggeration: float | None = None, unit: str = "") -> Figure:
+    """Several heightfields as 3-D surfaces in a grid; with ``shared`` (default) on one colour and
+    z scale with one colour bar, else each on its own."""
+    n = max(len(fields), 1)
+    ncols = min(ncols, n)
+    nrows = (n + ncols - 1) // ncols
+    fig = plt.figure(figsize=(3.9 * ncols + 0.8, 3.6 * nrows), layout="constrained")
+    axes = []
+    if shared and fields:
+        zlim, ex = shared_scale([h for h, _ in fields], dx=dx, exaggeration=exaggeration)
+    sm = None
+    for i, (h, t) in enumerate(fields):
+        ax = fig.add_subplot(nrows, ncols, i + 1, projection="3d")
+        if not shared:
+            zlim, ex = shared_scale([h], dx=dx, exaggeration=exaggeration)
+            t = f"{t}\n({_aspect_note(ex)})"
+        sm = _surface(ax, h, t, dx, zlim, ex, unit)
+        axes.append(ax)
+        if not shared:
+            fig.colorbar(sm, ax=ax, shrink=0.6, label=f"height ({_unit(unit)})")
+    if shared and sm is not None:
+        fig.colorbar(sm, ax=axes, shrink=0.6, label=f"height ({_unit(unit)})")
+        fig.suptitle(f"one colour and z scale for all panels; {_aspect_note(ex)}", fontsize=8)
+    return fig
+
+
+# --- curves -------------------------------------------------------------------------------------
 @dataclass(frozen=True)
 class Curve:
-    """One line: ``steps`` against ``values``; ``group`` picks the colour (one per group)."""
+    """One line: ``steps`` against ``values``; ``group`` picks the colour (:func:`color_for`)."""
 
     steps: np.ndarray
     values: np.ndarray
@@ -161,16 +304,17 @@ class Curve:
 
 def plot_curves(curves: Sequence[Curve], *, title: str = "MSE", ylabel: str = "MSE (%^2)",
                 xlabel: str = "iteration", logy: bool = True, running_min: Sequence[Curve] = (),
-                threshold: float | None = None) -> Figure:
+                threshold: float | None = None, layout: str | None = "constrained") -> Figure:
     """Overlaid curves, one colour per ``group`` (the legend names groups, not every line).
+
+    ``layout=None`` uses fixed margins (cheaper: the per-run curve).
 
     ``running_min`` curves are drawn solid over the others (e.g. the best MSE so far).
     Non-positive values are dropped on a log axis.
     """
-    fig, ax = plt.subplots(figsize=(8, 4.4))
-    groups = list(dict.fromkeys([c.group for c in curves] + [c.group for c in running_min]))
-    palette = plt.get_cmap("tab10")
-    color = {g: palette(i % 10) for i, g in enumerate(groups)}
+    fig, ax = plt.subplots(figsize=(7, 4), layout=layout)
+    if layout is None:
+        fig.subplots_adjust(left=0.11, right=0.97, top=0.92, bottom=0.12)
     many = len(curves) > 6
     seen = set()
     for c in curves:
@@ -180,12 +324,12 @@ def plot_curves(curves: Sequence[Curve], *, title: str = "MSE", ylabel: str = "M
         if many and label in seen:
             label = None
         seen.add(label)
-        ax.plot(x[keep], y[keep], color=color[c.group], lw=0.8 if many else 1.2,
+        ax.plot(x[keep], y[keep], color=color_for(c.group), lw=0.8 if many else 1.2,
                 alpha=0.45 if many or running_min else 0.9, label=label or None)
     for c in running_min:
         x, y = np.asarray(c.steps), np.asarray(c.values, dtype=np.float64)
         keep = np.isfinite(y) & ((y > 0) if logy else True)
-        ax.plot(x[keep], y[keep], color=color[c.group], lw=1.8, label=c.label or None)
+        ax.plot(x[keep], y[keep], color=color_for(c.group), lw=1.8, label=c.label or None)
     if threshold is not None:
         ax.axhline(threshold, color="gray", ls="--", lw=0.8, label=f"threshold {threshold:g}")
     if logy:
@@ -202,22 +346,71 @@ def plot_curves(curves: Sequence[Curve], *, title: str = "MSE", ylabel: str = "M
 def plot_run_curve(history) -> Figure:
     """A run's MSE and best-so-far MSE against iteration (log y), from a :class:`ndf2hf.History`."""
     it = np.asarray(history.iteration)
-    return plot_curves([Curve(it, history.mse, "MSE", "mse")],
-                       running_min=[Curve(it, history.best_mse, "best MSE so far", "best")],
-                       title="MSE against iteration")
-
-
-def plot_grid_3d(fields: Sequence[tuple[np.ndarray, str]], *, dx: float = 1.0, ncols: int = 3) -> Figure:
-    """Several heightfields as 3-D surfaces in a grid, each with its own height scale."""
-    n = max(len(fields), 1)
-    ncols = min(ncols, n)
-    nrows = (n + ncols - 1) // ncols
-    fig = plt.figure(figsize=(4.8 * ncols, 4.2 * nrows))
-    for i, (h, t) in enumerate(fields):
-        _surface(fig.add_subplot(nrows, ncols, i + 1, projection="3d"), h, t, dx)
+    fig = plot_curves([Curve(it, history.mse, "MSE", "mse")],
+                      running_min=[Curve(it, history.best_mse, "best MSE so far", "best")],
+                      title="MSE against iteration", layout=None)
     return fig
 
 
+def median_band(curves: Sequence[tuple[np.ndarray, np.ndarray]], *, points: int = 200, running_min: bool = True):
+    """``(grid, q1, median, q3)`` of several curves on a common step grid.
+
+    Each curve is interpolated (linearly) onto ``points`` steps from 0 to the longest curve's
+    last step and held at its last value beyond its own end (a run that stopped early stays at
+    its final MSE); with ``running_min`` each curve is first replaced by its best-so-far value.
+    """
+    ok = [(np.asarray(s, dtype=np.float64), np.asarray(v, dtype=np.float64)) for s, v in curves if len(s)]
+    if not ok:
+        e = np.zeros(0)
+        return e, e, e, e
+    top = max(float(s[-1]) for s, _ in ok)
+    grid = np.linspace(0.0, top, points) if top > 0 else np.zeros(1)
+    rows = []
+    for s, v in ok:
+        v = np.where(np.isfinite(v), v, np.inf)
+        if running_min:
+            v = np.minimum.accumulate(v)
+        rows.append(np.interp(grid, s, v, left=v[0], right=v[-1]))
+    a = np.vstack(rows)
+    q1, med, q3 = np.percentile(a, [25, 50, 75], axis=0)
+    return grid, q1, med, q3
+
+
+def plot_median_curves(panels: Sequence[tuple[str, Mapping[str, Sequence]]], *, title: str = "",
+                       ylabel: str = "best MSE so far (%^2)", logy: bool = True,
+                       threshold: float | None = None) -> Figure:
+    """One axis per panel ``(xlabel, {level: [(steps, values), ...]})``: per level its median
+    best-so-far curve with the interquartile band, in the level's :func:`color_for` colour.
+
+    Panels keep different x axes apart (annealing moves are not projection iterations)."""
+    n = max(len(panels), 1)
+    fig, axes = plt.subplots(1, n, figsize=(5.6 * n, 3.8), squeeze=False, layout="constrained")
+    for ax, (xlabel, levels) in zip(axes[0], panels):
+        for level, curves in levels.items():
+            grid, q1, med, q3 = median_band(curves)
+            if grid.size == 0:
+                continue
+            if logy:
+                floor = np.finfo(float).tiny
+                q1, med, q3 = (np.maximum(q, floor) for q in (q1, med, q3))
+            c = color_for(level)
+            ax.fill_between(grid, q1, q3, color=c, alpha=0.2, linewidth=0)
+            ax.plot(grid, med, color=c, lw=1.6, label=f"{level} (n={len(curves)})")
+        if threshold is not None:
+            ax.axhline(threshold, color="gray", ls="--", lw=0.8, label=f"MSE {threshold:g}")
+        if logy:
+            ax.set_yscale("log")
+        ax.set_xlabel(xlabel)
+        ax.set_ylabel(ylabel)
+        ax.grid(alpha=0.3, which="both")
+        if ax.get_lines():
+            ax.legend(fontsize=7, frameon=False)
+    if title:
+        fig.suptitle(title, fontsize=10)
+    return fig
+
+
+# --- analysis figures ---------------------------------------------------------------------------
 def plot_masking(curves: dict, *, title: str = "masking: measured G1 against Smith") -> Figure:
     """Measured masking (ray cast on the heightfield, markers) against the target's Smith G1
     (lines), one colour per incidence azimuth; ``curves`` from :func:`ndf2hf.masking.masking_curves`."""
@@ -226,7 +419,7 @@ def plot_masking(curves: dict, *, title: str = "masking: measured G1 against Smi
     phi = np.asarray(curves["phi"]).reshape(n_t, n_p)
     meas = np.asarray(curves["measured"]).reshape(n_t, n_p)
     smith = np.asarray(curves["smith"]).reshape(n_t, n_p)
-    fig, ax = plt.subplots(figsize=(7, 4.4))
+    fig, ax = plt.subplots(figsize=(7, 4.4), layout="constrained")
     palette = plt.get_cmap("tab10")
     for j in range(n_p):
         c = palette(j % 10)
@@ -243,7 +436,7 @@ def plot_masking(curves: dict, *, title: str = "masking: measured G1 against Smi
 
 def plot_masking_overlay(named: Sequence[tuple[str, dict]], *, phi_index: int = 0) -> Figure:
     """Several surfaces' measured G1 at one azimuth, over the (common) Smith G1."""
-    fig, ax = plt.subplots(figsize=(7, 4.4))
+    fig, ax = plt.subplots(figsize=(7, 4.4), layout="constrained")
     palette = plt.get_cmap("tab10")
     for i, (name, c) in enumerate(named):
         n_t, n_p = c["shape"]
@@ -264,7 +457,7 @@ def plot_appearance(data: dict) -> Figure:
     """Rendered heightfield (top) beside the target's ``roughconductor`` (bottom) for a few light /
     view pairs; ``data`` from :func:`pipelines.render.appearance_figure_data`."""
     n = len(data["heightfield"])
-    fig, axes = plt.subplots(2, n, figsize=(3.0 * n, 6.2), squeeze=False)
+    fig, axes = plt.subplots(2, n, figsize=(3.0 * n, 6.2), squeeze=False, layout="constrained")
     for j in range(n):
         for i, (key, name) in enumerate((("heightfield", "heightfield"), ("reference", "roughconductor"))):
             ax = axes[i, j]
