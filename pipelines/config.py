@@ -479,19 +479,23 @@ class SynthesizeConfig:
 class ReportOptions:
     """``out``: output folder; ``filter``: an MLflow filter string (``params.strategy.name = 'phi'``,
     ...) ANDed with the selection of synthesis runs; ``sweep_id``: only that sweep's runs;
-    ``threshold``: the MSE for the time-to-threshold column."""
+    ``threshold``: the MSE level for the "reached" column; ``max_curves``: at most this many mse
+    curves are read for the figures; ``verify``: re-run this many sampled runs from their recorded
+    commands and compare their heightfields bit for bit (``verify.csv``)."""
 
     out: str = "report"
     filter: str = ""
     sweep_id: Optional[str] = None
     threshold: float = 1.0
     max_curves: int = 200
+    verify: int = 0
 
     def __post_init__(self):
         if not isinstance(self.out, str) or not self.out.strip():
             raise ValueError(f"report.out must be a folder path, got {self.out!r}")
         _check_float("report.threshold", self.threshold, positive=True, what=" (an MSE level)")
         _check_int("report.max_curves", self.max_curves, lo=1)
+        _check_int("report.verify", self.verify, lo=0, what=" (runs to re-run and compare)")
 
 
 @dataclass

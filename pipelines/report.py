@@ -2,24 +2,25 @@
 
 Selects the synthesis runs of an experiment (tag ``ndf2hf.kind=synthesize``: sweep parents and
 earlier reports are skipped), optionally narrowed by ``report.sweep_id`` and an MLflow filter string
-``report.filter``, and writes
+``report.filter``, groups them into comparable sets (:mod:`pipelines.report_data`) and writes
 
-- ``DIR/report.html``: self-contained (figures embedded as base64 PNG, inline CSS, no external assets);
-- ``DIR/report.md``: the same content, figures as PNG files in ``DIR`` referenced relatively;
+- ``DIR/report.html``: self-contained (figures embedded as base64 PNG, inline CSS, no external
+  assets); every run by id with its reproduce command in a collapsible appendix;
+- ``DIR/report.md``: the same content within :data:`MD_MAX_LINES` lines whatever the number of runs
+  (figures as PNG files in ``DIR``); it lists every run up to :data:`MD_MAX_RUNS` runs, beyond that
+  it points to ``runs.csv``;
+- ``DIR/runs.csv`` and ``DIR/summary.csv`` (the contract's columns);
+- with ``report.verify=N``, ``DIR/verify.csv`` (:mod:`pipelines.report_verify`), the verdict at the
+  top of both documents.
 
-with a summary table naming every run by its run id, one table per factor that varies among the
-runs (strategy, resolution, schedule, step size, target), overlaid MSE curves (one colour per
-strategy), the best heightfield per strategy (3-D, from its ``heightfield.npy`` artifact), the best
-run's NDF, and every run's reproduce command. The files are logged to MLflow as the artifacts of a
-run named ``report`` (tag ``ndf2hf.kind=report``) in the same experiment.
-
-An empty selection exits with status 1 and one line on stderr.
+Both documents come from the Jinja2 templates in ``pipelines/templates/``. The files are logged to
+MLflow as the artifacts of a run named ``report`` (tag ``ndf2hf.kind=report``) in the same
+experiment. An empty selection exits with status 1 and one line on stderr.
 """
 
 from __future__ import annotations
 
 import base64
-import html
 import logging
 import math
 import sys
@@ -29,25 +30,22 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import hydra
-import numpy as np
 from omegaconf import DictConfig, OmegaConf
 from omegaconf.errors import OmegaConfBaseException
 
 from . import config as _config
 from .jobs import describe_error
+from .report_data import RunSet, group_sets, runs_from_frame, write_tables
 
 logger = logging.getLogger(__name__)
 
 PROG = "ndf2hf-report"
-
-#: Factor name -> DataFrame column of the selected runs.
-FACTORS = {
-    "strategy": "strategy",
-    "resolution": "resolution",
-    "schedule.name": "schedule_name",
-    "step_size": "step_size",
-    "target": "target",
-}
+TEMPLATES = Path(__file__).resolve().parent / "templates"
+MD_MAX_LINES = 400
+MD_MAX_RUNS = 50
+#: Rows of a configuration / factor table in report.md (report.html has every row).
+MD_MAX_ROWS = 12
+HTML_MAX_ROWS = 500
 
 CSS = """
 body { font-family: system-ui, -apple-system, "Segoe UI", sans-serif; margin: 2em auto; max-width: 1200px;
@@ -60,8 +58,20 @@ td.text, th.text { text-align: left; }
 code, pre { font-family: ui-monospace, SFMono-Regular, Menlo, monospace; font-size: 0.85em; }
 pre { background: #f6f8fa; padding: 0.6em; overflow-x: auto; }
 img { max-width: 100%; }
-.meta { color: #555; font-size: 0.9em; }
+figure { margin: 0 0 1.5em; }
+figcaption, .meta { color: #555; font-size: 0.9em; }
+.verdict { font-weight: 600; padding: 0.5em; border-radius: 4px; }
+.verdict.ok { background: #e6f4ea; } .verdict.fail { background: #fce8e6; } .verdict.none { background: #fef7e0; }
 """
+
+INTRO = ("A set holds the runs that can be compared: same target (and its parameters), resolution, boundary, "
+         "dx and NDF bins. Within a set, each table gives per level n (runs with a finite value), the median, "
+         "the quartiles (numpy.percentile, linear) and a 95 % bootstrap interval of the median of best_mse over "
+         "the runs (seeds and, in a factor table, the other factors' levels); a blank cell is an option the "
+         "run's strategy does not use. Only factors that vary in a set appear.")
+PAPER_INTRO = ("The paper's numbers are those it states (section 3); it gives MSE values only for its final runs. "
+               "Ours are the median [quartiles] over our runs at the same settings (8x8 random target, open "
+               "boundary, 9 theta bins).")
 
 
 class ReportError(Exception):
@@ -81,239 +91,193 @@ def selection_filter(user_filter: str = "", sweep_id: str | None = None) -> str:
     return " and ".join(parts)
 
 
-def _col(df, name: str, default=np.nan):
-    import pandas as pd
-
-    if name in df.columns:
-        return df[name]
-    return pd.Series([default] * len(df), index=df.index, dtype=object if not isinstance(default, float) else float)
-
-
-def _num(series):
-    import pandas as pd
-
-    return pd.to_numeric(series, errors="coerce")
-
-
-def _schedule_label(row) -> str:
-    name = row.get("params.schedule.name")
-    if not isinstance(name, str):
-        return "?"
-    keys = sorted((k for k in row.index if k.startswith("params.schedule.") and k != "params.schedule.name"
-                   and isinstance(row[k], str)), key=lambda k: (k != "params.schedule.t0", k))
-    extras = [f"{k.split('.', 2)[2]}={row[k]}" for k in keys]
-    return name + (" (" + ", ".join(extras) + ")" if extras else "")
-
-
-def tidy_runs(df):
-    """One row per run with the report's columns (strings for labels, floats for numbers)."""
-    import pandas as pd
-
-    t = pd.DataFrame(index=df.index)
-    t["run_id"] = df["run_id"]
-    t["run_name"] = _col(df, "tags.mlflow.runName", "")
-    t["status"] = df["status"]
-    t["strategy"] = _col(df, "tags.strategy", "?").fillna(_col(df, "params.strategy.name", "?"))
-    t["target"] = _col(df, "params.target.name", "?")
-    t["resolution"] = _num(_col(df, "params.resolution"))
-    t["schedule_name"] = _col(df, "params.schedule.name", "?")
-    t["schedule"] = [_schedule_label(row) for _, row in df.iterrows()]
-    t["step_size"] = _num(_col(df, "params.step_size"))
-    t["seed"] = _num(_col(df, "params.seed"))
-    t["iterations"] = _num(_col(df, "params.iterations"))
-    for m in ("best_mse", "initial_mse", "best_over_initial", "heldout_mse", "heldout_rel_error",
-              "wasserstein_theta_deg", "wall_time_s", "iterations_per_s", "iterations_done"):
-        t[m] = _num(_col(df, f"metrics.{m}"))
-    t["command"] = _col(df, "tags.command", "")
-    t["git_commit"] = _col(df, "tags.git_commit", "")
-    t["git_dirty"] = _col(df, "tags.git_dirty", "")
-    t["sweep_id"] = _col(df, "tags.sweep_id", "")
-    t["start_time"] = _col(df, "start_time", None)
-    return t.reset_index(drop=True)
-
-
-def time_to_threshold(steps, values, threshold: float, iterations_done: float, wall_time_s: float) -> float:
-    """Seconds until the best MSE so far first reached ``threshold`` (NaN if never), assuming a
-    constant rate over the run (``step / iterations_done * wall_time_s``)."""
-    steps = np.asarray(steps, dtype=np.float64)
-    values = np.asarray(values, dtype=np.float64)
-    if steps.size == 0 or not (math.isfinite(wall_time_s) and math.isfinite(iterations_done)):
-        return float("nan")
-    best = np.minimum.accumulate(np.where(np.isfinite(values), values, np.inf))
-    hit = np.nonzero(best <= threshold)[0]
-    if hit.size == 0:
-        return float("nan")
-    if iterations_done <= 0:
-        return 0.0
-    return float(steps[hit[0]] / iterations_done * wall_time_s)
-
-
 # --- formatting ---------------------------------------------------------------------------------
 def fmt(v, kind: str = "g") -> str:
-    """A number for a table (``—`` for NaN/None)."""
+    """A number for a table (blank for NaN/None)."""
     if v is None or (isinstance(v, float) and not math.isfinite(v)):
-        return "—"
+        return ""
     if isinstance(v, str):
         return v
     if kind == "int":
         return f"{int(v)}"
     if kind == "s":
         return f"{v:.3g} s"
-    if kind == "rate":
-        return f"{v:,.0f}"
     return f"{v:.4g}"
+
+
+def _md_code(v) -> str:
+    """Inline code that may itself contain backticks."""
+    v = str(v)
+    return f"`` {v} ``" if "`" in v else f"`{v}`"
+
+
+def _md_cell(v) -> str:
+    return str(v).replace("|", "\\|").replace("\n", " ")
 
 
 @dataclass
 class Table:
-    """A table: header, rows of cell strings, and which columns are text (left aligned)."""
+    """A table for the templates: header, rows of cell strings, text (left aligned) columns, and
+    a note on rows left out."""
 
     header: list[str]
     rows: list[list[str]]
     text_cols: set[int] = field(default_factory=set)
+    more: str = ""
 
-    def html(self) -> str:
-        def cell(tag, i, v):
-            cls = ' class="text"' if i in self.text_cols else ""
-            return f"<{tag}{cls}>{v}</{tag}>"
-
-        head = "".join(cell("th", i, html.escape(h)) for i, h in enumerate(self.header))
-        body = "\n".join("<tr>" + "".join(cell("td", i, html.escape(v)) for i, v in enumerate(r)) + "</tr>"
-                         for r in self.rows)
-        return f"<table>\n<thead><tr>{head}</tr></thead>\n<tbody>\n{body}\n</tbody>\n</table>"
-
-    def markdown(self) -> str:
-        def esc(v):
-            return str(v).replace("|", "\\|").replace("\n", " ")
-
-        align = ["---" if i in self.text_cols else "---:" for i in range(len(self.header))]
-        lines = ["| " + " | ".join(esc(h) for h in self.header) + " |", "| " + " | ".join(align) + " |"]
-        lines += ["| " + " | ".join(esc(v) for v in r) + " |" for r in self.rows]
-        return "\n".join(lines)
+    def head(self, n: int, where: str) -> "Table":
+        if len(self.rows) <= n:
+            return self
+        return Table(self.header, self.rows[:n], self.text_cols,
+                     f"... {len(self.rows) - n} more rows in {where}.")
 
 
-def summary_table(t, threshold: float) -> Table:
-    header = ["run id", "strategy", "target", "resolution", "schedule", "step size", "seed", "status",
-              "best_mse", "best/initial", "heldout_mse", "heldout_rel_error", "wasserstein_theta_deg",
-              "wall time", "it/s", f"time to MSE <= {threshold:g}"]
+def _stat_cells(st) -> list[str]:
+    ci = "" if st.n == 0 else f"[{fmt(st.ci_lo)}, {fmt(st.ci_hi)}]"
+    return [fmt(st.median), fmt(st.q1), fmt(st.q3), ci]
+
+
+STAT_HEADER = ["n", "best_mse median", "q1", "q3", "95% CI of median", "heldout_rel_error median", "q1", "q3",
+               "median wall time", "reached MSE <= {thr}"]
+
+
+def _level_row(first: list[str], lv, threshold: float) -> list[str]:
+    from .report_data import stats
+
+    b, h = lv.stats["best_mse"], lv.stats["heldout_rel_error"]
+    wall = stats([r.metric("wall_time_s") for r in lv.runs], bootstrap=0).median
+    reached = sum(1 for r in lv.runs if r.metric("best_mse") <= threshold)
+    return [*first, str(b.n), *_stat_cells(b), fmt(h.median), fmt(h.q1), fmt(h.q3), fmt(wall, "s"),
+            f"{reached}/{len(lv.runs)}"]
+
+
+def _stat_header(threshold: float) -> list[str]:
+    return [h.replace("{thr}", f"{threshold:g}") for h in STAT_HEADER]
+
+
+def config_table(s: RunSet, threshold: float) -> Table:
+    cols = s.factors or ["strategy"]
     rows = []
-    for _, r in t.iterrows():
-        rows.append([r.run_id, r.strategy, str(r.target), fmt(r.resolution, "int"), r.schedule, fmt(r.step_size),
-                     fmt(r.seed, "int"), r.status, fmt(r.best_mse), fmt(r.best_over_initial), fmt(r.heldout_mse),
-                     fmt(r.heldout_rel_error), fmt(r.wasserstein_theta_deg), fmt(r.wall_time_s, "s"),
-                     fmt(r.iterations_per_s, "rate"), fmt(r.time_to_threshold_s, "s")])
-    return Table(header, rows, {0, 1, 2, 4, 7})
+    for lv in s.configs:
+        r0 = lv.runs[0]
+        first = [r0.strategy if f == "strategy" else r0.options.get(f, "") for f in cols]
+        rows.append(_level_row(first, lv, threshold))
+    return Table(cols + _stat_header(threshold), rows, set(range(len(cols))))
 
 
-def _sort_key(v):
-    try:
-        return (0, float(v), "")
-    except (TypeError, ValueError):
-        return (1, 0.0, str(v))
+def factor_view(f, threshold: float) -> dict:
+    rows = [_level_row([lv.value], lv, threshold) for lv in f.levels]
+    note = f"Not an option of {', '.join(f.unused_by)}: those runs are left out of this table." if f.unused_by else ""
+    return {"name": f.name, "note": note, "table": Table([f.name] + _stat_header(threshold), rows, {0})}
 
 
-def factor_tables(t, threshold: float) -> dict[str, Table]:
-    """One table per factor with more than one value among the runs."""
-    out = {}
-    for factor, col in FACTORS.items():
-        values = t[col].dropna().unique()
-        if len(values) < 2:
-            continue
-        header = [factor, "runs", "mean best_mse", "min best_mse", "mean heldout_mse",
-                  "mean heldout_rel_error", "mean wasserstein_theta_deg", "mean wall time", "mean it/s",
-                  f"reached MSE <= {threshold:g}"]
-        rows = []
-        for v in sorted(values, key=_sort_key):
-            g = t[t[col] == v]
-            reached = int(np.isfinite(g["time_to_threshold_s"].to_numpy(dtype=float)).sum())
-            label = fmt(v, "int") if col == "resolution" else (fmt(v) if col == "step_size" else str(v))
-            rows.append([label, str(len(g)), fmt(g.best_mse.mean()), fmt(g.best_mse.min()),
-                         fmt(g.heldout_mse.mean()), fmt(g.heldout_rel_error.mean()),
-                         fmt(g.wasserstein_theta_deg.mean()), fmt(g.wall_time_s.mean(), "s"),
-                         fmt(g.iterations_per_s.mean(), "rate"), f"{reached}/{len(g)}"])
-        out[factor] = Table(header, rows, {0})
-    return out
+def overview_table(sets: list[RunSet]) -> Table:
+    rows = []
+    for s in sets:
+        best = s.configs[0] if s.configs else None
+        rows.append([s.name, s.description, str(len(s.runs)), ", ".join(s.strategies), ", ".join(s.factors) or "-",
+                     best.value if best else "", fmt(best.stats["best_mse"].median) if best else ""])
+    return Table(["set", "what", "runs", "strategies", "factors", "best configuration", "its median best_mse"],
+                 rows, {0, 1, 3, 4, 5})
 
 
-def reproduce_lines(r) -> list[str]:
-    lines = []
-    if isinstance(r.git_commit, str) and r.git_commit:
-        lines.append(f"git checkout {r.git_commit}" + ("   # the working tree was dirty" if r.git_dirty == "true" else ""))
-    lines.append(r.command if isinstance(r.command, str) and r.command else "# (no command tag)")
-    return lines
+def paper_table(rows) -> Table:
+    out = []
+    for p in rows:
+        ours = "" if p.n == 0 else f"{fmt(p.best_median)} [{fmt(p.best_q1)}, {fmt(p.best_q3)}]"
+        out.append([p.preset, p.settings, p.figure, fmt(p.paper_initial), fmt(p.paper_best), p.paper_note,
+                    str(p.n), fmt(p.initial_median), ours, fmt(p.ratio_median), fmt(p.wall_median, "s")])
+    return Table(["preset", "settings", "paper figure", "paper initial MSE", "paper best MSE", "paper says",
+                  "our runs", "our initial MSE", "our best MSE median [q1, q3]", "our best/initial", "our wall time"],
+                 out, {0, 1, 2, 5})
 
 
-# --- figures ------------------------------------------------------------------------------------
-@dataclass
-class Figure:
-    """A figure written as ``DIR/<name>`` (PNG bytes kept for the HTML)."""
-
-    name: str
-    title: str
-    png: bytes
-    caption: str = ""
+def runs_table(runs, sets: list[RunSet]) -> Table:
+    factors = {s.name: s.factors for s in sets}
+    rows = [[r.run_id, r.set, r.config_label(factors.get(r.set, [])), r.options.get("seed", ""), r.status,
+             fmt(r.metric("best_mse")), fmt(r.metric("heldout_rel_error")), fmt(r.metric("wall_time_s"), "s"),
+             r.command or "(no command tag)"] for r in runs]
+    return Table(["run id", "set", "configuration", "seed", "status", "best_mse", "heldout_rel_error", "wall time",
+                  "reproduce command"], rows, {0, 1, 2, 4, 8})
 
 
-def make_figures(t, curves: dict, uri: str, tmp: Path, threshold: float, max_curves: int) -> list[Figure]:
-    from . import plotting, tracking
-
-    figs = []
-    ranked = t.sort_values("best_mse", na_position="last")
-    chosen = [rid for rid in ranked.run_id if rid in curves][:max_curves]
-    strat = dict(zip(t.run_id, t.strategy))
-    best_lines = []
-    raw_lines = []
-    for rid in chosen:
-        steps, vals = curves[rid]
-        if steps.size == 0:
-            continue
-        label = f"{strat[rid]} {rid[:8]}"
-        raw_lines.append(plotting.Curve(steps, vals, label, strat[rid]))
-        best_lines.append(plotting.Curve(steps, np.minimum.accumulate(vals), label, strat[rid]))
-    if best_lines:
-        fig = plotting.plot_curves(best_lines, title="best MSE so far against iteration (one colour per strategy)",
-                                   threshold=threshold)
-        figs.append(Figure("curves_best.png", "Best MSE so far", plotting.to_png_bytes(fig),
-                           f"Running minimum of each run's logged mse curve; {len(best_lines)} runs."))
-        fig = plotting.plot_curves(raw_lines, title="MSE against iteration (one colour per strategy)")
-        figs.append(Figure("curves_mse.png", "MSE curves", plotting.to_png_bytes(fig),
-                           "The logged mse curve (the current state's MSE) of each run."))
-
-    # best heightfield per strategy
-    fields = []
-    for s, g in t.dropna(subset=["best_mse"]).groupby("strategy", sort=True):
-        r = g.sort_values("best_mse").iloc[0]
-        try:
-            p = tracking.download_artifact(uri, r.run_id, "heightfield.npy", tmp / r.run_id)
-            fields.append((np.load(p, allow_pickle=False), f"{s}: run {r.run_id[:8]}\nbest MSE {r.best_mse:.4g}"))
-        except Exception as e:  # noqa: BLE001 - a missing artifact leaves a gap, not a failed report
-            logger.warning("no heightfield.npy for run %s: %s", r.run_id, e)
-    if fields:
-        fig = plotting.plot_grid_3d(fields)
-        figs.append(Figure("best_heightfields.png", "Best heightfield per strategy", plotting.to_png_bytes(fig),
-                           "Green is low, red is high (as the seed paper's figures 7 and 9)."))
-
-    # the NDF of the overall best run
-    finite = t.dropna(subset=["best_mse"])
-    if len(finite):
-        r = finite.sort_values("best_mse").iloc[0]
-        try:
-            import ndf2hf
-
-            tgt = ndf2hf.NDF.from_csv(tracking.download_artifact(uri, r.run_id, "target_ndf.csv", tmp / r.run_id))
-            mea = ndf2hf.NDF.from_csv(tracking.download_artifact(uri, r.run_id, "measured_ndf.csv", tmp / r.run_id))
-            fig = plotting.plot_ndf(tgt, mea, mse=float(r.best_mse), title=f"best run {r.run_id} ({r.strategy})")
-            figs.append(Figure("best_ndf.png", "NDF of the best run", plotting.to_png_bytes(fig),
-                               f"Run {r.run_id}: target beside measured."))
-        except Exception as e:  # noqa: BLE001
-            logger.warning("no NDF tables for run %s: %s", r.run_id, e)
-    return figs
+def verify_table(verdict) -> Table | None:
+    if not verdict or not verdict["checks"]:
+        return None
+    rows = [[c.run_id, "yes" if c.identical else "NO", f"{c.seconds:.2f}", c.message,
+             "; ".join(f"{k}: {a} -> {b}" for k, (a, b) in c.env_diff.items())] for c in verdict["checks"]]
+    return Table(["run id", "bit-identical", "seconds", "note", "environment differences (ndf2hf.env)"],
+                 rows, {0, 3, 4})
 
 
 # --- documents ----------------------------------------------------------------------------------
-def _md_code(v: str) -> str:
-    """Inline code that may itself contain backticks."""
-    return f"`` {v} ``" if "`" in v else f"`{v}`"
+def _env():
+    import jinja2
+
+    env = jinja2.Environment(loader=jinja2.FileSystemLoader(str(TEMPLATES)), autoescape=False,
+                             keep_trailing_newline=True, trim_blocks=False, lstrip_blocks=False,
+                             undefined=jinja2.StrictUndefined)
+    env.filters["b64"] = lambda b: base64.b64encode(b).decode("ascii")
+    env.filters["code"] = _md_code
+    env.filters["mdcell"] = _md_cell
+    return env
+
+
+def _html_env():
+    import jinja2
+
+    env = jinja2.Environment(loader=jinja2.FileSystemLoader(str(TEMPLATES)), autoescape=True,
+                             undefined=jinja2.StrictUndefined)
+    env.filters["b64"] = lambda b: base64.b64encode(b).decode("ascii")
+    return env
+
+
+def _squeeze(text: str) -> str:
+    """At most one blank line in a row."""
+    out, blank = [], False
+    for line in text.splitlines():
+        if not line.strip():
+            if blank:
+                continue
+            blank = True
+        else:
+            blank = False
+        out.append(line.rstrip())
+    return "\n".join(out).strip() + "\n"
+
+
+def render(ctx: dict, set_views: list[dict]) -> tuple[str, str]:
+    """``(html, markdown)``; the Markdown keeps within :data:`MD_MAX_LINES` lines."""
+    html_text = _html_env().get_template("report.html.j2").render(**ctx, sets=set_views)
+    env = _env()
+    set_tpl = env.get_template("set.md.j2")
+    doc = env.get_template("report.md.j2")
+    md_views = []
+    for sv in set_views:
+        md_views.append({**sv, "configs": sv["configs"].head(MD_MAX_ROWS, "summary.csv and report.html"),
+                         "factor_tables": [{**f, "table": f["table"].head(MD_MAX_ROWS, "summary.csv")}
+                                           for f in sv["factor_tables"]]})
+    md_ctx = {**ctx, "overview": ctx["overview"].head(30, "report.html"),
+              "verify_table": ctx["verify_table"].head(20, "verify.csv") if ctx["verify_table"] else None}
+    base = _squeeze(doc.render(**md_ctx, set_blocks=[]))
+    budget = MD_MAX_LINES - len(base.splitlines()) - 4
+    blocks, left_out = [], []
+    for v in md_views:
+        block = _squeeze(set_tpl.render(s=v))
+        n = len(block.splitlines()) + 1
+        if n <= budget:
+            blocks.append(block)
+            budget -= n
+        else:
+            left_out.append(v["name"])
+    if left_out:
+        blocks.append(f"Sets {', '.join(left_out[:20])}{' ...' if len(left_out) > 20 else ''}: see report.html "
+                      f"and summary.csv ({len(left_out)} sets left out here to keep this file short).")
+    md_text = _squeeze(doc.render(**md_ctx, set_blocks=blocks))
+    lines = md_text.splitlines()
+    if len(lines) > MD_MAX_LINES:  # a guard: long ambiguity sections or the like
+        md_text = "\n".join(lines[: MD_MAX_LINES - 1] + ["(truncated: see report.html)"]) + "\n"
+    return html_text, md_text
 
 
 def ambiguity_sections(uri: str, experiment: str, tmp: Path) -> list[dict]:
@@ -334,61 +298,16 @@ def ambiguity_sections(uri: str, experiment: str, tmp: Path) -> list[dict]:
             png = tracking.download_artifact(uri, r.run_id, "surfaces.png", tmp / r.run_id).read_bytes()
         except Exception:  # noqa: BLE001 - an incomplete exploration is skipped, not fatal
             continue
-        out.append({"run_id": r.run_id, "markdown": md, "png": png, "name": f"ambiguity_{r.run_id[:8]}.png"})
+        body = md.split("\n", 1)[1] if "\n" in md else md
+        title = md.splitlines()[0].lstrip("# ") if md else "Ambiguity"
+        out.append({"run_id": r.run_id, "title": title, "body": body.replace("\n## ", "\n### "), "png": png,
+                    "name": f"ambiguity_{r.run_id[:8]}.png"})
     return out
 
 
-def render(t, tables: dict[str, Table], summary: Table, figs: list[Figure], meta: dict[str, str],
-           ambiguity: list[dict] = ()):
-    """``(html, markdown)`` of the report."""
-    h = ["<!DOCTYPE html>", "<html lang=\"en\"><head><meta charset=\"utf-8\">",
-         "<title>ndf2hf report</title>", f"<style>{CSS}</style></head><body>",
-         "<h1>ndf2hf report</h1>", '<p class="meta">' + "<br>".join(
-             f"{html.escape(k)}: <code>{html.escape(v)}</code>" for k, v in meta.items()) + "</p>"]
-    m = ["# ndf2hf report", ""] + [f"- {k}: {_md_code(v)}" for k, v in meta.items()] + [""]
-
-    h += ["<h2>Runs</h2>", summary.html()]
-    m += ["## Runs", "", summary.markdown(), ""]
-    if tables:
-        h.append("<h2>By factor</h2>")
-        m += ["## By factor", ""]
-        for factor, tab in tables.items():
-            h += [f"<h3>{html.escape(factor)}</h3>", tab.html()]
-            m += [f"### {factor}", "", tab.markdown(), ""]
-    for f in figs:
-        b64 = base64.b64encode(f.png).decode("ascii")
-        h += [f"<h2>{html.escape(f.title)}</h2>", f'<img alt="{html.escape(f.title)}" src="data:image/png;base64,{b64}">',
-              f"<p>{html.escape(f.caption)}</p>"]
-        m += [f"## {f.title}", "", f"![{f.title}]({f.name})", "", f.caption, ""]
-    for a in ambiguity:
-        b64 = base64.b64encode(a["png"]).decode("ascii")
-        body = a["markdown"].split("\n", 1)[1] if "\n" in a["markdown"] else a["markdown"]
-        title = a["markdown"].splitlines()[0].lstrip("# ") if a["markdown"] else "Ambiguity"
-        h += [f"<h2>{html.escape(title)} (run {html.escape(a['run_id'])})</h2>",
-              f'<img alt="surfaces" src="data:image/png;base64,{b64}">', "<pre>" + html.escape(body) + "</pre>"]
-        m += [f"## {title} (run {a['run_id']})", "", f"![surfaces]({a['name']})", "",
-              body.replace("\n## ", "\n### "), ""]
-    h.append("<h2>Reproduce</h2>")
-    m += ["## Reproduce", ""]
-    for _, r in t.iterrows():
-        lines = reproduce_lines(r)
-        h += [f"<h3>{html.escape(r.run_id)}</h3>", "<pre>" + html.escape("\n".join(lines)) + "</pre>"]
-        m += [f"### {r.run_id}", "", "```sh", *lines, "```", ""]
-    h.append("</body></html>")
-    return "\n".join(h) + "\n", "\n".join(m) + "\n"
-
-
-def build_report(uri: str, experiment: str, out: Path, *, user_filter: str = "", sweep_id: str | None = None,
-                 threshold: float = 1.0, max_curves: int = 200) -> tuple[list[Path], object]:
-    """Select the runs, write ``out/report.html``, ``out/report.md`` and the PNGs; return the
-    written files and the tidy runs table.
-
-    Raises:
-        ReportError: no such experiment, an invalid filter, or no runs selected.
-    """
+def load_runs(uri: str, experiment: str, flt: str):
     from . import tracking
 
-    flt = selection_filter(user_filter, sweep_id)
     try:
         df = tracking.search_runs(uri, experiment, flt)
     except LookupError as e:
@@ -399,34 +318,74 @@ def build_report(uri: str, experiment: str, out: Path, *, user_filter: str = "",
         raise
     if len(df) == 0:
         raise ReportError(f"no synthesis runs in experiment {experiment!r} of {uri} match: {flt}")
-    t = tidy_runs(df)
-    curves = {}
-    for rid in t.run_id:
-        curves[rid] = tracking.metric_history(uri, rid, "mse")
-    t["time_to_threshold_s"] = [
-        time_to_threshold(*curves[r.run_id], threshold, r.iterations_done, r.wall_time_s) for _, r in t.iterrows()
-    ]
-    t = t.sort_values(["strategy", "best_mse"], na_position="last").reset_index(drop=True)
+    return runs_from_frame(df)
+
+
+def build_report(uri: str, experiment: str, out: Path, *, user_filter: str = "", sweep_id: str | None = None,
+                 threshold: float = 1.0, max_curves: int = 200, verify: int = 0, per_level: int = 20,
+                 figure_sets: int = 8, bootstrap: int = 2000) -> tuple[list[Path], list]:
+    """Select the runs, write every output into ``out``; return the written files and the runs.
+
+    Raises:
+        ReportError: no such experiment, an invalid filter, or no runs selected.
+    """
+    from . import report_figures, report_paper, report_verify, tracking
+
+    t0 = time.perf_counter()
+    flt = selection_filter(user_filter, sweep_id)
+    runs = load_runs(uri, experiment, flt)
+    sets = group_sets(runs, bootstrap=bootstrap)
     out.mkdir(parents=True, exist_ok=True)
+    files = write_tables(out, runs, sets)
+    verdict = None
+    if verify > 0:
+        checks = report_verify.verify(uri, runs, verify, out)
+        verdict = report_verify.verdict(checks, verify)
+        files.append(out / "verify.csv")
+    client = tracking.client(uri)
+    figures: dict[str, list] = {}
+    curve_budget = max_curves
     with tempfile.TemporaryDirectory() as tmp:
-        figs = make_figures(t, curves, uri, Path(tmp), threshold, max_curves)
+        for i, s in enumerate(sets[:figure_sets]):
+            per = max(1, min(per_level, curve_budget // max(1, len(sets[:figure_sets]) - i)))
+            figs = report_figures.set_figures(s, uri, client, Path(tmp), f"{i + 1:02d}", per_level=per,
+                                              threshold=threshold)
+            curve_budget -= per
+            figures[s.name] = figs
         ambiguity = ambiguity_sections(uri, experiment, Path(tmp)) if not sweep_id else []
-    meta = {"experiment": experiment, "tracking URI": uri, "filter": flt, "runs": str(len(t)),
-            "generated": time.strftime("%Y-%m-%d %H:%M:%S %Z")}
+    set_views = []
+    for s in sets:
+        set_views.append({
+            "name": s.name, "description": s.description, "n": len(s.runs),
+            "fixed": ", ".join(f"{k}={v}" for k, v in s.fixed.items()),
+            "configs": config_table(s, threshold).head(HTML_MAX_ROWS, "summary.csv"),
+            "factor_tables": [factor_view(f, threshold) for f in s.tables],
+            "figures": figures.get(s.name, []),
+        })
+    prows = report_paper.paper_rows(runs)
+    by_name = {s.name: s for s in sets}
+    meta = {"experiment": experiment, "tracking URI": uri, "filter": flt, "runs": str(len(runs)),
+            "sets": str(len(sets)), "generated": time.strftime("%Y-%m-%d %H:%M:%S %Z")}
     if sweep_id:
         meta["sweep_id"] = sweep_id
-    html_text, md_text = render(t, factor_tables(t, threshold), summary_table(t, threshold), figs, meta,
-                                ambiguity)
-    files = []
+    ctx = {"meta": meta, "css": CSS, "intro": INTRO, "verdict": verdict, "overview": overview_table(sets),
+           "paper": paper_table(prows) if any(p.n for p in prows) else None, "paper_intro": PAPER_INTRO,
+           "ambiguity": ambiguity, "verify_table": verify_table(verdict), "runs_table": runs_table(runs, sets),
+           "n_runs": len(runs),
+           "runs_listed": [{"run_id": r.run_id, "set": r.set, "label": r.config_label(by_name[r.set].factors),
+                            "command": r.command or "(no command tag)"} for r in runs] if len(runs) <= MD_MAX_RUNS else []}
+    html_text, md_text = render(ctx, set_views)
     for a in ambiguity:
         (out / a["name"]).write_bytes(a["png"])
         files.append(out / a["name"])
-    for f in figs:
-        (out / f.name).write_bytes(f.png)
-        files.append(out / f.name)
+    for figs in figures.values():
+        for f in figs:
+            (out / f.name).write_bytes(f.png)
+            files.append(out / f.name)
     (out / "report.html").write_text(html_text, encoding="utf-8")
     (out / "report.md").write_text(md_text, encoding="utf-8")
-    return [out / "report.html", out / "report.md", *files], t
+    logger.info("report on %d runs in %d sets: %.1f s", len(runs), len(sets), time.perf_counter() - t0)
+    return [out / "report.html", out / "report.md", *files], runs
 
 
 @hydra.main(config_path=str(_config.CONF_DIR), config_name="report", version_base="1.3")
@@ -441,20 +400,21 @@ def task(cfg: DictConfig) -> None:
         sys.exit(2)
     uri = tracking.resolve_tracking_uri(conf.mlflow.tracking_uri)
     out = Path(conf.report.out).expanduser().resolve()
+    r = conf.report
     try:
-        files, t = build_report(uri, conf.mlflow.experiment, out, user_filter=conf.report.filter,
-                                sweep_id=conf.report.sweep_id, threshold=conf.report.threshold,
-                                max_curves=conf.report.max_curves)
+        files, runs = build_report(uri, conf.mlflow.experiment, out, user_filter=r.filter, sweep_id=r.sweep_id,
+                                   threshold=r.threshold, max_curves=r.max_curves,
+                                   verify=int(getattr(r, "verify", 0) or 0))
     except ReportError as e:
         sys.stderr.write(f"{PROG}: error: {e}\n")
         sys.exit(1)
     run_id = tracking.log_report(
         uri, conf.mlflow.experiment, files,
-        params={"filter": conf.report.filter or "", "sweep_id": str(conf.report.sweep_id),
-                "threshold": str(conf.report.threshold), "n_runs": str(len(t))},
-        tags={"report_out": str(out), **({"sweep_id": conf.report.sweep_id} if conf.report.sweep_id else {})},
+        params={"filter": r.filter or "", "sweep_id": str(r.sweep_id), "threshold": str(r.threshold),
+                "n_runs": str(len(runs)), "verify": str(getattr(r, "verify", 0))},
+        tags={"report_out": str(out), **({"sweep_id": r.sweep_id} if r.sweep_id else {})},
     )
-    logger.info("report on %d runs: %s (MLflow run %s)", len(t), out / "report.html", run_id)
+    logger.info("report on %d runs: %s (MLflow run %s)", len(runs), out / "report.html", run_id)
 
 
 def main() -> None:
