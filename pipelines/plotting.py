@@ -230,6 +230,7 @@ def _surface(ax, h, title: str, dx: float, zlim, exaggeration: float, unit: str 
     if zlabel:
         ax.set_zlabel(f"height ({u})", fontsize=8, labelpad=-2)
     ax.tick_params(labelsize=7, pad=0)
+    ax.zaxis.set_major_locator(matplotlib.ticker.MaxNLocator(3))
     ax.set_zlim(*zlim)
     ax.set_box_aspect((max(nx - 1, 1) * dx, max(ny - 1, 1) * dx, (zlim[1] - zlim[0]) * exaggeration))
     ax.set_title(title, fontsize=9)
@@ -281,7 +282,7 @@ def plot_grid_3d(fields: Sequence[tuple[np.ndarray, str]], *, dx: float = 1.0, n
         if not shared:
             zlim, ex = shared_scale([h], dx=dx, exaggeration=exaggeration)
             t = f"{t}\n({_aspect_note(ex)})"
-        sm = _surface(ax, h, t, dx, zlim, ex, unit)
+        sm = _surface(ax, h, t, dx, zlim, ex, unit, zlabel=not shared)
         axes.append(ax)
         if not shared:
             fig.colorbar(sm, ax=ax, shrink=0.6, label=f"height ({_unit(unit)})")

@@ -1,0 +1,192 @@
+"""The report on a synthetic mixed store (two targets, two resolutions, annealing and projection,
+several seeds) built cheaply through MlflowClient: comparable sets, statistics, CSVs, templates,
+line budget; the paper table; 1000 runs (slow); verify on a real tiny sweep (slow)."""
+
+from __future__ import annotations
+
+import csv
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+import report_store  # noqa: E402
+from pipeline_support import Store  # noqa: E402
+
+from pipelines import plotting, report, report_data  # noqa: E402
+
+
+def _read(path: Path) -> list[dict]:
+    with path.open(newline="", encoding="utf-8") as f:
+        return list(csv.DictReader(f))
+
+
+@pytest.fixture(scope="module")
+def mixed(tmp_path_factory):
+    root = tmp_path_factory.mktemp("mixed")
+    uri = report_store.make_store(root, seeds=2)
+    out = root / "report"
+    files, runs = report.build_report(uri, report_store.EXPERIMENT, out, bootstrap=200)
+    return {"uri": uri, "out": out, "runs": runs, "files": files,
+            "runs_csv": _read(out / "runs.csv"), "summary_csv": _read(out / "summary.csv")}
+
+
+def test_outputs_exist_with_contract_columns(mixed):
+    out = mixed["out"]
+    for name in ("report.html", "report.md", "runs.csv", "summary.csv"):
+        assert (out / name).is_file()
+    with (out / "summary.csv").open() as f:
+        assert next(csv.reader(f)) == report_data.SUMMARY_COLUMNS
+    with (out / "runs.csv").open() as f:
+        header = next(csv.reader(f))
+    assert header[:5] == ["run_id", "set", "strategy", "target", "resolution"] and header[-1] == "command"
+    assert {"best_mse", "heldout_rel_error", "step_size", "strategy.projection_iters"} <= set(header)
+    assert len(mixed["runs_csv"]) == len(report_store.designs(2)) + 1
+
+
+def test_sets_never_mix(mixed):
+    rows = mixed["runs_csv"]
+    params = {r.run_id: dict(r.set_key) for r in mixed["runs"]}
+    by_set: dict[str, set] = {}
+    for row in rows:
+        p = params[row["run_id"]]
+        by_set.setdefault(row["set"], set()).add(
+            (p["target.name"], p["target.alpha"], p["resolution"], p["boundary"], p["ndf.theta_bins"], p["ndf.phi_bins"]))
+    assert all(len(v) == 1 for v in by_set.values())
+    assert len(by_set) == 4  # 2 targets x 2 resolutions
+    assert len({next(iter(v)) for v in by_set.values()}) == 4  # and no two sets share a key
+
+
+def test_summary_equals_a_recomputation(mixed):
+    rows = mixed["runs_csv"]
+    summary = mixed["summary_csv"]
+    assert summary
+    checked = 0
+    for s in summary:
+        if s["factor"] == "config":
+            continue
+        col = s["factor"]
+        level = [r for r in rows if r["set"] == s["set"] and r[col] == s["level"]]
+        for metric in ("best_mse", "heldout_rel_error"):
+            x = np.array([float(r[metric]) for r in level])
+            q1, med, q3 = np.percentile(x, [25, 50, 75])
+            assert float(s[f"{metric}_median"]) == pytest.approx(med, rel=1e-12)
+            assert float(s[f"{metric}_q1"]) == pytest.approx(q1, rel=1e-12)
+            assert float(s[f"{metric}_q3"]) == pytest.approx(q3, rel=1e-12)
+        assert int(s["n"]) == len(level)
+        checked += 1
+    assert checked > 10
+    # only factors that vary in a set: strategy, step_size, projection_iters (not seed, not fixed ones)
+    factors = {s["factor"] for s in summary}
+    assert {"strategy", "step_size", "strategy.projection_iters", "config"} <= factors
+    assert not factors & {"seed", "schedule.t0", "iterations", "target.alpha", "resolution"}
+
+
+def test_config_rows_differ_only_by_seed(mixed):
+    rows = mixed["runs_csv"]
+    for s in (x for x in mixed["summary_csv"] if x["factor"] == "config"):
+        n = int(s["n"])
+        assert n in (2, 3)  # 2 seeds (+1 old-style run)
+
+
+def test_options_a_strategy_does_not_use_are_blank(mixed):
+    for row in mixed["runs_csv"]:
+        if row["strategy"] == "projection":
+            assert row["step_size"] == row["iterations"] == row["schedule.t0"] == row["strategy.chains"] == ""
+            assert row["strategy.projection_iters"] != ""
+        else:
+            assert row["strategy.projection_iters"] == "" and row["step_size"] != ""
+        assert "mlflow.experiment" not in row and "progress" not in row
+
+
+def test_documents_name_every_run_and_stay_short(mixed):
+    html = (mixed["out"] / "report.html").read_text()
+    md = (mixed["out"] / "report.md").read_text()
+    for r in mixed["runs"]:
+        assert r.run_id in html
+        assert r.run_id in md  # fewer than 50 runs: report.md names them all
+    assert len(md.splitlines()) <= report.MD_MAX_LINES
+    assert "<details>" in html and "data:image/png;base64," in html and "<script" not in html
+    assert "http" not in html.split("<body>")[1]
+    for line in md.splitlines():
+        if line.startswith("!["):
+            assert (mixed["out"] / line.split("](", 1)[1].rstrip(")")).is_file()
+    assert "Set beckmann-8-periodic-9x1" in md
+
+
+def test_curve_axes_keep_projection_apart():
+    from pipelines.report_data import MOVES_AXIS, axis_of
+
+    assert axis_of("basic") == axis_of("phi") == MOVES_AXIS
+    assert axis_of("projection") != MOVES_AXIS
+
+
+def test_colour_per_level_is_stable():
+    assert plotting.color_for("basic") == plotting.FIXED_COLORS["basic"]
+    assert plotting.color_for("step_size=0.1") == plotting.color_for("step_size=0.1")
+    assert len({plotting.color_for(s) for s in ("basic", "theta", "phi", "projection", "hybrid")}) == 5
+    # a CRC, not Python's salted hash(): the same in another process
+    import subprocess
+    code = "from pipelines import plotting; print(plotting.color_for('step_size=0.1'))"
+    p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                       cwd=Path(__file__).resolve().parent.parent)
+    assert p.stdout.strip() == plotting.color_for("step_size=0.1")
+
+
+def test_bootstrap_interval_brackets_the_median():
+    st = report_data.stats(np.arange(1.0, 21.0), bootstrap=500)
+    assert st.n == 20 and st.median == 10.5 and st.ci_lo <= st.median <= st.ci_hi
+    assert report_data.stats([np.nan]).n == 0
+
+
+def test_paper_table_sets_the_papers_numbers_beside_ours(tmp_path):
+    c = {"resolution": "8", "seed": "0", "boundary": "open", "dx": "1.0", "ndf.theta_bins": "9",
+         "ndf.phi_bins": "1", "target.name": "heightfield"}
+    final = {**c, "strategy.name": "phi", "iterations": "5000", "step_size": "0.1", "schedule.name": "geometric",
+             "schedule.t0": "1500.0", "schedule.gamma": "0.999"}
+    runs = [("phi", {**final, "seed": str(s)}) for s in range(3)]
+    uri = report_store.make_store(tmp_path, runs, artifacts=False)
+    out = tmp_path / "r"
+    report.build_report(uri, report_store.EXPERIMENT, out, bootstrap=0)
+    md = (out / "report.md").read_text()
+    assert "The seed paper's results beside ours" in md
+    line = next(x for x in md.splitlines() if x.startswith("| paper_final"))
+    assert "1454" in line and "0.65" in line and "| 3 |" in line
+
+
+@pytest.mark.slow
+def test_thousand_runs(tmp_path):
+    import time
+
+    uri = report_store.make_store(tmp_path, report_store.many(1000), artifacts=False)
+    out = tmp_path / "r"
+    t0 = time.perf_counter()
+    report.build_report(uri, report_store.EXPERIMENT, out)
+    elapsed = time.perf_counter() - t0
+    print(f"report on 1000 runs: {elapsed:.1f} s")  # the benchmark reports it; no wall-clock assert
+    md = (out / "report.md").read_text()
+    assert len(md.splitlines()) <= report.MD_MAX_LINES
+    assert "runs.csv" in md
+    assert len(_read(out / "runs.csv")) == 1000
+    html = (out / "report.html").read_text()
+    assert html.count("<tr>") >= 1000
+
+
+@pytest.mark.slow
+def test_verify_says_a_real_sweep_is_identical(tmp_path):
+    s = Store(tmp_path)
+    p = s.synthesize("seed=0,1", "iterations=200", multirun=True)
+    assert p.returncode == 0, p.stderr
+    out = tmp_path / "rep"
+    p = s.run("pipelines.report", f"mlflow.tracking_uri={s.uri}", f"report.out={out}", "report.verify=2",
+              f"hydra.run.dir={tmp_path / 'rr'}")
+    assert p.returncode == 0, p.stderr
+    rows = _read(out / "verify.csv")
+    assert [r["identical"] for r in rows] == ["True", "True"]
+    assert all(float(r["seconds"]) > 0 for r in rows)
+    md = (out / "report.md").read_text()
+    assert "Reproducible: 2 of 2" in "\n".join(md.splitlines()[:4])
+    assert "Reproducible: 2 of 2" in (out / "report.html").read_text()
