@@ -6,6 +6,7 @@ All CLIs run in subprocesses on one temporary sqlite store per module (a single 
 
 from __future__ import annotations
 
+import html as html_lib
 import json
 import signal
 import subprocess
@@ -135,7 +136,7 @@ def test_report_names_every_run(shared, single, sweep):
     for r in children:
         for doc in (html, md):
             assert r.info.run_id in doc
-            assert r.data.tags["command"] in doc or r.data.tags["command"].replace("'", "&#x27;") in doc
+            assert r.data.tags["command"] in html_lib.unescape(doc)
     parent = next(r for r in sweep if r.data.tags.get("ndf2hf.kind") == "sweep")
     assert parent.info.run_id not in md
     assert "data:image/png;base64," in html and "<script" not in html and "http" not in html.split("<body>")[1]
