@@ -110,10 +110,10 @@ def test_runs_table_run_page_and_compare_view(dashboard):
     with sync_playwright() as p:
         browser = p.chromium.launch(executable_path=CHROMIUM, args=FLAGS, headless=True)
         try:
-            page = browser.new_page(viewport={"width": 1400, "height": 900})
+            page = browser.new_page(viewport={"width": 1600, "height": 1000})
             page.set_default_timeout(60_000)
             # the runs table of the experiment
-            page.goto(f"{url}/#/experiments/{exp_id}")
+            page.goto(f"{url}/#/experiments/{exp_id}/runs")
             page.get_by_text(names[0], exact=True).first.wait_for()
             page.screenshot(path=str(screens / "runs_table.png"), full_page=True)
             body = page.inner_text("body")
