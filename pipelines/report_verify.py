@@ -11,6 +11,7 @@ environment (tag ``ndf2hf.env``, JSON) is compared with the original's when both
 from __future__ import annotations
 
 import json
+import os
 import shlex
 import subprocess
 import sys
@@ -101,8 +102,10 @@ def verify_one(uri: str, run: Run, work: Path, timeout: float = 1800.0) -> Check
     except ValueError as e:
         return Check(run.run_id, False, 0.0, str(e))
     t0 = time.perf_counter()
-    p = subprocess.run(argv, cwd=PROJECT_ROOT, capture_output=True, text=True, timeout=timeout,
-                       env={**__import__("os").environ, "MLFLOW_DISABLE_TELEMETRY": "true"})
+    env = {**os.environ, "MLFLOW_DISABLE_TELEMETRY": "true"}
+    # this checkout's code, even when another one is installed (editable) in the environment
+    env["PYTHONPATH"] = os.pathsep.join([str(PROJECT_ROOT), *filter(None, [env.get("PYTHONPATH")])])
+    p = subprocess.run(argv, cwd=PROJECT_ROOT, capture_output=True, text=True, timeout=timeout, env=env)
     seconds = time.perf_counter() - t0
     if p.returncode != 0:
         last = (p.stderr.strip().splitlines() or ["?"])[-1]
@@ -118,6 +121,9 @@ def verify_one(uri: str, run: Run, work: Path, timeout: float = 1800.0) -> Check
     diff = env_diff(run.tags.get(ENV_TAG), new[0].data.tags.get(ENV_TAG))
     msg = "" if ok else (f"differs: max |dh| = {float(np.max(np.abs(original - h))):.3g}"
                          if original.shape == h.shape else f"shape {h.shape} != {original.shape}")
+    then, now = run.tags.get("git_commit", ""), new[0].data.tags.get("git_commit", "")
+    if then and now and then != now:
+        msg = (msg + "; " if msg else "") + f"recorded at commit {then[:10]}, re-run at {now[:10]}"
     return Check(run.run_id, ok, seconds, msg, diff)
 
 

@@ -5,6 +5,7 @@ line budget; the paper table; 1000 runs (slow); verify on a real tiny sweep (slo
 from __future__ import annotations
 
 import csv
+import os
 import sys
 from pathlib import Path
 
@@ -176,7 +177,9 @@ def test_thousand_runs(tmp_path):
 
 
 @pytest.mark.slow
-def test_verify_says_a_real_sweep_is_identical(tmp_path):
+def test_verify_says_a_real_sweep_is_identical(tmp_path, monkeypatch):
+    root = str(Path(__file__).resolve().parent.parent)  # this checkout, not an installed one
+    monkeypatch.setenv("PYTHONPATH", os.pathsep.join(filter(None, [root, os.environ.get("PYTHONPATH")])))
     s = Store(tmp_path)
     p = s.synthesize("seed=0,1", "iterations=200", multirun=True)
     assert p.returncode == 0, p.stderr
