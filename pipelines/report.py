@@ -196,9 +196,10 @@ def runs_table(runs, sets: list[RunSet]) -> Table:
     factors = {s.name: s.factors for s in sets}
     rows = [[r.run_id, r.set, r.config_label(factors.get(r.set, [])), r.options.get("seed", ""), r.status,
              fmt(r.metric("best_mse")), fmt(r.metric("heldout_rel_error")), fmt(r.metric("wall_time_s"), "s"),
+             r.tags.get("git_commit", "")[:12] + (" (dirty)" if r.tags.get("git_dirty") == "true" else ""),
              r.command or "(no command tag)"] for r in runs]
     return Table(["run id", "set", "configuration", "seed", "status", "best_mse", "heldout_rel_error", "wall time",
-                  "reproduce command"], rows, {0, 1, 2, 4, 8})
+                  "git commit", "reproduce command"], rows, {0, 1, 2, 4, 8, 9})
 
 
 def verify_table(verdict) -> Table | None:
