@@ -1,4 +1,4 @@
-"""How long the report takes on a large store: ``python benchmarks/bench_report.py [N]``.
+"""How long the report takes on a large store: ``python benchmarks/bench_report.py [N] [KEEP_DIR]``.
 
 Builds a synthetic store of N runs (default 1000; the mixed design of ``tests/report_store.py``:
 two targets x two resolutions, basic / phi / projection, many seeds) through MlflowClient, then
@@ -22,9 +22,9 @@ import report_store  # noqa: E402
 from pipelines import report  # noqa: E402
 
 
-def main(n: int = 1000, artifacts: bool = True) -> None:
+def main(n: int = 1000, artifacts: bool = True, keep: str | None = None) -> None:
     with tempfile.TemporaryDirectory() as tmp:
-        tmp = Path(tmp)
+        tmp = Path(keep) if keep else Path(tmp)
         t0 = time.perf_counter()
         uri = report_store.make_store(tmp / "store", report_store.many(n), artifacts=artifacts)
         print(f"store of {n} runs built in {time.perf_counter() - t0:.1f} s")
@@ -39,4 +39,5 @@ def main(n: int = 1000, artifacts: bool = True) -> None:
 
 
 if __name__ == "__main__":
-    main(int(sys.argv[1]) if len(sys.argv) > 1 else 1000)
+    # python benchmarks/bench_report.py [N] [KEEP_DIR]: KEEP_DIR keeps the store and the report
+    main(int(sys.argv[1]) if len(sys.argv) > 1 else 1000, keep=sys.argv[2] if len(sys.argv) > 2 else None)
