@@ -42,7 +42,7 @@ MEASURED_COLOR = "#dd8452"
 
 #: A fixed, colour-blind-friendly palette (Okabe-Ito, then Tol's muted) for :func:`color_for`.
 PALETTE = ("#0072B2", "#E69F00", "#009E73", "#CC79A7", "#D55E00", "#56B4E9", "#8C6D1F", "#332288",
-           "#117733", "#882255", "#44AA99", "#999933", "#AA4499", "#6699CC", "#000000")
+           "#117733", "#882255", "#44AA99", "#999933", "#AA4499", "#6699CC", "#DDCC77")
 #: Names with a colour of their own (the strategies), so they never collide.
 FIXED_COLORS = {"basic": PALETTE[0], "theta": PALETTE[1], "phi": PALETTE[2], "projection": PALETTE[3],
                 "hybrid": PALETTE[4], "spectral": PALETTE[5]}
@@ -383,10 +383,14 @@ def plot_median_curves(panels: Sequence[tuple[str, Mapping[str, Sequence]]], *, 
     """One axis per panel ``(xlabel, {level: [(steps, values), ...]})``: per level its median
     best-so-far curve with the interquartile band, in the level's :func:`color_for` colour.
 
-    Panels keep different x axes apart (annealing moves are not projection iterations)."""
+    Panels keep different x axes apart (annealing moves are not projection iterations). Levels
+    whose names hash to the same colour keep it (colours are stable across reports) and are told
+    apart by line style."""
     n = max(len(panels), 1)
     fig, axes = plt.subplots(1, n, figsize=(5.6 * n, 3.8), squeeze=False, layout="constrained")
+    styles = ("-", "--", ":", "-.")
     for ax, (xlabel, levels) in zip(axes[0], panels):
+        used: dict[str, int] = {}
         for level, curves in levels.items():
             grid, q1, med, q3 = median_band(curves)
             if grid.size == 0:
@@ -395,8 +399,10 @@ def plot_median_curves(panels: Sequence[tuple[str, Mapping[str, Sequence]]], *, 
                 floor = np.finfo(float).tiny
                 q1, med, q3 = (np.maximum(q, floor) for q in (q1, med, q3))
             c = color_for(level)
+            k = used.get(c, 0)
+            used[c] = k + 1
             ax.fill_between(grid, q1, q3, color=c, alpha=0.2, linewidth=0)
-            ax.plot(grid, med, color=c, lw=1.6, label=f"{level} (n={len(curves)})")
+            ax.plot(grid, med, color=c, lw=1.6, ls=styles[k % len(styles)], label=f"{level} (n={len(curves)})")
         if threshold is not None:
             ax.axhline(threshold, color="gray", ls="--", lw=0.8, label=f"MSE {threshold:g}")
         if logy:

@@ -49,6 +49,37 @@ def curve_level(s: RunSet, runs) -> str:
     return "strategy"
 
 
+#: Curves show one level per configuration up to this many configurations on an axis, else
+#: one per value of a factor (:func:`curve_level`).
+MAX_CONFIG_LEVELS = 8
+
+
+def short_config(run, factors) -> str:
+    """``basic t0=0.1 step_size=0.2``: the run's strategy and its values of ``factors``."""
+    parts = [run.strategy] + [f"{f.rsplit('.', 1)[-1]}={run.options[f]}" for f in factors
+                              if f != "strategy" and f in run.options]
+    return " ".join(parts)
+
+
+def level_groups(s: RunSet, runs) -> dict[str, list]:
+    """The levels of one axis' curves: configurations (runs that differ only by seed) when there
+    are at most :data:`MAX_CONFIG_LEVELS`, else the values of :func:`curve_level`."""
+    varying = [f for f in s.factors if f != "strategy"
+               and len({r.options.get(f) for r in runs if f in r.options}) > 1]
+    configs: dict[str, list] = {}
+    for r in runs:
+        configs.setdefault(short_config(r, varying), []).append(r)
+    if len(configs) <= MAX_CONFIG_LEVELS:
+        return configs
+    f = curve_level(s, runs)
+    groups: dict[str, list] = {}
+    for r in runs:
+        v = r.strategy if f == "strategy" else r.options.get(f)
+        if v is not None:
+            groups.setdefault(v if f == "strategy" else f"{f}={v}", []).append(r)
+    return groups
+
+
 def read_curve(client, run_id: str):
     hist = sorted(client.get_metric_history(run_id, "mse"), key=lambda m: (m.step, m.timestamp))
     return (np.array([m.step for m in hist], dtype=np.float64), np.array([m.value for m in hist], dtype=np.float64))
@@ -62,12 +93,7 @@ def curves_figure(s: RunSet, client, *, per_level: int, threshold: float, tag: s
         by_axis.setdefault(axis_of(r.strategy), []).append(r)
     for axis in sorted(by_axis):
         runs = by_axis[axis]
-        f = curve_level(s, runs)
-        groups: dict[str, list] = {}
-        for r in runs:
-            v = r.strategy if f == "strategy" else r.options.get(f)
-            if v is not None:
-                groups.setdefault(v if f == "strategy" else f"{f}={v}", []).append(r)
+        groups = level_groups(s, runs)
         levels = {}
         for name in sorted(groups):
             curves = []
@@ -90,7 +116,8 @@ def curves_figure(s: RunSet, client, *, per_level: int, threshold: float, tag: s
     return Figure(f"curves_{tag}.png", "Best MSE so far: median and interquartile band per level",
                   plotting.to_png_bytes(fig),
                   f"Running minimum of the logged mse curve; line = median, band = 25-75 % over the runs of a "
-                  f"level ({shown} runs read, at most {per_level} per level). Annealing moves and projection "
+                  f"level (a configuration, or a factor's value when there are many; {shown} runs read, at most "
+                  f"{per_level} per level). Annealing moves and projection "
                   f"iterations are on separate axes.")
 
 
