@@ -106,11 +106,11 @@ def plot_ndf(target, measured, *, mse: float | None = None, title: str | None = 
     foot = (0.34 if caption else 0.0) / height  # room for the caption line
     head = (0.42 if title else 0.12) / height
     if two_d:
-        top = fig.add_gridspec(2, 1, height_ratios=[2.2, 1.0], hspace=0.0, left=0.11, right=0.97,
+        top = fig.add_gridspec(2, 1, height_ratios=[2.2, 1.0], hspace=0.0, left=0.135, right=0.97,
                                top=1 - head, bottom=0.50)
         bottom = fig.add_gridspec(1, 3, left=0.08, right=0.9, top=0.38, bottom=0.07 + foot, wspace=0.45)
     else:
-        top = fig.add_gridspec(2, 1, height_ratios=[2.2, 1.0], hspace=0.0, left=0.11, right=0.97,
+        top = fig.add_gridspec(2, 1, height_ratios=[2.2, 1.0], hspace=0.0, left=0.135, right=0.97,
                                top=1 - head, bottom=0.125 + foot)
     ax = fig.add_subplot(top[0])
     axr = fig.add_subplot(top[1], sharex=ax)
@@ -132,7 +132,8 @@ def plot_ndf(target, measured, *, mse: float | None = None, title: str | None = 
     axr.axhline(0, color="black", lw=0.6)
     lim = max(float(np.abs(res).max()), 1e-6) * 1.15
     axr.set_ylim(-lim, lim)
-    axr.set_ylabel("measured - target\n(% points)", fontsize=8)
+    axr.yaxis.set_major_locator(matplotlib.ticker.MaxNLocator(nbins=4, symmetric=True, prune="upper"))
+    axr.set_ylabel("meas. - target\n(% points)", fontsize=8, labelpad=2)
     axr.set_xlim(edges[0], edges[-1])
     axr.set_xticks(edges if edges.size <= 19 else np.linspace(edges[0], edges[-1], 10))
     axr.set_xlabel(r"$\theta_m$ (deg, angle of the facet normal with +z)")
@@ -315,7 +316,7 @@ def plot_curves(curves: Sequence[Curve], *, title: str = "MSE", ylabel: str = "M
     """
     fig, ax = plt.subplots(figsize=(7, 4), layout=layout)
     if layout is None:
-        fig.subplots_adjust(left=0.11, right=0.97, top=0.92, bottom=0.12)
+        fig.subplots_adjust(left=0.135, right=0.97, top=0.92, bottom=0.12)
     many = len(curves) > 6
     seen = set()
     for c in curves:
