@@ -193,3 +193,41 @@ def test_verify_says_a_real_sweep_is_identical(tmp_path, monkeypatch):
     md = (out / "report.md").read_text()
     assert "Reproducible: 2 of 2" in "\n".join(md.splitlines()[:4])
     assert "Reproducible: 2 of 2" in (out / "report.html").read_text()
+
+
+def test_compared_surfaces_share_colour_and_z_scale():
+    rng = np.random.default_rng(0)
+    a, b = rng.normal(0, 0.1, (16, 16)), rng.normal(0, 2.0, (16, 16))
+    fig = plotting.plot_heightfield_3d(a, reference=b)
+    axes3d = [ax for ax in fig.axes if ax.name == "3d"]
+    assert len(axes3d) == 2 and axes3d[0].get_zlim() == axes3d[1].get_zlim()
+    assert axes3d[0].get_zlim()[1] >= b.max() - 1e-12
+    assert len(fig.axes) == 3  # one colour bar
+    fig = plotting.plot_grid_3d([(a, "a"), (b, "b"), (a, "c")])
+    axes3d = [ax for ax in fig.axes if ax.name == "3d"]
+    assert len({ax.get_zlim() for ax in axes3d}) == 1
+    plotting.plt.close("all")
+
+
+def test_relief_is_true_aspect_or_a_stated_exaggeration():
+    assert plotting._nice_exaggeration(64.0, 32.0) == 1.0
+    assert plotting._nice_exaggeration(64.0, 1.0) == 20.0  # 0.2 * 64 / 1 = 12.8 -> 20
+    fig = plotting.plot_heightfield_3d(np.random.default_rng(1).normal(0, 0.01, (32, 32)))
+    assert any("vertical exaggeration x" in t.get_text() for t in fig.texts)
+    plotting.plt.close("all")
+
+
+def test_ndf_figure_has_a_residual_panel_and_a_caption_for_heavy_tails():
+    import ndf2hf
+
+    rng = np.random.default_rng(2)
+    t = ndf2hf.measure_ndf(rng.normal(0, 3.0, (16, 16)), theta_bins=9)  # steep: area beyond 60 deg
+    m = ndf2hf.measure_ndf(rng.normal(0, 0.3, (16, 16)), theta_bins=9)
+    fig = plotting.plot_ndf(t, m, mse=1.0, caption="auto")
+    assert len(fig.axes) == 2 and "target" in fig.axes[1].get_ylabel()
+    assert any("cliffs" in x.get_text() for x in fig.texts)
+    fig2 = plotting.plot_ndf(m, m, caption="auto")
+    assert not any("cliffs" in x.get_text() for x in fig2.texts)
+    png = plotting.to_png_bytes(fig)
+    assert png[:8] == b"\x89PNG\r\n\x1a\n"
+    plotting.plt.close("all")
