@@ -269,12 +269,15 @@ def plot_heightfield_3d(h, *, reference=None, title: str = "output heightfield",
 def plot_grid_3d(fields: Sequence[tuple[np.ndarray, str]], *, dx: float = 1.0, ncols: int = 3,
                  shared: bool = True, exaggeration: float | None = None, unit: str = "") -> Figure:
     """Several heightfields as 3-D surfaces in a grid; with ``shared`` (default) on one colour and
-    z scale with one colour bar, else each on its own."""
+    z scale with one colour bar, else each on its own scale (its aspect in its title)."""
     n = max(len(fields), 1)
     ncols = min(ncols, n)
     nrows = (n + ncols - 1) // ncols
-    fig = plt.figure(figsize=(3.9 * ncols + 0.8, 3.6 * nrows), layout="constrained")
-    axes = []
+    # fixed margins and a colour bar axis of its own: a layout engine costs more than the drawing
+    width, height = 3.9 * ncols + (0.9 if shared else 0.0), 3.6 * nrows + 0.6
+    fig = plt.figure(figsize=(width, height))
+    right = 1.0 - (0.9 / width if shared else 0.0)
+    fig.subplots_adjust(left=0.0, right=right, bottom=0.02, top=1 - 0.75 / height, wspace=0.08, hspace=0.3)
     if shared and fields:
         zlim, ex = shared_scale([h for h, _ in fields], dx=dx, exaggeration=exaggeration)
     sm = None
@@ -284,12 +287,11 @@ def plot_grid_3d(fields: Sequence[tuple[np.ndarray, str]], *, dx: float = 1.0, n
             zlim, ex = shared_scale([h], dx=dx, exaggeration=exaggeration)
             t = f"{t}\n({_aspect_note(ex)})"
         sm = _surface(ax, h, t, dx, zlim, ex, unit, zlabel=not shared)
-        axes.append(ax)
-        if not shared:
-            fig.colorbar(sm, ax=ax, shrink=0.6, label=f"height ({_unit(unit)})")
     if shared and sm is not None:
-        fig.colorbar(sm, ax=axes, shrink=0.6, label=f"height ({_unit(unit)})")
-        fig.suptitle(f"one colour and z scale for all panels; {_aspect_note(ex)}", fontsize=8)
+        cax = fig.add_axes((right + 0.15 / width, 0.25, 0.12 / width, 0.5))
+        fig.colorbar(sm, cax=cax, label=f"height ({_unit(unit)})")
+        fig.text(0.01, 1 - 0.05 / height, f"one colour and z scale for all panels; {_aspect_note(ex)}",
+                 fontsize=8, va="top")
     return fig
 
 

@@ -308,18 +308,20 @@ def ambiguity_sections(uri: str, experiment: str, tmp: Path) -> list[dict]:
 
 def load_runs(uri: str, experiment: str, flt: str):
     from . import tracking
+    from .report_data import search
 
+    exp_id = tracking.experiment_id(uri, experiment)
+    if exp_id is None:
+        raise ReportError(f"mlflow.experiment {experiment!r} does not exist in {uri}")
     try:
-        df = tracking.search_runs(uri, experiment, flt)
-    except LookupError as e:
-        raise ReportError(str(e)) from None
+        runs = search(uri, exp_id, flt)
     except Exception as e:  # MlflowException for a malformed filter
         if type(e).__name__ == "MlflowException":
             raise ReportError(f"report.filter: {describe_error(e)} (the filter was: {flt})") from None
         raise
-    if len(df) == 0:
+    if not runs:
         raise ReportError(f"no synthesis runs in experiment {experiment!r} of {uri} match: {flt}")
-    return runs_from_frame(df)
+    return runs
 
 
 def build_report(uri: str, experiment: str, out: Path, *, user_filter: str = "", sweep_id: str | None = None,

@@ -122,6 +122,37 @@ class Run:
         return " ".join(parts) or self.strategy
 
 
+def make_run(run_id: str, status: str, params: dict, metrics: dict, tags: dict) -> Run:
+    strategy = tags.get("strategy") or params.get("strategy.name", "?")
+    set_key = tuple(sorted((k, v) for k, v in params.items() if is_set_param(k)))
+    options = {k: v for k, v in params.items()
+               if not is_ignored(k) and not is_set_param(k) and k != "strategy.name" and uses(strategy, k)}
+    return Run(run_id=run_id, name=tags.get("mlflow.runName", ""), status=status, strategy=strategy,
+               target=params.get("target.name", tags.get("target", "?")), resolution=params.get("resolution", ""),
+               set_key=set_key, options=options, metrics=metrics, tags=tags)
+
+
+def runs_from_entities(entities) -> list[Run]:
+    """:class:`Run` objects from ``MlflowClient.search_runs`` results."""
+    return [make_run(e.info.run_id, e.info.status, dict(e.data.params), dict(e.data.metrics), dict(e.data.tags))
+            for e in entities]
+
+
+def search(uri: str, experiment_id: str, filter_string: str, page: int = 5000) -> list[Run]:
+    """Every run of the experiment matching the filter, newest first (paged, no DataFrame)."""
+    from mlflow import MlflowClient
+
+    c = MlflowClient(tracking_uri=uri)
+    out, token = [], None
+    while True:
+        res = c.search_runs([experiment_id], filter_string=filter_string, max_results=page,
+                            order_by=["attributes.start_time DESC"], page_token=token)
+        out.extend(runs_from_entities(res))
+        token = res.token
+        if not token:
+            return out
+
+
 def runs_from_frame(df) -> list[Run]:
     """:class:`Run` objects from :func:`pipelines.tracking.search_runs`' DataFrame."""
     cols = list(df.columns)
@@ -133,14 +164,7 @@ def runs_from_frame(df) -> list[Run]:
         params = {c[7:]: str(rec[c]) for c in pcols if not _missing(rec[c])}
         metrics = {c[8:]: float(rec[c]) for c in mcols if not _missing(rec[c])}
         tags = {c[5:]: str(rec[c]) for c in tcols if not _missing(rec[c])}
-        strategy = tags.get("strategy") or params.get("strategy.name", "?")
-        set_key = tuple(sorted((k, v) for k, v in params.items() if is_set_param(k)))
-        options = {k: v for k, v in params.items()
-                   if not is_ignored(k) and not is_set_param(k) and k != "strategy.name" and uses(strategy, k)}
-        out.append(Run(run_id=rec["run_id"], name=tags.get("mlflow.runName", ""), status=str(rec.get("status", "")),
-                       strategy=strategy, target=params.get("target.name", tags.get("target", "?")),
-                       resolution=params.get("resolution", ""), set_key=set_key, options=options,
-                       metrics=metrics, tags=tags))
+        out.append(make_run(rec["run_id"], str(rec.get("status", "")), params, metrics, tags))
     return out
 
 
