@@ -231,3 +231,39 @@ def test_ndf_figure_has_a_residual_panel_and_a_caption_for_heavy_tails():
     png = plotting.to_png_bytes(fig)
     assert png[:8] == b"\x89PNG\r\n\x1a\n"
     plotting.plt.close("all")
+
+
+def test_many_sets_keep_report_md_short(tmp_path):
+    runs = []
+    for k in range(40):  # 40 sets of 2 runs: alpha differs, so nothing is comparable across them
+        for seed in range(2):
+            c = {**report_store._common("beckmann", 8, seed), "target.alpha": f"0.{k + 10}"}
+            runs.append(("basic", {**c, **report_store._anneal("basic", 0.1 * (1 + seed % 2))}))
+    uri = report_store.make_store(tmp_path, runs, artifacts=False)
+    out = tmp_path / "r"
+    report.build_report(uri, report_store.EXPERIMENT, out, bootstrap=0)
+    md = (out / "report.md").read_text()
+    assert len(md.splitlines()) <= report.MD_MAX_LINES
+    assert "runs.csv" in md and "left out here" in md
+    assert len({r["set"] for r in _read(out / "runs.csv")}) == 40
+    html = (out / "report.html").read_text()
+    assert html.count("<h2 id=\"set-") == 40
+
+
+def test_verdict_names_environment_differences():
+    from pipelines import report_verify as rv
+
+    a = '{"python": "3.11.2", "cpu": "x", "packages": {"numpy": "2.1"}}'
+    b = '{"python": "3.11.2", "cpu": "y", "packages": {"numpy": "2.2"}}'
+    assert rv.env_diff(a, b) == {"cpu": ("x", "y"), "packages.numpy": ("2.1", "2.2")}
+    assert rv.env_diff(a, None) == {} and rv.env_diff(a, a) == {}
+    checks = [rv.Check("r1", True, 1.0, "", rv.env_diff(a, b)), rv.Check("r2", True, 1.0)]
+    v = rv.verdict(checks, 2)
+    assert v["status"] == "ok" and "2 of 2" in v["text"] and "environment" in v["text"] and "cpu" in v["text"]
+    v = rv.verdict([rv.Check("r1", False, 1.0, "differs")], 1)
+    assert v["status"] == "fail" and v["text"].startswith("NOT reproducible")
+    argv = rv.rerun_argv("python -m pipelines.synthesize seed=1 'mlflow.tracking_uri=sqlite\\\\:////a/b.db' "
+                         "progress=False", Path("/scratch"))
+    assert argv[0] == sys.executable and "seed=1" in argv
+    assert [a for a in argv if a.startswith("mlflow.tracking_uri=")] == ["mlflow.tracking_uri=sqlite:////scratch/x.db"]
+    assert "hydra.run.dir=/scratch/run" in argv
