@@ -87,15 +87,15 @@ def _is_heavy_tailed(target) -> bool:
 
 
 def plot_ndf(target, measured, *, mse: float | None = None, title: str | None = None,
-             caption: str | None = None) -> Figure:
+             caption: str | None = "auto") -> Figure:
     """Target and measured NDF (both :class:`ndf2hf.NDF` with the same bins) overlaid, with a
     residual panel below (measured - target, percentage points).
 
     Target as filled bars, measured as an outlined step over them, both in relative frequency (%)
     over ``theta_m`` (summed over phi). With more than one phi bin a second row shows target,
     measured (one colour scale) and the residual (symmetric diverging scale) as theta x phi maps.
-    ``caption`` is printed under the figure; ``caption="auto"`` prints :data:`GGX_CAPTION` when the
-    target is heavy-tailed (more than 2 % of its area beyond 60 degrees).
+    ``caption`` is printed under the figure; the default ``"auto"`` prints :data:`GGX_CAPTION` when
+    the target is heavy-tailed (more than 2 % of its area beyond 60 degrees), ``None`` nothing.
     """
     two_d = target.phi_bins > 1 or measured.phi_bins > 1
     if caption == "auto":

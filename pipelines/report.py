@@ -65,9 +65,9 @@ figcaption, .meta { color: #555; font-size: 0.9em; }
 """
 
 INTRO = ("A set holds the runs that can be compared: same target (and its parameters), resolution, boundary, "
-         "dx and NDF bins. Within a set, each table gives per level n (runs with a finite value), the median, "
-         "the quartiles (numpy.percentile, linear) and a 95 % bootstrap interval of the median of best_mse over "
-         "the runs (seeds and, in a factor table, the other factors' levels); a blank cell is an option the "
+         "dx and NDF bins. Within a set, each table gives per level n (runs with a finite best_mse), the median, "
+         "the quartiles (numpy.percentile, linear) and a 95 % bootstrap interval of the median of best_mse and of "
+         "heldout_rel_error over the runs (seeds and, in a factor table, the other factors' levels); a blank cell is an option the "
          "run's strategy does not use. Only factors that vary in a set appear.")
 PAPER_INTRO = ("The paper's numbers are those it states (section 3); it gives MSE values only for its final runs. "
                "Ours are the median [quartiles] over our runs at the same settings (8x8 random target, open "
@@ -138,7 +138,7 @@ def _stat_cells(st) -> list[str]:
 
 
 STAT_HEADER = ["n", "best_mse median", "q1", "q3", "95% CI of median", "heldout_rel_error median", "q1", "q3",
-               "median wall time", "reached MSE <= {thr}"]
+               "95% CI of median", "median wall time", "reached MSE <= {thr}"]
 
 
 def _level_row(first: list[str], lv, threshold: float) -> list[str]:
@@ -147,8 +147,7 @@ def _level_row(first: list[str], lv, threshold: float) -> list[str]:
     b, h = lv.stats["best_mse"], lv.stats["heldout_rel_error"]
     wall = stats([r.metric("wall_time_s") for r in lv.runs], bootstrap=0).median
     reached = sum(1 for r in lv.runs if r.metric("best_mse") <= threshold)
-    return [*first, str(b.n), *_stat_cells(b), fmt(h.median), fmt(h.q1), fmt(h.q3), fmt(wall, "s"),
-            f"{reached}/{len(lv.runs)}"]
+    return [*first, str(b.n), *_stat_cells(b), *_stat_cells(h), fmt(wall, "s"), f"{reached}/{len(lv.runs)}"]
 
 
 def _stat_header(threshold: float) -> list[str]:
