@@ -254,13 +254,13 @@ def plot_heightfield_3d(h, *, reference=None, title: str = "output heightfield",
     panels.append((h, title))
     zlim, ex = shared_scale([p for p, _ in panels], dx=dx, exaggeration=exaggeration)
     # a fixed layout (one draw, no layout engine): this figure is drawn for every run
-    width = 4.2 * len(panels) + 0.9
+    width = 4.2 * len(panels) + 1.2
     fig = plt.figure(figsize=(width, 3.9))
-    right = 1.0 - 0.9 / width
+    right = 1.0 - 1.2 / width
     fig.subplots_adjust(left=0.0, right=right, bottom=0.02, top=0.9, wspace=0.05)
     for i, (a, t) in enumerate(panels):
         sm = _surface(fig.add_subplot(1, len(panels), i + 1, projection="3d"), a, t, dx, zlim, ex, unit, zlabel=i == 0)
-    cax = fig.add_axes((right + 0.15 / width, 0.2, 0.12 / width, 0.6))
+    cax = fig.add_axes((right + 0.45 / width, 0.2, 0.12 / width, 0.6))
     fig.colorbar(sm, cax=cax, label=f"height ({_unit(unit)})")
     fig.text(0.01, 0.98, _aspect_note(ex), fontsize=8, va="top")
     return fig
