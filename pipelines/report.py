@@ -35,7 +35,7 @@ from omegaconf.errors import OmegaConfBaseException
 
 from . import config as _config
 from .jobs import describe_error
-from .report_data import RunSet, group_sets, runs_from_frame, write_tables
+from .report_data import RunSet, group_sets, write_tables
 
 logger = logging.getLogger(__name__)
 
@@ -125,7 +125,7 @@ class Table:
     text_cols: set[int] = field(default_factory=set)
     more: str = ""
 
-    def head(self, n: int, where: str) -> "Table":
+    def head(self, n: int, where: str) -> Table:
         if len(self.rows) <= n:
             return self
         return Table(self.header, self.rows[:n], self.text_cols,

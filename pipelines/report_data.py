@@ -153,21 +153,6 @@ def search(uri: str, experiment_id: str, filter_string: str, page: int = 5000) -
             return out
 
 
-def runs_from_frame(df) -> list[Run]:
-    """:class:`Run` objects from :func:`pipelines.tracking.search_runs`' DataFrame."""
-    cols = list(df.columns)
-    pcols = [c for c in cols if c.startswith("params.")]
-    mcols = [c for c in cols if c.startswith("metrics.")]
-    tcols = [c for c in cols if c.startswith("tags.")]
-    out = []
-    for rec in df.to_dict("records"):
-        params = {c[7:]: str(rec[c]) for c in pcols if not _missing(rec[c])}
-        metrics = {c[8:]: float(rec[c]) for c in mcols if not _missing(rec[c])}
-        tags = {c[5:]: str(rec[c]) for c in tcols if not _missing(rec[c])}
-        out.append(make_run(rec["run_id"], str(rec.get("status", "")), params, metrics, tags))
-    return out
-
-
 def _short(v: str, n: int = 24) -> str:
     v = os.path.basename(v) if ("/" in v or os.sep in v) else v
     return v if len(v) <= n else v[: n - 1] + "…"

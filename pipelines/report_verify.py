@@ -105,7 +105,8 @@ def verify_one(uri: str, run: Run, work: Path, timeout: float = 1800.0) -> Check
     env = {**os.environ, "MLFLOW_DISABLE_TELEMETRY": "true"}
     # this checkout's code, even when another one is installed (editable) in the environment
     env["PYTHONPATH"] = os.pathsep.join([str(PROJECT_ROOT), *filter(None, [env.get("PYTHONPATH")])])
-    p = subprocess.run(argv, cwd=PROJECT_ROOT, capture_output=True, text=True, timeout=timeout, env=env)
+    p = subprocess.run(argv, cwd=PROJECT_ROOT, capture_output=True, text=True, timeout=timeout, env=env,
+                       check=False)
     seconds = time.perf_counter() - t0
     if p.returncode != 0:
         last = (p.stderr.strip().splitlines() or ["?"])[-1]

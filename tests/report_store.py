@@ -74,7 +74,7 @@ def _fake_metrics(strategy: str, params: dict[str, str]) -> tuple[dict[str, floa
 def make_store(root: Path, runs=None, *, seeds: int = 3, artifacts: bool = True, extra_tags=None) -> str:
     """Create ``root/store.db`` with the runs of :func:`designs` (or ``runs``); return its URI."""
     from mlflow import MlflowClient
-    from mlflow.entities import Metric, Param, RunTag
+    from mlflow.entities import Metric, Param
 
     import ndf2hf
 

@@ -87,7 +87,6 @@ def test_summary_equals_a_recomputation(mixed):
 
 
 def test_config_rows_differ_only_by_seed(mixed):
-    rows = mixed["runs_csv"]
     for s in (x for x in mixed["summary_csv"] if x["factor"] == "config"):
         n = int(s["n"])
         assert n in (2, 3)  # 2 seeds (+1 old-style run)
@@ -132,7 +131,7 @@ def test_colour_per_level_is_stable():
     # a CRC, not Python's salted hash(): the same in another process
     import subprocess
     code = "from pipelines import plotting; print(plotting.color_for('step_size=0.1'))"
-    p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+    p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True,
                        cwd=Path(__file__).resolve().parent.parent)
     assert p.stdout.strip() == plotting.color_for("step_size=0.1")
 
