@@ -1,0 +1,213 @@
+"""What a job costs around its solve, beside the floor measured in the same run.
+
+    python benchmarks/bench_pipeline.py [--quick] [--skip-parallel] [--skip-large]
+
+Prints markdown tables:
+
+1. **Floor** (in one process): importing MLflow and opening an existing sqlite store (a fresh
+   interpreter), a bare MLflow run with tags, params, metrics and 8 small artifacts, one Agg
+   figure at dpi 110, ``np.save`` of an 8x8 array.
+2. **Steady cost of one more 8x8 sweep job** (``experiment=paper_final``, every artifact): the
+   difference between a sequential sweep of N2 and of N1 jobs divided by N2 - N1 (Hydra included),
+   and in-process ``run_job`` calls (no Hydra).
+3. **One 8x8 run on an existing store**, whole process, against the import-and-open floor.
+4. **Parallel launcher** on both cores against serial: 16 single-threaded annealing jobs with a
+   1.5 s time budget (equal work), and 8 short jobs.
+5. **1024x1024 GGX projection with the default analysis**: the whole job against the solver's own
+   ``wall_time_s``.
+
+Everything runs on scratch stores under a temporary folder. Times are wall-clock seconds; the
+machine is shared, so read the ratios (each measured beside its floor), not single numbers.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+PY = sys.executable
+ENV = {**os.environ, "MLFLOW_DISABLE_TELEMETRY": "true", "PYTHONPATH": str(ROOT)}
+
+
+def _run(args, cwd) -> float:
+    t = time.perf_counter()
+    p = subprocess.run([PY, *args], cwd=cwd, env=ENV, capture_output=True, text=True)
+    dt = time.perf_counter() - t
+    if p.returncode != 0:
+        raise SystemExit(f"{' '.join(args)} failed ({p.returncode}):\n{p.stderr[-3000:]}")
+    return dt
+
+
+def synth(tmp: Path, *overrides: str, multirun: bool = False) -> float:
+    uri = f"sqlite:///{tmp / 'store.db'}"
+    args = ["-m", "pipelines.synthesize", *(["-m"] if multirun else []), *overrides,
+            f"mlflow.tracking_uri={uri}", f"hydra.run.dir={tmp / 'out'}", f"hydra.sweep.dir={tmp / 'multi'}",
+            "progress=false"]
+    return _run(args, tmp)
+
+
+def floor(tmp: Path, n: int) -> dict[str, float]:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+    from mlflow import MlflowClient
+    from mlflow.entities import Metric, Param, RunTag
+
+    uri = f"sqlite:///{tmp / 'floor.db'}"
+    c = MlflowClient(uri)
+    exp = c.create_experiment("floor", artifact_location=(tmp / "floor-art").as_uri())
+    files = []
+    for i in range(8):
+        p = tmp / f"small{i}.csv"
+        p.write_text("a,b\n1,2\n")
+        files.append(p)
+    runs = []
+    for _ in range(n):
+        t = time.perf_counter()
+        r = c.create_run(exp, tags={f"t{i}": "x" for i in range(8)})
+        rid = r.info.run_id
+        c.log_batch(rid, params=[Param(f"p{i}", str(i)) for i in range(40)],
+                    metrics=[Metric(f"m{i}", float(i), 0, 0) for i in range(15)],
+                    tags=[RunTag("kind", "floor")])
+        for f in files:
+            c.log_artifact(rid, str(f))
+        c.set_terminated(rid, "FINISHED")
+        runs.append(time.perf_counter() - t)
+    figs = []
+    for _ in range(max(3, n // 2)):
+        t = time.perf_counter()
+        fig, ax = plt.subplots(figsize=(6, 4), dpi=110)
+        ax.bar(range(9), np.random.default_rng(0).random(9))
+        ax.set_xlabel("theta_m (deg)")
+        ax.set_title("a figure")
+        fig.savefig(tmp / "fig.png", dpi=110)
+        plt.close(fig)
+        figs.append(time.perf_counter() - t)
+    saves = []
+    for _ in range(20):
+        t = time.perf_counter()
+        np.save(tmp / "h.npy", np.zeros((8, 8)))
+        saves.append(time.perf_counter() - t)
+    open_store = min(_run(["-c", f"import mlflow; mlflow.MlflowClient({uri!r}).search_experiments()"], tmp)
+                     for _ in range(3))
+    return {"bare_run": statistics.median(runs), "figure": statistics.median(figs),
+            "np_save": statistics.median(saves), "import_and_open_store": open_store}
+
+
+def in_process_jobs(tmp: Path, n: int) -> float:
+    from hydra import compose, initialize_config_dir
+
+    from pipelines import config as C
+    from pipelines.jobs import load_config
+    from pipelines.synthesize import JobContext, run_job
+
+    uri = f"sqlite:///{tmp / 'inproc.db'}"
+    with initialize_config_dir(config_dir=str(C.CONF_DIR), version_base="1.3"):
+        cfg = compose("config", overrides=["experiment=paper_final", f"mlflow.tracking_uri={uri}", "progress=false"])
+    conf = load_config(cfg)
+    times = []
+    for i in range(n + 2):
+        t = time.perf_counter()
+        run_job(conf, JobContext(out_dir=tmp / f"ip{i}"))
+        times.append(time.perf_counter() - t)
+    return statistics.median(times[2:])
+
+
+def table(rows, head):
+    print("| " + " | ".join(head) + " |")
+    print("|" + "---|" * len(head))
+    for r in rows:
+        print("| " + " | ".join(f"{v:.3g}" if isinstance(v, float) else str(v) for v in r) + " |")
+    print()
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--quick", action="store_true", help="fewer repetitions")
+    ap.add_argument("--skip-parallel", action="store_true")
+    ap.add_argument("--skip-large", action="store_true")
+    a = ap.parse_args()
+    n = 6 if a.quick else 15
+    with tempfile.TemporaryDirectory(prefix="ndf2hf-bench-") as d:
+        tmp = Path(d)
+        f = floor(tmp, n)
+        print("## Floor (this run)\n")
+        table([["bare MLflow run (tags, params, metrics, 8 artifacts)", f["bare_run"]],
+               ["one Agg figure, dpi 110", f["figure"]], ["np.save 8x8", f["np_save"]],
+               ["import mlflow + open an existing sqlite store (new process)", f["import_and_open_store"]]],
+              ["what", "seconds"])
+
+        s = tmp / "sweep"
+        s.mkdir()
+        synth(s, "experiment=paper_final")  # the store exists, the kernels are compiled
+        n1, n2 = (2, 6) if a.quick else (2, 12)
+        t1 = synth(s, "experiment=paper_final", "seed=" + ",".join(map(str, range(100, 100 + n1))), multirun=True)
+        t2 = synth(s, "experiment=paper_final", "seed=" + ",".join(map(str, range(200, 200 + n2))), multirun=True)
+        steady = (t2 - t1) / (n2 - n1)
+        inproc = in_process_jobs(tmp, n)
+        floor_job = f["bare_run"] + 2 * f["figure"]
+        print("## Steady cost of one more 8x8 sweep job (experiment=paper_final, every artifact)\n")
+        table([["sequential sweep, per job (Hydra included)", steady, floor_job, steady / floor_job],
+               ["run_job in-process, per job", inproc, floor_job, inproc / floor_job]],
+              ["what", "seconds", "floor (bare run + 2 figures)", "x floor"])
+
+        single = min(synth(s, "experiment=paper_final", f"seed={k}") for k in (300, 301, 302))
+        print("## One 8x8 run on an existing store (whole process)\n")
+        table([["python -m pipelines.synthesize experiment=paper_final", single, f["import_and_open_store"],
+                single - f["import_and_open_store"]]],
+              ["what", "seconds", "floor: import + open store", "above the floor"])
+
+        if not a.skip_parallel:
+            rows = []
+            long = ["strategy=theta", "resolution=64", "boundary=periodic", "iterations=1000000000",
+                    "analysis.masking=false", "analysis.render=off"]
+            for label, ov, budget, jobs in (
+                    ("16 annealing jobs, 1.5 s budget each", long, "time_budget_s=1.5", 16),
+                    ("8 short jobs (paper_final)", ["experiment=paper_final"], "time_budget_s=null", 8)):
+                seeds = "seed=" + ",".join(map(str, range(1000, 1000 + jobs)))
+                p = tmp / f"par-{jobs}"
+                p.mkdir()
+                synth(p, *ov, "seed=0", "time_budget_s=0.1")  # the store exists, the kernels are compiled
+                ov = [*ov, budget]
+                serial = synth(p, *ov, seeds, multirun=True)
+                seeds2 = "seed=" + ",".join(map(str, range(2000, 2000 + jobs)))
+                par = synth(p, *ov, seeds2, "hydra/launcher=parallel", multirun=True)
+                rows.append([label, serial, par, serial / par])
+            print("## Parallel launcher (2 workers) against serial\n")
+            table(rows, ["jobs", "serial (s)", "parallel (s)", "speed-up"])
+
+        if not a.skip_large:
+            from hydra import compose, initialize_config_dir
+            from mlflow import MlflowClient
+
+            from pipelines import config as C
+            from pipelines.jobs import load_config
+            from pipelines.synthesize import JobContext, run_job
+
+            uri = f"sqlite:///{tmp / 'large.db'}"
+            with initialize_config_dir(config_dir=str(C.CONF_DIR), version_base="1.3"):
+                cfg = compose("config", overrides=["strategy=projection", "target=ggx", "target.alpha=0.5",
+                                                   "resolution=1024", "boundary=periodic", f"mlflow.tracking_uri={uri}",
+                                                   "progress=false"])
+            t = time.perf_counter()
+            run_job(load_config(cfg), JobContext(out_dir=tmp / "large"))
+            whole = time.perf_counter() - t
+            c = MlflowClient(uri)
+            (run,) = c.search_runs([c.get_experiment_by_name("ndf2hf").experiment_id])
+            solver = run.data.metrics["wall_time_s"]
+            print("## 1024x1024 GGX 0.5 projection, default analysis\n")
+            table([["whole job (solve, analysis, recording)", whole, solver, whole / solver]],
+                  ["what", "seconds", "solver's own wall_time_s", "x solver"])
+
+
+if __name__ == "__main__":
+    main()
