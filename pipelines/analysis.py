@@ -93,7 +93,6 @@ def write_artifacts(out: Path, job, result, details: dict | None = None) -> dict
                                     title=f"{job.strategy}: target beside measured NDF"), out / "ndf.png")
     plotting.save(plotting.plot_heightfield_3d(h, reference=job.target_heightfield, dx=job.dx),
                   out / "heightfield_3d.png")
-    plotting.save(plotting.plot_run_curve(result.history), out / "mse_curve.png")
     if job.target_heightfield is not None:
         np.save(out / "target_heightfield.npy", job.target_heightfield)
     hist = result.history

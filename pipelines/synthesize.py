@@ -44,7 +44,7 @@ logger = logging.getLogger(__name__)
 MODULE = "pipelines.synthesize"
 #: Files every run leaves at its artifact root.
 ARTIFACTS = ("heightfield.npy", "target_ndf.csv", "measured_ndf.csv", "ndf.png", "heightfield.png",
-             "heightfield_3d.png", "mse_curve.png", "config.yaml", "history.csv")
+             "heightfield_3d.png", "config.yaml", "history.csv")
 EXIT_CONFIG = 2
 EXIT_RECORDING = 1
 EXIT_INTERRUPTED = 130
