@@ -359,8 +359,8 @@ def make_matcher(target, loss_ndf: NDF, *, theta_res_deg: float = 0.05, phi_sect
     ``"stretched"`` (anisotropic Beckmann / GGX, :func:`rank_match_stretched`), ``"theta"`` or
     ``"polar"`` (a tabulated fine distribution, :func:`rank_match`).
     """
-    has_facets = callable(getattr(target, "facet_sample", None))
-    if has_facets:
+    family = target.slope_family() if callable(getattr(target, "slope_family", None)) else "binned"
+    if family == "empirical":
         mode = "empirical"
         sample = target.facet_sample()
         emp = EmpiricalSlopes.from_sample(sample.s_x, sample.s_y, sample.weight,
@@ -368,10 +368,9 @@ def make_matcher(target, loss_ndf: NDF, *, theta_res_deg: float = 0.05, phi_sect
 
         def match(sx, sy):
             return rank_match_empirical(sx, sy, emp)
-    elif hasattr(target, "alpha_x") and hasattr(target, "alpha_y") and not (
-            target.alpha_x == target.alpha_y and loss_ndf.phi_bins == 1):
+    elif family == "stretched" and not (target.alpha_x == target.alpha_y and loss_ndf.phi_bins == 1):
         mode = "stretched"
-        unit = type(target)(1.0)
+        unit = target.unit_roughness()
         unit_dist = slope_distribution(unit, loss_ndf=loss_ndf, isotropic=True, theta_res_deg=theta_res_deg)
         def tan_q(q):
             return np.tan(np.radians(unit_dist.theta_quantiles(q)))

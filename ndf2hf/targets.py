@@ -40,7 +40,7 @@ import numpy as np
 
 from .geometry import check_boundary, check_dx, check_dy, check_heightfield, facets
 from .io import HEIGHTFIELD_SUFFIXES, load_heightfield, save_heightfield_png  # re-exported (moved to io)
-from .ndf import NDF, PHI_RANGE, THETA_RANGE, check_edges, check_theta_edges, histogram, measure_ndf
+from .ndf import NDF, PHI_RANGE, THETA_RANGE, check_edges, check_theta_edges, histogram, measure_ndf, uniform_edges
 from .surfaces import GENERATORS, _check_positive, generate_heightfield, generator_params
 
 logger = logging.getLogger(__name__)
@@ -86,7 +86,17 @@ def binned_once(method):
 
 @runtime_checkable
 class Target(Protocol):
-    """What every target provides (see the module docstring)."""
+    """What every target provides: its capabilities are methods, so the solvers and analyses ask
+    the target instead of testing its type.
+
+    - ``ndf(theta_edges, phi_edges)``: the binned NDF (each binning computed once, :func:`binned_once`);
+    - ``slope_family()``: what projection matches facets against: ``"empirical"`` (the target's own
+      facets, ``facet_sample()``), ``"stretched"`` (an analytic anisotropic lobe, ``alpha_x``,
+      ``alpha_y`` and ``unit_roughness()``) or ``"binned"`` (a fine binning of ``ndf``);
+    - ``smith_g1(theta_i, phi_i)``: Smith's masking ``G1`` of the target's NDF (closed form,
+      exact from facets, or numerical);
+    - ``bsdf()``: the Mitsuba BSDF (a plain ``load_dict`` dict) that renders this NDF, or None.
+    """
 
     name: str
 
@@ -94,6 +104,15 @@ class Target(Protocol):
         ...
 
     def ndf(self, theta_edges, phi_edges) -> NDF:  # pragma: no cover - protocol
+        ...
+
+    def slope_family(self) -> str:  # pragma: no cover - protocol
+        ...
+
+    def smith_g1(self, theta_i, phi_i) -> np.ndarray:  # pragma: no cover - protocol
+        ...
+
+    def bsdf(self) -> dict | None:  # pragma: no cover - protocol
         ...
 
 
@@ -164,6 +183,19 @@ class HeightfieldTarget:
             "dx": self.dx,
             **self.info,
         }
+
+
+    def slope_family(self) -> str:
+        return "binned"
+
+    def smith_g1(self, theta_i, phi_i) -> np.ndarray:
+        """Exactly from the facets (the fine-bin limit of its NDF)."""
+        from .masking import smith_g1_heightfield
+
+        return smith_g1_heightfield(self.heightfield, theta_i, phi_i, dx=self.dx, boundary=self.boundary)
+
+    def bsdf(self) -> dict | None:
+        return None
 
     @binned_once
     def ndf(self, theta_edges, phi_edges) -> NDF:
@@ -293,6 +325,20 @@ class MeasuredTarget:
             "n_missing": self.n_missing,
         }
 
+
+    def slope_family(self) -> str:
+        return "empirical"  # projection matches the measured facets themselves (facet_sample)
+
+    def smith_g1(self, theta_i, phi_i) -> np.ndarray:
+        """Numerically, from a fine binning of the measured NDF (the surface is open and may
+        have missing points, so its facets do not tile)."""
+        from .masking import FINE_BINS, smith_g1_numerical
+
+        return smith_g1_numerical(self.ndf(*uniform_edges(*FINE_BINS)), theta_i, phi_i)
+
+    def bsdf(self) -> dict | None:
+        return None
+
     @binned_once
     def ndf(self, theta_edges, phi_edges) -> NDF:
         """The true-area histogram of the valid facets in the given bins (degrees), shape ``(T, P)``;
@@ -366,6 +412,28 @@ class MicrofacetTarget:
     def params(self) -> dict:
         """``{"kind": name, "alpha": alpha_x, "alpha_y": alpha_y}``."""
         return {"kind": self.name, "alpha": self.alpha_x, "alpha_y": self.alpha_y}
+
+
+    def slope_family(self) -> str:
+        return "stretched"  # an analytic lobe: matched in slope space stretched by (alpha_x, alpha_y)
+
+    def unit_roughness(self) -> "MicrofacetTarget":
+        """The same lobe with ``alpha = 1`` (the stretched matching's reference)."""
+        return type(self)(1.0)
+
+    def smith_g1(self, theta_i, phi_i) -> np.ndarray:
+        """Numerically from ``D`` (subclasses with a closed form override this)."""
+        from .masking import smith_g1_numerical
+
+        return smith_g1_numerical(self.D, theta_i, phi_i)
+
+    def bsdf(self) -> dict | None:
+        """Mitsuba's ``roughconductor`` with this distribution, ``alpha_u`` along x, ``alpha_v`` along y
+        (None when Mitsuba has no such distribution)."""
+        if self.name not in ("beckmann", "ggx"):
+            return None
+        return {"type": "roughconductor", "material": "none", "distribution": self.name,
+                "alpha_u": float(self.alpha_x), "alpha_v": float(self.alpha_y), "sample_visible": True}
 
     def __repr__(self) -> str:
         return f"{type(self).__name__}(alpha={self.alpha_x!r}, alpha_y={self.alpha_y!r})"
@@ -492,6 +560,12 @@ class BeckmannTarget(MicrofacetTarget):
     name = "beckmann"
     label = "Beckmann"
 
+    def smith_g1(self, theta_i, phi_i) -> np.ndarray:
+        """The closed form (Walter et al. 2007; Heitz 2014)."""
+        from .masking import smith_g1_beckmann
+
+        return smith_g1_beckmann(theta_i, phi_i, self.alpha_x, self.alpha_y)
+
     def _d_of(self, theta, a):
         c = np.cos(theta)
         c2 = c * c
@@ -509,6 +583,12 @@ class GGXTarget(MicrofacetTarget):
 
     name = "ggx"
     label = "GGX"
+
+    def smith_g1(self, theta_i, phi_i) -> np.ndarray:
+        """The closed form (Walter et al. 2007; Heitz 2014)."""
+        from .masking import smith_g1_ggx
+
+        return smith_g1_ggx(theta_i, phi_i, self.alpha_x, self.alpha_y)
 
     def _d_of(self, theta, a):
         q = np.cos(theta) ** 2 + np.sin(theta) ** 2 * a
@@ -549,6 +629,19 @@ class TabulatedTarget:
             "theta_edges": [float(v) for v in self.table.theta_edges],
             "phi_edges": [float(v) for v in self.table.phi_edges],
         }
+
+
+    def slope_family(self) -> str:
+        return "binned"
+
+    def smith_g1(self, theta_i, phi_i) -> np.ndarray:
+        """Numerically, from the table's density."""
+        from .masking import smith_g1_numerical
+
+        return smith_g1_numerical(self.table, theta_i, phi_i)
+
+    def bsdf(self) -> dict | None:
+        return None
 
     @binned_once
     def ndf(self, theta_edges, phi_edges) -> NDF:

@@ -219,8 +219,8 @@ def analyse(out: Path, job, h, details: dict | None = None) -> dict[str, float]:
             if a.render == "on":
                 raise RuntimeError("analysis.render=on but Mitsuba 3 is not installed: pip install -e '.[render]'")
             _say_once("render", "Mitsuba 3 is not installed: rendered appearance skipped (pip install -e '.[render]')")
-        elif getattr(job.target, "name", None) not in ("beckmann", "ggx"):
-            _say_once("render-target", "rendered appearance needs a beckmann or ggx target: skipped")
+        elif job.target.bsdf() is None:
+            _say_once("render-target", "rendered appearance needs a target with a Mitsuba BSDF (beckmann, ggx): skipped")
         else:
             pairs = render.render_pairs(h, job.target, dx=job.dx, boundary=c.boundary, spp=a.render_spp,
                                         pixels=a.render_pixels, seed=c.seed, tiles=render_tiles(h))

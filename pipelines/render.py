@@ -186,6 +186,32 @@ def _look(mi, origin, forward, scale=(1.0, 1.0, 1.0)):
     return t @ mi.ScalarTransform4f().scale(list(scale))
 
 
+#: Rows of the environment map that carries the disk light (columns: twice as many).
+ENVMAP_ROWS = 1024
+
+
+def _disk_envmap(mi, radius_deg: float, rows: int = ENVMAP_ROWS):
+    """A latitude-longitude environment map, black but for a disk of angular radius ``radius_deg``
+    around its +y axis (its top rows) with radiance ``1 / (pi sin^2 r)``."""
+    theta = (np.arange(rows) + 0.5) * (math.pi / rows)  # the angle of each row from +y
+    r = math.radians(radius_deg)
+    img = np.zeros((rows, 2 * rows, 3), dtype=np.float32)
+    img[theta < r] = 1.0 / (math.pi * math.sin(r) ** 2)
+    return mi.Bitmap(img)
+
+
+def _up_to(mi, d: np.ndarray):
+    """A rotation taking +y to the unit vector ``d``."""
+    d = np.asarray(d, dtype=np.float64)
+    a = np.array([1.0, 0.0, 0.0]) if abs(d[0]) < 0.9 else np.array([0.0, 0.0, 1.0])
+    x = np.cross(d, a)
+    x /= np.linalg.norm(x)
+    z = np.cross(x, d)
+    m = np.eye(4)
+    m[:3, 0], m[:3, 1], m[:3, 2] = x, d, z
+    return mi.ScalarTransform4f(m.tolist())
+
+
 class _Scene:
     """One Mitsuba scene (surface, oblique orthographic camera, light) re-aimed per direction pair.
 
@@ -213,9 +239,11 @@ class _Scene:
         if light_size_deg == 0.0:
             light = {"type": "directional", "irradiance": 1.0}
         else:
-            # irradiance 1 perpendicular to the light: radiance * pi * sin^2(r) = 1
-            r = math.radians(light_size_deg)
-            light = {"type": "disk", "emitter": {"type": "area", "radiance": 1.0 / (math.pi * math.sin(r) ** 2)}}
+            # a disk of angular radius r as an environment map (an emitter, not a shape: turning it
+            # to the next light direction leaves the surface's acceleration structure alone, which
+            # moving a disk-shaped area light does not: 1.8 s per move at 1024^2), radiance
+            # 1 / (pi sin^2 r), so the irradiance perpendicular to the light is 1
+            light = {"type": "envmap", "bitmap": _disk_envmap(mi, light_size_deg)}
         self.scene = mi.load_dict({
             "type": "scene",
             # no hide_emitters: camera rays run downwards and never meet the light; and with it, an
@@ -248,9 +276,7 @@ class _Scene:
         if self.light_size == 0.0:
             lp["to_world"] = _look(mi, (0.0, 0.0, 0.0), -light)
         else:
-            far = 1e3 * self.extent
-            radius = far * math.tan(math.radians(self.light_size))
-            lp["to_world"] = _look(mi, self.center + far * light, -light, (radius, radius, 1.0))
+            lp["to_world"] = _up_to(mi, light)  # the map's +y (the disk's centre) towards the light
         sp.update()
         lp.update()
 
@@ -374,20 +400,14 @@ def render_heightfield(
 
 
 def reference_bsdf(target) -> dict:
-    """The Mitsuba ``roughconductor`` dict of a Beckmann or GGX target (``alpha_u`` along x)."""
-    name = getattr(target, "name", None)
-    if name not in ("beckmann", "ggx"):
-        raise ValueError(
-            f"no reference BSDF for target {name!r}; a reference needs a 'beckmann', 'ggx' or 'heightfield' target"
-        )
-    return {
-        "type": "roughconductor",
-        "material": "none",
-        "distribution": name,
-        "alpha_u": float(target.alpha_x),
-        "alpha_v": float(target.alpha_y),
-        "sample_visible": True,
-    }
+    """The Mitsuba BSDF that renders the target's NDF (the target's own ``bsdf()``: a
+    ``roughconductor`` for Beckmann and GGX, ``alpha_u`` along x)."""
+    bsdf = target.bsdf() if callable(getattr(target, "bsdf", None)) else None
+    if bsdf is None:
+        raise ValueError(f"no reference BSDF for target {getattr(target, 'name', type(target).__name__)!r}; "
+                         "a reference needs a 'beckmann', 'ggx' or 'heightfield' target (one whose bsdf() "
+                         "is not None, or a heightfield to render)")
+    return dict(bsdf)
 
 
 def render_reference(

@@ -176,7 +176,10 @@ def test_instanced_tiles_render_as_the_tiled_mesh(mi, boundary):
     for light, view in [((30.0, 0.0), (30.0, 180.0)), ((45.0, 90.0), (15.0, 270.0)), ((60.0, 0.0), (60.0, 180.0))]:
         a, b = inst.render(light, view), whole.render(light, view)
         assert a.mean() > 0
-        assert np.allclose(a, b, rtol=0, atol=1e-4 * LE)
+        # the light is an environment map whose disk edge is interpolated over one texel (0.18 deg):
+        # rays that differ in the last float bits near that edge differ by a little (an instancing
+        # mistake would differ by O(LE))
+        assert np.allclose(a, b, rtol=0, atol=2e-3 * LE)
 
 
 def test_rel_diff_and_error_handle_zero_references():
