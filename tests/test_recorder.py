@@ -66,7 +66,8 @@ def test_recording_failure_keeps_the_heightfield_locally(store, tmp_path, monkey
 
 
 def test_a_failing_job_in_a_sweep_returns_nan_and_ends_failed(store, tmp_path):
-    v = run_job(conf(store, "strategy=theta", "resolution=32", "boundary=periodic", "iterations=6000000",
+    v = run_job(conf(store, "strategy=theta", "resolution=32", "boundary=periodic", "step_size=0.05",
+                     "schedule.t0=0.01", "schedule.gamma=0.9999995", "iterations=6000000",
                      "debug.fail_at_iteration=20000"),
                 JobContext(out_dir=tmp_path / "job", multirun=True))
     assert v != v  # NaN
