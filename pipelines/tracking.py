@@ -18,6 +18,7 @@ logs ``sweep_n_jobs``, ``sweep_n_failed`` and ``sweep_best_mse`` on the parent a
 from __future__ import annotations
 
 import atexit
+import functools
 import getpass
 import json
 import logging
@@ -269,6 +270,7 @@ def environment_json() -> str:
     return _ENV_JSON
 
 
+@functools.lru_cache(maxsize=4)
 def git_info(cwd: Path = PROJECT_ROOT) -> dict[str, str]:
     """``git_commit`` and ``git_dirty`` ("true"/"false") of the project, empty if git is unavailable."""
     try:
