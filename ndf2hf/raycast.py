@@ -1,0 +1,759 @@
+"""Ray casting on periodic triangulated heightfields: sample points, the visibility kernels, a reference.
+
+Facets are the triangles of the periodic triangulation of :mod:`ndf2hf.geometry`; directions
+``(theta_i, phi_i)`` are in degrees (:mod:`ndf2hf.directions`). A sample point is *visible* from
+``omega`` if its facet faces ``omega`` and the ray from it towards ``omega`` never passes below the
+periodically tiled surface.
+
+Ray casting
+-----------
+The triangulated surface is continuous and linear on each triangle, so along a ray the height
+difference ``f(s) = z_ray(s) - h(x(s), y(s))`` is piecewise linear in the horizontal distance ``s``
+with breakpoints where the ray's ground track crosses a cell edge or a cell diagonal (``x - y`` an
+integer in grid units). The kernel (:func:`_visibility_kernel`) walks the cells of the ground track
+with a 2-D DDA (Amanatides & Woo 1987) in unwrapped cell coordinates, wrapping indices into the
+periodic field, and evaluates ``f`` at every breakpoint; the ray is occluded iff some
+``f < -tol`` (``tol`` ~1e-10 of the height scale, so a ray grazing a ridge counts as visible). It
+stops once ``z_ray > max(h)``. This is exact for the triangulation (no fixed step). Rays at
+``theta_i = 0`` are vertical and never occluded (the field is single valued): the result is exactly
+1 there. The plain-Python reference :func:`visibility_reference` intersects each ray with every
+triangle of every periodic copy of the field it can reach (Moeller & Trumbore 1997).
+
+Sample points (:func:`sample_points`): ``k = m^2`` points per triangle at the centroids of the
+``m^2`` sub-triangles of a regular subdivision (``rng`` None), or one uniform random point in each
+sub-triangle (stratified sampling, deterministic per seed); if fewer rays than triangles are asked
+for, a random subset of triangles with one point each. Each point stands for ``1/k`` of its facet.
+
+Bounded marching (max pyramid)
+-----------------------------
+:func:`tile_maxima` stores, per tile of ``T x T`` cells (``T`` in :data:`TILE_SIZES`, coarse first), the
+maximum height of the tile's vertices (including the far edges, so every triangle of the tile lies
+below it; partial tiles at the field's edges when ``T`` does not divide it). The surface on a
+triangle is a convex combination of its vertices, and the ray rises monotonically, so once the
+ray's height where it enters a tile exceeds that tile's maximum, it cannot meet the surface inside
+the tile: :func:`_visibility_kernel_tiled` jumps to the tile's exit and restarts the cell DDA there.
+Coarse tiles are tried first. The decisions are those of the brute-force kernel (only the DDA's
+floating-point bookkeeping differs after a jump); ``method="global"`` keeps the previous kernel,
+which marches every cell until the ray passes the field's global maximum.
+
+Kernels run in chunks of :data:`_CHUNK` rays on a thread pool (they release the GIL); the result
+does not depend on the number of workers.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass
+from numbers import Integral
+
+import numpy as np
+from numba import njit
+
+from .directions import DEG, check_directions, check_theta
+from .directions import omega as _omega
+from .geometry import check_dx, check_heightfield, facets
+
+__all__ = [
+    "METHODS",
+    "SamplePoints",
+    "TILE_SIZES",
+    "cast",
+    "front_factor",
+    "sample_points",
+    "tile_maxima",
+    "visibility",
+    "visibility_reference",
+]
+
+#: Rays per thread chunk; smaller jobs run in one call.
+_CHUNK = 1 << 15
+
+#: Tile sizes of the max pyramid, in cells, coarse first.
+TILE_SIZES = (64, 8)
+
+#: Kernels: ``"tiled"`` (max pyramid, default) and ``"global"`` (march until above the global max).
+METHODS = ("tiled", "global")
+
+
+# --------------------------------------------------------------------------------------------
+# sample points
+# --------------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class SamplePoints:
+    """Ray origins on the facets of a periodic ``(ny, nx)`` field, each array of shape ``(N,)``.
+
+    Attributes
+    ----------
+    shape : (int, int)
+        ``(ny, nx)`` of the heightfield they belong to.
+    cell_x, cell_y : numpy.ndarray of int64
+        The cell (column, row) of each point.
+    tri : numpy.ndarray of int64
+        Triangle ``k`` in its cell (0: ``T1 = (p00, p10, p11)``, 1: ``T2 = (p00, p11, p01)``).
+    a, b : numpy.ndarray of float64
+        Local coordinates in the cell, in ``[0, 1]`` (``a >= b`` in ``T1``, ``a <= b`` in ``T2``).
+    facet : numpy.ndarray of int64
+        Triangle number ``2 * (cell_y * nx + cell_x) + tri`` (the order of
+        :func:`ndf2hf.geometry.facet_slopes`).
+    weight : numpy.ndarray of float64
+        Share of its facet each point stands for (``1/k``, or ``n_triangles / N`` for a subset),
+        so ``sum(weight * q[facet])`` estimates ``sum_f q_f`` for any per-facet ``q``.
+    """
+
+    shape: tuple[int, int]
+    cell_x: np.ndarray
+    cell_y: np.ndarray
+    tri: np.ndarray
+    a: np.ndarray
+    b: np.ndarray
+    facet: np.ndarray
+    weight: np.ndarray
+
+    @property
+    def size(self) -> int:
+        return int(self.facet.size)
+
+
+_R2_G = 1.324717957244746  # plastic number, x^3 = x + 1
+_R2_A1, _R2_A2 = 1.0 / _R2_G, 1.0 / _R2_G**2
+
+
+def _subtriangles(m: int) -> np.ndarray:
+    """Corners ``(p, q)`` of the ``m^2`` sub-triangles of the reference triangle, shape ``(m^2, 3, 2)``."""
+    out = []
+    for i in range(m):
+        for j in range(m - i):
+            out.append([(i, j), (i + 1, j), (i, j + 1)])
+            if i + j <= m - 2:
+                out.append([(i + 1, j), (i, j + 1), (i + 1, j + 1)])
+    return np.asarray(out, dtype=np.float64) / m
+
+
+def sample_points(shape, *, n_samples=None, rng=None) -> SamplePoints:
+    """Ray origins on the ``2 * ny * nx`` triangles of a periodic field of shape ``(ny, nx)``.
+
+    Parameters
+    ----------
+    shape : (int, int)
+        ``(ny, nx)``.
+    n_samples : int or None
+        Rays per direction, roughly. None: one per triangle. At least the number of triangles:
+        ``k = m^2`` per triangle with ``m = floor(sqrt(n_samples / n_triangles))``. Fewer: a random
+        subset of ``n_samples`` triangles (drawn from ``rng``, or seed 0 if ``rng`` is None), one
+        point each.
+    rng : numpy.random.Generator, int or None
+        None: each point is the centroid of its sub-triangle (fully deterministic). Otherwise one
+        uniform random point per sub-triangle (stratified), deterministic per seed.
+
+    Returns
+    -------
+    SamplePoints
+    """
+    ny, nx = (int(shape[0]), int(shape[1]))
+    n_tri = 2 * ny * nx
+    gen = None if rng is None else np.random.default_rng(rng)
+    if n_samples is None:
+        n_samples = n_tri
+    if isinstance(n_samples, bool) or not isinstance(n_samples, (Integral, np.integer)) or n_samples < 1:
+        raise ValueError(f"n_samples must be a positive integer or None, got {n_samples!r}")
+    n_samples = int(n_samples)
+    if n_samples >= n_tri:
+        m = max(1, math.isqrt(n_samples // n_tri))
+        facet = np.repeat(np.arange(n_tri, dtype=np.int64), m * m)
+        sub = _subtriangles(m)  # (k, 3, 2)
+        k = sub.shape[0]
+        corners = np.broadcast_to(sub[None], (n_tri, k, 3, 2)).reshape(-1, 3, 2)
+        weight = np.full(facet.size, 1.0 / k)
+    else:
+        sel_rng = gen if gen is not None else np.random.default_rng(0)
+        facet = np.sort(sel_rng.choice(n_tri, size=n_samples, replace=False)).astype(np.int64)
+        corners = np.broadcast_to(_subtriangles(1), (facet.size, 3, 2))
+        weight = np.full(facet.size, n_tri / n_samples)
+    v0, v1, v2 = corners[:, 0], corners[:, 1], corners[:, 2]
+    if gen is None:
+        # Roberts' R2 sequence (the 2-D golden-ratio Kronecker sequence), one term per point
+        i = np.arange(facet.size, dtype=np.float64)
+        r1 = np.mod(0.5 + i * _R2_A1, 1.0)
+        r2 = np.mod(0.5 + i * _R2_A2, 1.0)
+    else:
+        r1 = gen.random(facet.size)
+        r2 = gen.random(facet.size)
+    fold = r1 + r2 > 1.0
+    r1 = np.where(fold, 1.0 - r1, r1)
+    r2 = np.where(fold, 1.0 - r2, r2)
+    pq = v0 + r1[:, None] * (v1 - v0) + r2[:, None] * (v2 - v0)
+    p, q = pq[:, 0], pq[:, 1]
+    tri = facet % 2
+    cell = facet // 2
+    # T1 = (p00, p10, p11): (a, b) = p (1, 0) + q (1, 1); T2 = (p00, p11, p01): p (1, 1) + q (0, 1)
+    a = np.where(tri == 0, p + q, p)
+    b = np.where(tri == 0, q, p + q)
+    return SamplePoints(
+        shape=(ny, nx),
+        cell_x=(cell % nx).astype(np.int64),
+        cell_y=(cell // nx).astype(np.int64),
+        tri=tri.astype(np.int64),
+        a=np.clip(a, 0.0, 1.0),
+        b=np.clip(b, 0.0, 1.0),
+        facet=facet,
+        weight=weight,
+    )
+
+
+# --------------------------------------------------------------------------------------------
+# the kernel
+# --------------------------------------------------------------------------------------------
+@njit(cache=True, inline="always")
+def _cell_height(h, i, j, a, b):
+    """Surface height at local ``(a, b)`` of unwrapped cell ``(i, j)`` (column, row) of periodic ``h``."""
+    ny, nx = h.shape
+    ii = i % nx
+    if ii < 0:
+        ii += nx
+    jj = j % ny
+    if jj < 0:
+        jj += ny
+    i1 = ii + 1
+    if i1 == nx:
+        i1 = 0
+    j1 = jj + 1
+    if j1 == ny:
+        j1 = 0
+    h00 = h[jj, ii]
+    if a >= b:  # T1 = (p00, p10, p11)
+        h10 = h[jj, i1]
+        return h00 + a * (h10 - h00) + b * (h[j1, i1] - h10)
+    h01 = h[j1, ii]  # T2 = (p00, p11, p01)
+    return h00 + a * (h[j1, i1] - h01) + b * (h01 - h00)
+
+
+@njit(cache=True, inline="always")
+def _clamp01(x):
+    if x < 0.0:
+        return 0.0
+    if x > 1.0:
+        return 1.0
+    return x
+
+
+@njit(cache=True, nogil=True)
+def _visibility_kernel(h, cell_x, cell_y, a0, b0, active, cx, cy, rise, hmax, tol, out):
+    """Visibility of rays from sample points towards one direction over the periodic surface.
+
+    Parameters
+    ----------
+    h : float64 (ny, nx)
+        Heights, periodic.
+    cell_x, cell_y : int64 (N,)
+        Cell of each ray origin.
+    a0, b0 : float64 (N,)
+        Local coordinates of the origins in their cells.
+    active : uint8 (N,)
+        1 for origins on front-facing facets; others are written 0 without casting.
+    cx, cy : float
+        Unit horizontal direction of the ray (``cos phi_i``, ``sin phi_i``); unused if ``rise`` is inf.
+    rise : float
+        Height gained per grid cell of horizontal travel, ``dx / tan(theta_i)`` (inf: vertical).
+    hmax : float
+        Maximum height of the field; a ray above it is visible.
+    tol : float
+        An origin is occluded iff the ray passes more than ``tol`` below the surface.
+    out : uint8 (N,)
+        1 visible, 0 occluded or inactive.
+    """
+    big = 1e300
+    for n in range(cell_x.size):
+        if active[n] == 0:
+            out[n] = 0
+            continue
+        if not rise < big:
+            out[n] = 1
+            continue
+        i = cell_x[n]
+        j = cell_y[n]
+        ua = a0[n]
+        vb = b0[n]
+        z0 = _cell_height(h, i, j, ua, vb)
+        u0 = i + ua
+        v0 = j + vb
+        if cx > 0.0:
+            step_i = 1
+            tmax_x = (i + 1 - u0) / cx
+            tdel_x = 1.0 / cx
+        elif cx < 0.0:
+            step_i = -1
+            tmax_x = (u0 - i) / -cx
+            tdel_x = -1.0 / cx
+        else:
+            step_i = 0
+            tmax_x = big
+            tdel_x = big
+        if cy > 0.0:
+            step_j = 1
+            tmax_y = (j + 1 - v0) / cy
+            tdel_y = 1.0 / cy
+        elif cy < 0.0:
+            step_j = -1
+            tmax_y = (v0 - j) / -cy
+            tdel_y = -1.0 / cy
+        else:
+            step_j = 0
+            tmax_y = big
+            tdel_y = big
+        dg = cx - cy
+        s_in = 0.0
+        vis = 1
+        while z0 + s_in * rise <= hmax:
+            s_out = tmax_x if tmax_x < tmax_y else tmax_y
+            # the cell diagonal a = b, where the ray passes from one triangle to the other
+            if dg != 0.0:
+                s_d = ((v0 - j) - (u0 - i)) / dg
+                if s_d > s_in and s_d < s_out:
+                    a = _clamp01(u0 + s_d * cx - i)
+                    zs = _cell_height(h, i, j, a, a)
+                    if z0 + s_d * rise - zs < -tol:
+                        vis = 0
+                        break
+            a = _clamp01(u0 + s_out * cx - i)
+            b = _clamp01(v0 + s_out * cy - j)
+            zs = _cell_height(h, i, j, a, b)
+            if z0 + s_out * rise - zs < -tol:
+                vis = 0
+                break
+            if tmax_x < tmax_y:
+                i += step_i
+                s_in = tmax_x
+                tmax_x += tdel_x
+            else:
+                j += step_j
+                s_in = tmax_y
+                tmax_y += tdel_y
+        out[n] = vis
+
+
+@njit(cache=True, nogil=True)
+def _visibility_kernel_tiled(h, cell_x, cell_y, a0, b0, active, cx, cy, rise, hmax, tol,
+                             tmax_c, t_c, tmax_f, t_f, out):
+    """:func:`_visibility_kernel` with a two-level max pyramid: skip tiles the ray passes above.
+
+    Parameters
+    ----------
+    h, cell_x, cell_y, a0, b0, active, cx, cy, rise, hmax, tol, out
+        As :func:`_visibility_kernel`.
+    tmax_c : float64 (ceil(ny / t_c), ceil(nx / t_c))
+        Maximum vertex height per coarse tile of ``t_c x t_c`` cells (:func:`tile_maxima`).
+    t_c : int
+        Coarse tile size in cells.
+    tmax_f, t_f
+        The same for the fine tiles.
+
+    Where the ray enters a tile (its lowest point there, the ray rises) strictly above the tile's
+    maximum, it cannot meet any triangle of the tile: the walk jumps to the cell where the ray leaves
+    the tile and restarts the DDA there. Otherwise the cell is checked as in the plain kernel.
+    """
+    big = 1e300
+    ny, nx = h.shape
+    for n in range(cell_x.size):
+        if active[n] == 0:
+            out[n] = 0
+            continue
+        if not rise < big:
+            out[n] = 1
+            continue
+        i = cell_x[n]
+        j = cell_y[n]
+        ua = a0[n]
+        vb = b0[n]
+        z0 = _cell_height(h, i, j, ua, vb)
+        u0 = i + ua
+        v0 = j + vb
+        if cx > 0.0:
+            step_i = 1
+            tmax_x = (i + 1 - u0) / cx
+            tdel_x = 1.0 / cx
+        elif cx < 0.0:
+            step_i = -1
+            tmax_x = (u0 - i) / -cx
+            tdel_x = -1.0 / cx
+        else:
+            step_i = 0
+            tmax_x = big
+            tdel_x = big
+        if cy > 0.0:
+            step_j = 1
+            tmax_y = (j + 1 - v0) / cy
+            tdel_y = 1.0 / cy
+        elif cy < 0.0:
+            step_j = -1
+            tmax_y = (v0 - j) / -cy
+            tdel_y = -1.0 / cy
+        else:
+            step_j = 0
+            tmax_y = big
+            tdel_y = big
+        dg = cx - cy
+        s_in = 0.0
+        vis = 1
+        while z0 + s_in * rise <= hmax:
+            z_in = z0 + s_in * rise
+            ii = i % nx
+            if ii < 0:
+                ii += nx
+            jj = j % ny
+            if jj < 0:
+                jj += ny
+            jumped = False
+            for level in range(2):
+                if level == 0:
+                    t = t_c
+                    m = tmax_c[jj // t, ii // t]
+                else:
+                    t = t_f
+                    m = tmax_f[jj // t, ii // t]
+                if not z_in > m:
+                    continue
+                # the tile's cells, unwrapped: [x_lo, x_hi) x [y_lo, y_hi)
+                x_lo = i - ii + (ii // t) * t
+                x_hi = i - ii + min((ii // t) * t + t, nx)
+                y_lo = j - jj + (jj // t) * t
+                y_hi = j - jj + min((jj // t) * t + t, ny)
+                if cx > 0.0:
+                    sx = (x_hi - u0) / cx
+                elif cx < 0.0:
+                    sx = (x_lo - u0) / cx
+                else:
+                    sx = big
+                if cy > 0.0:
+                    sy = (y_hi - v0) / cy
+                elif cy < 0.0:
+                    sy = (y_lo - v0) / cy
+                else:
+                    sy = big
+                if sx <= sy:
+                    s_new = sx
+                    i = x_hi if cx > 0.0 else x_lo - 1
+                    j = int(math.floor(v0 + s_new * cy))
+                    j = min(max(j, y_lo), y_hi - 1)
+                else:
+                    s_new = sy
+                    j = y_hi if cy > 0.0 else y_lo - 1
+                    i = int(math.floor(u0 + s_new * cx))
+                    i = min(max(i, x_lo), x_hi - 1)
+                if s_new > s_in:
+                    s_in = s_new
+                if cx > 0.0:
+                    tmax_x = (i + 1 - u0) / cx
+                elif cx < 0.0:
+                    tmax_x = (u0 - i) / -cx
+                if cy > 0.0:
+                    tmax_y = (j + 1 - v0) / cy
+                elif cy < 0.0:
+                    tmax_y = (v0 - j) / -cy
+                jumped = True
+                break
+            if jumped:
+                continue
+            s_out = tmax_x if tmax_x < tmax_y else tmax_y
+            # the cell diagonal a = b, where the ray passes from one triangle to the other
+            if dg != 0.0:
+                s_d = ((v0 - j) - (u0 - i)) / dg
+                if s_d > s_in and s_d < s_out:
+                    a = _clamp01(u0 + s_d * cx - i)
+                    zs = _cell_height(h, i, j, a, a)
+                    if z0 + s_d * rise - zs < -tol:
+                        vis = 0
+                        break
+            a = _clamp01(u0 + s_out * cx - i)
+            b = _clamp01(v0 + s_out * cy - j)
+            zs = _cell_height(h, i, j, a, b)
+            if z0 + s_out * rise - zs < -tol:
+                vis = 0
+                break
+            if tmax_x < tmax_y:
+                i += step_i
+                s_in = tmax_x
+                tmax_x += tdel_x
+            else:
+                j += step_j
+                s_in = tmax_y
+                tmax_y += tdel_y
+        out[n] = vis
+
+
+@njit(cache=True)
+def _weighted_sums(vis, w):
+    """``(sum w[vis == 1], sum w)`` in one sequential pass (so all-visible gives exactly equal sums)."""
+    num = 0.0
+    den = 0.0
+    for n in range(w.size):
+        den += w[n]
+        if vis[n] != 0:
+            num += w[n]
+    return num, den
+
+
+# --------------------------------------------------------------------------------------------
+# visibility: kernel wrapper and reference
+# --------------------------------------------------------------------------------------------
+def front_factor(s_x: np.ndarray, s_y: np.ndarray, omega) -> np.ndarray:
+    """``max(0, omega_z - s_x omega_x - s_y omega_y)`` per triangle, the shape of ``s_x``.
+
+    Times ``dx^2 / 2`` it is ``A_f <omega, m_f>+`` (true area times the cosine with the facet normal).
+    """
+    ox, oy, oz = omega
+    return np.maximum(0.0, oz - s_x * ox - s_y * oy)
+
+
+def _front_factor(h: np.ndarray, dx: float, omega) -> np.ndarray:
+    """:func:`front_factor` of the periodic facets of ``h``, shape ``(2 ny nx,)``."""
+    f = facets(h, boundary="periodic", dx=dx)
+    return front_factor(f.s_x, f.s_y, omega)
+
+
+def _height_tol(h: np.ndarray, dx: float) -> float:
+    return 1e-10 * (float(np.max(np.abs(h))) + float(np.ptp(h)) + dx)
+
+
+def _check_points(points: SamplePoints, h: np.ndarray) -> None:
+    if not isinstance(points, SamplePoints):
+        raise ValueError(f"points must be SamplePoints, got {type(points).__name__}")
+    if tuple(points.shape) != h.shape:
+        raise ValueError(f"sample points are for shape {points.shape}, the heightfield has {h.shape}")
+
+
+def _check_method(method: str) -> str:
+    if method not in METHODS:
+        raise ValueError(f"method must be one of {list(METHODS)}, got {method!r}")
+    return method
+
+
+def tile_maxima(h, tile: int) -> np.ndarray:
+    """Maximum vertex height of each ``tile x tile`` block of cells of periodic ``h``.
+
+    Block ``(J, I)`` holds cells ``[J tile, min((J + 1) tile, ny)) x [I tile, min((I + 1) tile, nx))``
+    (the last block of a side is partial if ``tile`` does not divide it); its maximum is over the
+    vertices of those cells, i.e. rows ``J tile .. min((J + 1) tile, ny)`` inclusive (row ``ny`` is
+    row 0, periodic) and the same for columns, so every triangle of the block lies below it.
+
+    Parameters
+    ----------
+    h : array_like
+        Heights ``h[y, x]``, shape ``(ny, nx)``.
+    tile : int
+        Block size in cells, positive.
+
+    Returns
+    -------
+    numpy.ndarray
+        Shape ``(ceil(ny / tile), ceil(nx / tile))``, float64.
+    """
+    h = check_heightfield(h)
+    if isinstance(tile, bool) or not isinstance(tile, (Integral, np.integer)) or tile < 1:
+        raise ValueError(f"tile must be a positive integer, got {tile!r}")
+    ny, nx = h.shape
+    hp = np.pad(h, ((0, 1), (0, 1)), mode="wrap")  # (ny + 1, nx + 1)
+    rows = np.arange(0, ny, tile)
+    cols = np.arange(0, nx, tile)
+    r = np.maximum.reduceat(hp, rows, axis=0)  # rows [J t, (J + 1) t) and the last to ny inclusive
+    r[:-1] = np.maximum(r[:-1], hp[rows[1:]])
+    c = np.maximum.reduceat(r, cols, axis=1)
+    c[:, :-1] = np.maximum(c[:, :-1], r[:, cols[1:]])
+    return np.ascontiguousarray(c)
+
+
+def visibility(h, points: SamplePoints, theta_deg: float, phi_deg: float, *, dx: float = 1.0,
+               workers: int | None = None, method: str = "tiled") -> np.ndarray:
+    """Which sample points of periodic ``h`` see direction ``(theta_deg, phi_deg)`` (numba kernel).
+
+    Parameters
+    ----------
+    h : array_like
+        Heights ``h[y, x]``, shape ``(ny, nx)``, periodic.
+    points : SamplePoints
+        Ray origins (see :func:`sample_points`).
+    theta_deg, phi_deg : float
+        Direction, degrees, ``0 <= theta_deg < 90``.
+    dx : float
+        Grid spacing.
+    workers : int or None
+        Threads (the kernel releases the GIL); default: all cores. The result does not depend on it.
+    method : {"tiled", "global"}
+        Kernel (see the module docstring); both give the same decisions.
+
+    Returns
+    -------
+    numpy.ndarray of bool, shape ``(N,)``
+        True where the point's facet faces ``omega`` and the ray is not occluded.
+    """
+    return cast(h, points, [(theta_deg, phi_deg)], dx=dx, workers=workers, method=method)[0].astype(bool)
+
+
+def cast(h, points: SamplePoints, directions, *, dx: float = 1.0, workers: int | None = None,
+         method: str = "tiled", facet_slopes=None) -> np.ndarray:
+    """Visibility of every sample point from every direction, each direction cast once.
+
+    The facets, the tolerance and the max pyramid are computed once for all directions.
+
+    Parameters
+    ----------
+    h : array_like
+        Heights ``h[y, x]``, shape ``(ny, nx)``, periodic.
+    points : SamplePoints
+        Ray origins, ``N`` of them.
+    directions : array_like, shape ``(n_dirs, 2)`` (or ``(..., 2)``, flattened)
+        ``(theta_i, phi_i)`` in degrees, ``0 <= theta_i < 90``.
+    dx : float
+        Grid spacing.
+    workers : int or None
+        Threads; default all cores. The result does not depend on it.
+    method : {"tiled", "global"}
+        Kernel; both give the same decisions.
+    facet_slopes : (numpy.ndarray, numpy.ndarray), optional
+        ``(s_x, s_y)`` of the periodic facets of ``h`` if the caller already has them.
+
+    Returns
+    -------
+    numpy.ndarray of uint8, shape ``(n_dirs, N)``
+        1 where the point's facet faces the direction and the ray is not occluded, else 0.
+    """
+    h = check_heightfield(h)
+    dx = check_dx(dx)
+    _check_points(points, h)
+    method = _check_method(method)
+    theta, phi, _ = check_directions(directions)
+    if facet_slopes is None:
+        f = facets(h, boundary="periodic", dx=dx)
+        facet_slopes = (f.s_x, f.s_y)
+    s_x, s_y = facet_slopes[0][points.facet], facet_slopes[1][points.facet]
+    prep = _prepare(h, dx, method)
+    out = np.empty((theta.size, points.size), dtype=np.uint8)
+    for q in range(theta.size):
+        active = (front_factor(s_x, s_y, _omega(theta[q], phi[q])) > 0.0).astype(np.uint8)
+        out[q] = _run_kernel(h, dx, points, theta[q], phi[q], active, workers, method=method, prep=prep)
+    return out
+
+
+def _prepare(h, dx, method):
+    """What the kernels need besides the rays: ``(hmax, tol, pyramid)``."""
+    pyramid = tuple((tile_maxima(h, t), t) for t in TILE_SIZES) if method == "tiled" else None
+    return float(h.max()), _height_tol(h, dx), pyramid
+
+
+def _run_kernel(h, dx, points, theta_deg, phi_deg, active, workers, *, method="tiled", prep=None) -> np.ndarray:
+    out = np.empty(points.size, dtype=np.uint8)
+    if theta_deg == 0.0:
+        rise, cx, cy = math.inf, 0.0, 0.0
+    else:
+        t = theta_deg * DEG
+        p = phi_deg * DEG
+        rise = dx / math.tan(t)
+        cx, cy = math.cos(p), math.sin(p)
+        # exact axis directions, so the DDA does not crawl along a cell edge at 1e-17 slopes
+        cx = 0.0 if abs(cx) < 1e-15 else cx
+        cy = 0.0 if abs(cy) < 1e-15 else cy
+    hmax, tol, pyramid = _prepare(h, dx, method) if prep is None else prep
+    if method == "tiled":
+        (tm_c, t_c), (tm_f, t_f) = pyramid
+        kernel = _visibility_kernel_tiled
+        args = (cx, cy, rise, hmax, tol, tm_c, t_c, tm_f, t_f)
+    else:
+        kernel = _visibility_kernel
+        args = (cx, cy, rise, hmax, tol)
+    n = points.size
+    workers = workers or (os.cpu_count() or 1)
+    if n <= _CHUNK or workers == 1:
+        kernel(h, points.cell_x, points.cell_y, points.a, points.b, active, *args, out)
+        return out
+    bounds = list(range(0, n, _CHUNK)) + [n]
+
+    def job(k):
+        s, e = bounds[k], bounds[k + 1]
+        kernel(h, points.cell_x[s:e], points.cell_y[s:e], points.a[s:e], points.b[s:e],
+               active[s:e], *args, out[s:e])
+
+    with ThreadPoolExecutor(max_workers=workers) as pool:
+        list(pool.map(job, range(len(bounds) - 1)))
+    return out
+
+
+def _triangles_periodic(h: np.ndarray, dx: float) -> np.ndarray:
+    """Vertices of every triangle of the periodic field, shape ``(2 ny nx, 3, 3)``, triangle order."""
+    ny, nx = h.shape
+    x = np.arange(nx + 1) * dx
+    y = np.arange(ny + 1) * dx
+    hp = np.pad(h, ((0, 1), (0, 1)), mode="wrap")
+    X, Y = np.meshgrid(x, y)
+    P = np.stack([X, Y, hp], axis=-1)  # (ny+1, nx+1, 3)
+    p00, p10, p01, p11 = P[:-1, :-1], P[:-1, 1:], P[1:, :-1], P[1:, 1:]
+    t1 = np.stack([p00, p10, p11], axis=-2)
+    t2 = np.stack([p00, p11, p01], axis=-2)
+    return np.stack([t1, t2], axis=2).reshape(-1, 3, 3)
+
+
+def visibility_reference(h, points: SamplePoints, theta_deg: float, phi_deg: float, *,
+                         dx: float = 1.0) -> np.ndarray:
+    """Slow reference for :func:`visibility`: brute-force ray/triangle intersection (Moeller-Trumbore).
+
+    Each ray is tested against every triangle of every periodic copy of the field that the ray's
+    ground track can reach before it rises above ``max(h)``, except its own triangle. Same
+    arguments and result as :func:`visibility` (shape ``(N,)``, bool).
+    """
+    h = check_heightfield(h)
+    dx = check_dx(dx)
+    _check_points(points, h)
+    theta_deg, phi_deg = float(theta_deg), float(phi_deg)
+    check_theta(np.array([theta_deg]))
+    omega = _omega(theta_deg, phi_deg)
+    active = _front_factor(h, dx, omega)[points.facet] > 0.0
+    out = np.zeros(points.size, dtype=bool)
+    if theta_deg == 0.0:
+        out[:] = active
+        return out
+    ny, nx = h.shape
+    lx, ly = nx * dx, ny * dx
+    tris = _triangles_periodic(h, dx)
+    v0, e1, e2 = tris[:, 0], tris[:, 1] - tris[:, 0], tris[:, 2] - tris[:, 0]
+    d = np.array(omega)
+    hmax = float(h.max())
+    tan_t = math.tan(theta_deg * DEG)
+    scale = float(np.ptp(h)) + dx
+    pvec = np.cross(d, e2)
+    det = np.einsum("ij,ij->i", e1, pvec)
+    ok = np.abs(det) > 1e-300
+    inv = np.where(ok, 1.0 / np.where(ok, det, 1.0), 0.0)
+    for n in np.nonzero(active)[0]:
+        u, v = points.cell_x[n] + points.a[n], points.cell_y[n] + points.b[n]
+        f = points.facet[n]
+        x0, y0 = u * dx, v * dx
+        t = tris[f]
+        # the origin on its own triangle's plane (barycentric in the local coordinates)
+        if points.tri[n] == 0:
+            z0 = t[0, 2] + points.a[n] * (t[1, 2] - t[0, 2]) + points.b[n] * (t[2, 2] - t[1, 2])
+        else:
+            z0 = t[0, 2] + points.a[n] * (t[1, 2] - t[2, 2]) + points.b[n] * (t[2, 2] - t[0, 2])
+        reach = max(0.0, hmax - z0) * tan_t + dx
+        x1, y1 = x0 + reach * math.cos(phi_deg * DEG), y0 + reach * math.sin(phi_deg * DEG)
+        origin = np.array([x0, y0, z0])
+        hit = False
+        for tx in range(math.floor(min(x0, x1) / lx) - 1, math.floor(max(x0, x1) / lx) + 2):
+            for ty in range(math.floor(min(y0, y1) / ly) - 1, math.floor(max(y0, y1) / ly) + 2):
+                o = origin - np.array([tx * lx, ty * ly, 0.0])
+                tvec = o - v0
+                bu = np.einsum("ij,ij->i", tvec, pvec) * inv
+                qvec = np.cross(tvec, e1)
+                bv = (qvec @ d) * inv
+                tt = np.einsum("ij,ij->i", e2, qvec) * inv
+                inside = ok & (bu >= 0.0) & (bv >= 0.0) & (bu + bv <= 1.0) & (tt > 1e-9 * scale)
+                if tx == 0 and ty == 0:
+                    inside[f] = False
+                if np.any(inside):
+                    hit = True
+                    break
+            if hit:
+                break
+        out[n] = not hit
+    return out
+
+
