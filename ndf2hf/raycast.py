@@ -22,7 +22,9 @@ triangle of every periodic copy of the field it can reach (Moeller & Trumbore 19
 Sample points (:func:`sample_points`): ``k = m^2`` points per triangle at the centroids of the
 ``m^2`` sub-triangles of a regular subdivision (``rng`` None), or one uniform random point in each
 sub-triangle (stratified sampling, deterministic per seed); if fewer rays than triangles are asked
-for, a random subset of triangles with one point each. Each point stands for ``1/k`` of its facet.
+for, a stratified subset of triangles with one point each (one triangle drawn from each of ``N`` strata
+of consecutive triangles in Z-order of their cells, i.e. compact 2-D blocks; each stands for its
+stratum). Each point stands for ``1/k`` of its facet.
 
 Bounded marching (max pyramid)
 -----------------------------
@@ -98,7 +100,7 @@ class SamplePoints:
         Triangle number ``2 * (cell_y * nx + cell_x) + tri`` (the order of
         :func:`ndf2hf.geometry.facet_slopes`).
     weight : numpy.ndarray of float64
-        Share of its facet each point stands for (``1/k``, or ``n_triangles / N`` for a subset),
+        Share of its facet each point stands for (``1/k``, or its stratum's size for a subset),
         so ``sum(weight * q[facet])`` estimates ``sum_f q_f`` for any per-facet ``q``.
     """
 
@@ -131,6 +133,30 @@ def _subtriangles(m: int) -> np.ndarray:
     return np.asarray(out, dtype=np.float64) / m
 
 
+def _morton(cx: np.ndarray, cy: np.ndarray) -> np.ndarray:
+    """Z-order (Morton) code of cells ``(cx, cy)``, int64 (interleaved bits, x lowest)."""
+    code = np.zeros(cx.shape, dtype=np.int64)
+    for bit in range(31):
+        code |= ((cx >> bit) & 1) << (2 * bit)
+        code |= ((cy >> bit) & 1) << (2 * bit + 1)
+    return code
+
+
+def _stratified_subset(ny: int, nx: int, n: int, gen) -> tuple[np.ndarray, np.ndarray]:
+    """``n`` of the ``2 ny nx`` triangles, one uniformly drawn from each of ``n`` strata of consecutive
+    triangles in Z-order of their cells (compact 2-D blocks), sorted; weights: the strata sizes."""
+    n_tri = 2 * ny * nx
+    cell = np.arange(ny * nx, dtype=np.int64)
+    order = np.argsort(_morton(cell % nx, cell // nx), kind="stable")
+    tri_order = (2 * order[:, None] + np.arange(2)[None, :]).ravel()  # both triangles of a cell together
+    edges = (np.arange(n + 1, dtype=np.int64) * n_tri) // n
+    size = np.diff(edges)
+    pick = edges[:-1] + np.minimum((gen.random(n) * size).astype(np.int64), size - 1)
+    facet = tri_order[pick]
+    srt = np.argsort(facet, kind="stable")
+    return facet[srt].astype(np.int64), size[srt].astype(np.float64)
+
+
 def sample_points(shape, *, n_samples=None, rng=None) -> SamplePoints:
     """Ray origins on the ``2 * ny * nx`` triangles of a periodic field of shape ``(ny, nx)``.
 
@@ -140,8 +166,9 @@ def sample_points(shape, *, n_samples=None, rng=None) -> SamplePoints:
         ``(ny, nx)``.
     n_samples : int or None
         Rays per direction, roughly. None: one per triangle. At least the number of triangles:
-        ``k = m^2`` per triangle with ``m = floor(sqrt(n_samples / n_triangles))``. Fewer: a random
-        subset of ``n_samples`` triangles (drawn from ``rng``, or seed 0 if ``rng`` is None), one
+        ``k = m^2`` per triangle with ``m = floor(sqrt(n_samples / n_triangles))``. Fewer: a stratified
+        subset of ``n_samples`` triangles (one per Z-order stratum, drawn from ``rng``, or seed 0 if
+        ``rng`` is None), one
         point each.
     rng : numpy.random.Generator, int or None
         None: each point is the centroid of its sub-triangle (fully deterministic). Otherwise one
@@ -167,10 +194,8 @@ def sample_points(shape, *, n_samples=None, rng=None) -> SamplePoints:
         corners = np.broadcast_to(sub[None], (n_tri, k, 3, 2)).reshape(-1, 3, 2)
         weight = np.full(facet.size, 1.0 / k)
     else:
-        sel_rng = gen if gen is not None else np.random.default_rng(0)
-        facet = np.sort(sel_rng.choice(n_tri, size=n_samples, replace=False)).astype(np.int64)
+        facet, weight = _stratified_subset(ny, nx, n_samples, gen if gen is not None else np.random.default_rng(0))
         corners = np.broadcast_to(_subtriangles(1), (facet.size, 3, 2))
-        weight = np.full(facet.size, n_tri / n_samples)
     v0, v1, v2 = corners[:, 0], corners[:, 1], corners[:, 2]
     if gen is None:
         # Roberts' R2 sequence (the 2-D golden-ratio Kronecker sequence), one term per point

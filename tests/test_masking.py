@@ -208,7 +208,10 @@ def test_sample_points_cover_their_triangles():
     assert np.all(pts.a[t1] >= pts.b[t1]) and np.all(pts.a[~t1] <= pts.b[~t1])
     assert np.all((pts.a >= 0) & (pts.a <= 1) & (pts.b >= 0) & (pts.b <= 1))
     sub = M.sample_points((3, 4), n_samples=10)
-    assert sub.size == 10 and np.allclose(sub.weight, 24 / 10)
+    # a stratified subset: one triangle per stratum of 2 or 3 consecutive triangles in Z-order,
+    # weighted by its stratum's size
+    assert sub.size == 10 and sub.weight.sum() == 24 and set(sub.weight) <= {2.0, 3.0}
+    assert np.unique(sub.facet).size == 10
 
 
 def test_curves_table_and_csv(tmp_path):
