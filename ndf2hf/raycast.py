@@ -171,7 +171,8 @@ def sample_points(shape, *, n_samples=None, rng=None) -> SamplePoints:
         ``rng`` is None), one
         point each.
     rng : numpy.random.Generator, int or None
-        None: each point is the centroid of its sub-triangle (fully deterministic). Otherwise one
+        None: each point is a term of Roberts' R2 sequence folded into its sub-triangle (fully
+        deterministic). Otherwise one
         uniform random point per sub-triangle (stratified), deterministic per seed.
 
     Returns

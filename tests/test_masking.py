@@ -323,3 +323,166 @@ def test_orientation_bad_edges():
     for edges in ([10], [0, 0, 90], [0, 100], [-5, 10]):
         with pytest.raises(ValueError, match="theta_m_edges"):
             M.masking_by_orientation(h, [(30.0, 0.0)], theta_m_edges=edges)
+
+
+# --------------------------------------------------------------------------------------------
+# rooms, the bounded (max-pyramid) kernel, the shared cast, default accuracy
+# --------------------------------------------------------------------------------------------
+from ndf2hf import raycast as R  # noqa: E402
+from ndf2hf import smith as S  # noqa: E402
+
+CAST_DIRS = [(35, 10), (60, 77), (75, 200), (85, 300), (45, 45), (50, 90), (70, 180), (80, 270), (65, -30),
+             (88, 1), (84, 0), (84, 90)]
+
+
+def test_old_names_still_import_from_masking():
+    import ndf2hf.masking as MM
+
+    for name in MM.__all__:
+        assert getattr(MM, name) is not None
+    assert M.smith_g1 is S.smith_g1 and M.visibility is R.visibility and M.sample_points is R.sample_points
+
+
+def test_tile_maxima_bound_every_vertex_of_their_tiles():
+    h = np.random.default_rng(0).random((19, 13))
+    for t in (1, 4, 8, 64):
+        tm = R.tile_maxima(h, t)
+        assert tm.shape == (-(-19 // t), -(-13 // t))
+        for J in range(tm.shape[0]):
+            for I in range(tm.shape[1]):
+                rows = np.arange(J * t, min(J * t + t, 19) + 1) % 19
+                cols = np.arange(I * t, min(I * t + t, 13) + 1) % 13
+                assert tm[J, I] == h[np.ix_(rows, cols)].max()
+
+
+@pytest.mark.parametrize("shape, scale, tiles", [
+    ((9, 12), 3.0, R.TILE_SIZES),   # smaller than a coarse tile, partial fine tiles
+    ((17, 23), 8.0, (4, 2)),       # steep, many small partial tiles: many jumps
+    ((10, 70), 1.0, (16, 8)),      # tile boundaries along x, wrap within a partial tile
+])
+def test_tiled_kernel_matches_reference(shape, scale, tiles, monkeypatch):
+    monkeypatch.setattr(R, "TILE_SIZES", tiles)
+    h = np.random.default_rng(sum(shape)).random(shape) * scale
+    pts = R.sample_points(h.shape, n_samples=2 * h.size, rng=1)
+    n_occ = 0
+    for th, ph in CAST_DIRS[::2] if shape[1] == 70 else CAST_DIRS:
+        got = R.visibility(h, pts, th, ph, dx=0.8)
+        np.testing.assert_array_equal(got, R.visibility_reference(h, pts, th, ph, dx=0.8), err_msg=f"({th}, {ph})")
+        n_occ += int(np.sum(~got))
+    assert n_occ > 200
+
+
+@pytest.mark.parametrize("tiles", [R.TILE_SIZES, (8, 2), (3, 1)])
+def test_tiled_kernel_matches_global_kernel(tiles, monkeypatch):
+    """Larger fields (too slow for the reference): tiled and global kernels decide identically."""
+    monkeypatch.setattr(R, "TILE_SIZES", tiles)
+    rng = np.random.default_rng(7)
+    for h in (gaussian_heightfield(96, rng=1, alpha=0.8, correlation_length=3.0),
+              rng.random((40, 130)) * 5.0,
+              M.v_groove_heightfield((24, 48), 1.5, 8)):
+        pts = R.sample_points(h.shape, n_samples=4 * 2 * h.size, rng=2)
+        a = R.cast(h, pts, CAST_DIRS, method="tiled")
+        b = R.cast(h, pts, CAST_DIRS, method="global")
+        np.testing.assert_array_equal(a, b)
+        assert 0 < a.mean() < 1
+
+
+def test_cast_equals_per_direction_visibility(rough):
+    pts = R.sample_points(rough.shape, n_samples=500, rng=3)
+    v = R.cast(rough, pts, CAST_DIRS[:4])
+    assert v.shape == (4, pts.size) and v.dtype == np.uint8
+    for q, (th, ph) in enumerate(CAST_DIRS[:4]):
+        np.testing.assert_array_equal(v[q].astype(bool), R.visibility(rough, pts, th, ph))
+    with pytest.raises(ValueError, match="method"):
+        R.cast(rough, pts, CAST_DIRS[:1], method="fast")
+
+
+PIPELINE_THETA = np.arange(0.0, 85.0 + 1e-9, 5.0)
+PIPELINE_ORIENT = [(t, p) for t in (60.0, 75.0, 85.0) for p in (0.0, 90.0)]
+
+
+def test_analysis_equals_separate_curves_and_orientation():
+    h = gaussian_heightfield(24, rng=4, alpha=0.6, correlation_length=2.0)
+    tgt = GGXTarget(0.6)
+    a = M.masking_analysis(h, tgt, theta_deg=PIPELINE_THETA, phi_deg=(0, 45, 90),
+                           orientation_directions=PIPELINE_ORIENT, n_samples=3000, rng=5)
+    assert a.n_directions_cast == 18 * 3  # the orientation directions are among the curves': cast once
+    c = M.masking_curves(h, tgt, theta_deg=PIPELINE_THETA, phi_deg=(0, 45, 90), n_samples=3000, rng=5)
+    o = M.masking_by_orientation(h, PIPELINE_ORIENT, n_samples=3000, rng=5)
+    for k in ("measured", "smith", "projected", "theta", "phi"):
+        np.testing.assert_array_equal(a.curves[k], c[k])
+    assert a.curves["shape"] == c["shape"] == (18, 3)
+    for k in c["table"]:
+        np.testing.assert_array_equal(a.curves["table"][k], c["table"][k])
+    for k in ("g1_by_bin", "g1_by_bin_split", "front_projected_by_bin", "overall", "orientation_spread",
+              "theta", "phi"):
+        np.testing.assert_array_equal(a.orientation[k], o[k])
+    assert a.orientation_spread_rms == o["orientation_spread_rms"]
+    assert (a.g1_rmse, a.g1_max_abs, a.g1_sampling_rmse) == (c["g1_rmse"], c["g1_max_abs"], c["sampling_rmse"])
+    assert a.n_rays == R.sample_points(h.shape, n_samples=3000).size == 2 * 24 * 24 and set(a.metrics()) >= {"g1_rmse", "g1_sampling_rmse", "n_rays"}
+    # the previous kernel gives the same analysis
+    b = M.masking_analysis(h, tgt, theta_deg=PIPELINE_THETA, orientation_directions=PIPELINE_ORIENT,
+                           n_samples=3000, rng=5, method="global")
+    np.testing.assert_array_equal(b.curves["measured"], a.curves["measured"])
+
+
+def test_analysis_directions_not_in_the_curves_are_cast_too():
+    h = np.random.default_rng(2).random((8, 8))
+    a = M.masking_analysis(h, BeckmannTarget(0.4), theta_deg=[0, 50], phi_deg=[0], orientation_directions=[(70, 33)],
+                           n_samples=512)
+    assert a.n_directions_cast == 3
+    o = M.masking_by_orientation(h, [(70, 33)], n_samples=512)
+    np.testing.assert_array_equal(a.orientation["g1_by_bin_split"], o["g1_by_bin_split"])
+    empty = M.masking_analysis(h, BeckmannTarget(0.4), theta_deg=[0, 50], phi_deg=[0], orientation_directions=[],
+                               n_samples=512)
+    assert empty.orientation["overall"].shape == (0,) and math.isnan(empty.orientation_spread_rms)
+
+
+def test_default_n_samples():
+    assert M.default_n_samples((8, 8)) == 2 * 64 * 45**2
+    assert M.default_n_samples((256, 256)) == 2 * 256 * 256
+    assert M.default_n_samples((1024, 1024)) == M.DEFAULT_RAYS
+    for n in (8, 33, 100, 300, 1024):
+        assert M.DEFAULT_RAYS // 2 <= M.default_n_samples((n, n)) <= max(M.DEFAULT_RAYS, 2 * n * n)
+
+
+@pytest.mark.parametrize("n", [8, 32, 128])
+@pytest.mark.parametrize("rng", [None, 0])
+def test_default_sampling_is_accurate_at_every_size(n, rng):
+    """g1_sampling_rmse (ray cast minus the exact G1 of the surface's own facets) <= 2e-3 by default.
+
+    Observed on GGX 0.5 projection surfaces: 1.4e-4 (8^2), 1.5e-4 (32^2), 8e-4 (128^2), 6e-4
+    (256^2), 5e-4 (512^2), 1.1e-3 (1024^2); before, a 32^2 field got 2048 rays and was 0.048 off.
+    """
+    h = gaussian_heightfield(n, rng=n, alpha=0.5, correlation_length=min(4.0, n / 4))
+    a = M.masking_analysis(h, GGXTarget(0.5), theta_deg=PIPELINE_THETA, orientation_directions=PIPELINE_ORIENT,
+                           rng=rng)
+    assert a.n_rays == M.default_n_samples(h.shape)
+    assert a.g1_sampling_rmse <= 2e-3
+    assert a.curves["projected"].min() < 0.8  # real masking at grazing incidence
+
+
+# --- Smith Lambda, duck typing ---------------------------------------------------------------
+def test_smith_lambda_closed_forms_and_dispatch():
+    th, ph = np.meshgrid(THETAS, [0.0, 30.0, 90.0], indexing="ij")
+    for tgt in TARGETS:
+        lam = S.smith_lambda(tgt, th, ph)
+        np.testing.assert_allclose(lam, 1.0 / S.smith_g1(tgt, th, ph) - 1.0, rtol=1e-12, atol=1e-15)
+        assert np.all(lam[0] == 0.0)
+    np.testing.assert_allclose(S.smith_lambda_ggx(60.0, 0.0, 0.5), (math.sqrt(1 + 0.25 * 3) - 1) / 2, rtol=1e-14)
+
+    class Own:  # a target that knows its own G1 is asked first
+        name = "ggx"
+        alpha = 0.5
+
+        def smith_g1(self, theta_i, phi_i):
+            return np.full(np.broadcast(theta_i, phi_i).shape, 0.25)
+
+    np.testing.assert_array_equal(S.smith_g1(Own(), [10.0, 20.0], 0.0), [0.25, 0.25])
+    np.testing.assert_allclose(S.smith_lambda(Own(), 10.0, 0.0), 3.0)
+
+    class Duck:  # name and alpha only: the closed form
+        name = "beckmann"
+        alpha = 0.3
+
+    np.testing.assert_array_equal(S.smith_g1(Duck(), THETAS, 0.0), S.smith_g1_beckmann(THETAS, 0.0, 0.3))
