@@ -584,6 +584,8 @@ class MaskingAnalysis:
         ``orientation["orientation_spread_rms"]`` (0 under Smith's assumption).
     n_directions_cast : int
         Distinct directions cast (each once).
+    g2 : ndf2hf.g2.G2Result or None
+        Joint masking-shadowing on ``g2_pairs`` (from the same cast), if asked for.
     """
 
     curves: dict
@@ -594,28 +596,34 @@ class MaskingAnalysis:
     n_rays: int
     orientation_spread_rms: float
     n_directions_cast: int
+    g2: object = None
 
     def metrics(self) -> dict[str, float]:
-        """``g1_rmse``, ``g1_max_abs``, ``g1_sampling_rmse``, ``n_rays``, ``g1_orientation_spread``."""
-        return {
+        """``g1_rmse``, ``g1_max_abs``, ``g1_sampling_rmse``, ``n_rays``, ``g1_orientation_spread``
+        (and the ``g2_rmse_*`` of :meth:`ndf2hf.g2.G2Result.metrics` if ``g2`` was measured)."""
+        out = {
             "g1_rmse": self.g1_rmse,
             "g1_max_abs": self.g1_max_abs,
             "g1_sampling_rmse": self.g1_sampling_rmse,
             "n_rays": float(self.n_rays),
             "g1_orientation_spread": self.orientation_spread_rms,
         }
+        if self.g2 is not None:
+            out.update(self.g2.metrics())
+        return out
 
 
 def masking_analysis(h, target, *, theta_deg=np.arange(0.0, 85.0 + 1e-9, 5.0), phi_deg=(0.0, 45.0, 90.0),
                      orientation_directions=ORIENTATION_DIRECTIONS, theta_m_edges=THETA_M_EDGES,
-                     dx: float = 1.0, n_samples=None, rng=None, workers: int | None = None,
+                     g2_pairs=None, dx: float = 1.0, n_samples=None, rng=None, workers: int | None = None,
                      method: str = "tiled") -> MaskingAnalysis:
     """Masking curves against Smith and masking by facet orientation of periodic ``h``, cast once.
 
-    The curve directions (all ``(theta_deg, phi_deg)`` pairs, theta-major) and the orientation
-    directions are merged; every distinct direction is cast once with the same sample points, over
+    The curve directions (all ``(theta_deg, phi_deg)`` pairs, theta-major), the orientation
+    directions and those of ``g2_pairs`` are merged; every distinct direction is cast once with the same sample points, over
     facets computed once. The results equal :func:`masking_curves` and
-    :func:`masking_by_orientation` called with the same ``n_samples`` and ``rng``.
+    :func:`masking_by_orientation` (and :func:`ndf2hf.g2.g2_table`) called with the same
+    ``n_samples`` and ``rng``.
 
     Parameters
     ----------
@@ -630,6 +638,9 @@ def masking_analysis(h, target, *, theta_deg=np.arange(0.0, 85.0 + 1e-9, 5.0), p
         has no rows and a NaN spread).
     theta_m_edges : array_like
         Tilt bin edges (degrees) for the orientation-resolved masking.
+    g2_pairs : array_like, shape ``(n, 4)``, optional
+        ``(theta_i, phi_i, theta_o, phi_o)`` (degrees, e.g. :func:`ndf2hf.g2.g2_pairs`): also measure
+        ``G2`` beside Smith's forms (``result.g2``, periodic surfaces as everything here).
     dx : float
         Grid spacing.
     n_samples : int or None
@@ -654,11 +665,18 @@ def masking_analysis(h, target, *, theta_deg=np.arange(0.0, 85.0 + 1e-9, 5.0), p
     od = np.asarray(orientation_directions, dtype=np.float64).reshape(-1, 2)
     o_theta, o_phi, _ = _check_directions(od) if od.size else (np.zeros(0), np.zeros(0), (0,))
     edges = _check_edges(theta_m_edges)
+    if g2_pairs is not None:
+        from .g2 import _check_pairs
+
+        gp = _check_pairs(g2_pairs)
+        g_dirs = np.concatenate([gp[:, :2], gp[:, 2:]])
+    else:
+        g_dirs = np.zeros((0, 2))
     if n_samples is None:
         n_samples = default_n_samples(h.shape)
     # distinct directions (exactly equal pairs), in order of first appearance
-    all_theta = np.concatenate([c_theta, o_theta])
-    all_phi = np.concatenate([c_phi, o_phi])
+    all_theta = np.concatenate([c_theta, o_theta, g_dirs[:, 0]])
+    all_phi = np.concatenate([c_phi, o_phi, g_dirs[:, 1]])
     keys: dict[tuple[float, float], int] = {}
     rows = np.array([keys.setdefault((float(th), float(ph)), len(keys)) for th, ph in zip(all_theta, all_phi)],
                     dtype=np.int64)
@@ -666,7 +684,14 @@ def masking_analysis(h, target, *, theta_deg=np.arange(0.0, 85.0 + 1e-9, 5.0), p
     pts = sample_points(h.shape, n_samples=n_samples, rng=rng)
     c = _cast(h, dx, first[0], first[1], pts, workers=workers, method=method)
     curves = _curves(c, rows[:c_theta.size], (t.size, p.size), target)
-    orient = _orientation(c, rows[c_theta.size:], edges)
+    n_co = c_theta.size + o_theta.size
+    orient = _orientation(c, rows[c_theta.size:n_co], edges)
+    g2 = None
+    if g2_pairs is not None:
+        from .g2 import _result
+
+        n_g = gp.shape[0]
+        g2 = _result(c, gp, rows[n_co:n_co + n_g], rows[n_co + n_g:], target)
     return MaskingAnalysis(
         curves=curves,
         orientation=orient,
@@ -676,4 +701,5 @@ def masking_analysis(h, target, *, theta_deg=np.arange(0.0, 85.0 + 1e-9, 5.0), p
         n_rays=int(pts.size),
         orientation_spread_rms=orient["orientation_spread_rms"],
         n_directions_cast=len(keys),
+        g2=g2,
     )
