@@ -49,7 +49,7 @@ and :func:`masking_measurement` reports the projected areas so the identity can 
 - ``G1_meas - smith_g1(target)`` measures how far the surface's NDF is from the target's in this
   projected-area moment, plus sampling error of the ray caster; the *average* masking cannot reveal
   Smith's other assumption (masking independent of ``m`` and of height). That would show only in the
-  per-orientation masking ``G1(omega, m)``, which this module does not tabulate.
+  per-orientation masking ``G1(omega, m)``, which :func:`masking_by_orientation` tabulates.
 
 Rooms
 -----
