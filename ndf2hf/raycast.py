@@ -19,8 +19,8 @@ stops once ``z_ray > max(h)``. This is exact for the triangulation (no fixed ste
 1 there. The plain-Python reference :func:`visibility_reference` intersects each ray with every
 triangle of every periodic copy of the field it can reach (Moeller & Trumbore 1997).
 
-Sample points (:func:`sample_points`): ``k = m^2`` points per triangle at the centroids of the
-``m^2`` sub-triangles of a regular subdivision (``rng`` None), or one uniform random point in each
+Sample points (:func:`sample_points`): ``k = m^2`` points per triangle, one in each of the
+``m^2`` sub-triangles of a regular subdivision: a term of Roberts' R2 sequence (``rng`` None), or one uniform random point in each
 sub-triangle (stratified sampling, deterministic per seed); if fewer rays than triangles are asked
 for, a stratified subset of triangles with one point each (one triangle drawn from each of ``N`` strata
 of consecutive triangles in Z-order of their cells, i.e. compact 2-D blocks; each stands for its
@@ -34,8 +34,8 @@ below it; partial tiles at the field's edges when ``T`` does not divide it). The
 triangle is a convex combination of its vertices, and the ray rises monotonically, so once the
 ray's height where it enters a tile exceeds that tile's maximum, it cannot meet the surface inside
 the tile: :func:`_visibility_kernel_tiled` jumps to the tile's exit and restarts the cell DDA there.
-Coarse tiles are tried first. The decisions are those of the brute-force kernel (only the DDA's
-floating-point bookkeeping differs after a jump); ``method="global"`` keeps the previous kernel,
+Coarse tiles are tried first. The decisions are those of the global-max kernel (only the DDA's
+floating-point bookkeeping differs after a jump; tested equal, and equal to the reference); ``method="global"`` keeps the previous kernel,
 which marches every cell until the ray passes the field's global maximum.
 
 Kernels run in chunks of :data:`_CHUNK` rays on a thread pool (they release the GIL); the result
