@@ -655,9 +655,12 @@ def cast(h, points: SamplePoints, directions, *, dx: float = 1.0, workers: int |
     s_x, s_y = facet_slopes[0][points.facet], facet_slopes[1][points.facet]
     prep = _prepare(h, dx, method)
     out = np.empty((theta.size, points.size), dtype=np.uint8)
-    for q in range(theta.size):
-        active = (front_factor(s_x, s_y, _omega(theta[q], phi[q])) > 0.0).astype(np.uint8)
-        out[q] = _run_kernel(h, dx, points, theta[q], phi[q], active, workers, method=method, prep=prep)
+    workers = workers or (os.cpu_count() or 1)
+    with ThreadPoolExecutor(max_workers=workers) as pool:  # one pool for all directions
+        for q in range(theta.size):
+            active = (front_factor(s_x, s_y, _omega(theta[q], phi[q])) > 0.0).astype(np.uint8)
+            out[q] = _run_kernel(h, dx, points, theta[q], phi[q], active, workers, method=method, prep=prep,
+                                 pool=pool)
     return out
 
 
@@ -667,7 +670,8 @@ def _prepare(h, dx, method):
     return float(h.max()), _height_tol(h, dx), pyramid
 
 
-def _run_kernel(h, dx, points, theta_deg, phi_deg, active, workers, *, method="tiled", prep=None) -> np.ndarray:
+def _run_kernel(h, dx, points, theta_deg, phi_deg, active, workers, *, method="tiled", prep=None,
+                pool=None) -> np.ndarray:
     out = np.empty(points.size, dtype=np.uint8)
     if theta_deg == 0.0:
         rise, cx, cy = math.inf, 0.0, 0.0
@@ -699,8 +703,11 @@ def _run_kernel(h, dx, points, theta_deg, phi_deg, active, workers, *, method="t
         kernel(h, points.cell_x[s:e], points.cell_y[s:e], points.a[s:e], points.b[s:e],
                active[s:e], *args, out[s:e])
 
-    with ThreadPoolExecutor(max_workers=workers) as pool:
+    if pool is not None:
         list(pool.map(job, range(len(bounds) - 1)))
+        return out
+    with ThreadPoolExecutor(max_workers=workers) as own:
+        list(own.map(job, range(len(bounds) - 1)))
     return out
 
 
