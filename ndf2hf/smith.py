@@ -350,21 +350,18 @@ _CLOSED_LAMBDA = {"beckmann": _lambda_beckmann, "ggx": _lambda_ggx}
 
 
 def smith_g1(target, theta_i, phi_i, *, bins: tuple[int, int] | None = None) -> np.ndarray:
-    """Smith ``G1`` for a target, dispatching on its capabilities (duck typing).
+    """Smith ``G1`` for a target: the target's own capability, or numerically.
 
     In this order:
 
-    - a target with its own ``smith_g1(theta_i, phi_i)`` method: that;
-    - ``target.name`` ``"beckmann"`` or ``"ggx"`` (with ``alpha`` / ``alpha_x`` and ``alpha_y``):
-      closed forms (:func:`smith_g1_beckmann`, :func:`smith_g1_ggx`);
-    - ``target.name == "heightfield"`` (``heightfield``, ``dx``, ``boundary``): with ``bins`` None,
-      exactly from its facets (:func:`smith_g1_heightfield`, the fine-bin limit); else its NDF in ``bins``;
-    - ``target.name == "tabulated"`` (``table``, an NDF): its table's density (``bins`` None) or its NDF
-      in ``bins``;
+    - ``bins`` given and a binned target (``ndf(...)``, not an analytic lobe): numerically from its
+      NDF in ``bins`` (``(theta_bins, phi_bins)``);
+    - a target with its own ``smith_g1(theta_i, phi_i)`` (every :class:`ndf2hf.targets.Target`:
+      closed forms for Beckmann and GGX, exact from the facets of a heightfield target, the table's
+      density for a tabulated one, ...): that;
     - an :class:`~ndf2hf.ndf.NDF`: its density;
-    - any other object with ``ndf(theta_edges, phi_edges)``: its NDF in ``bins`` (default
-      :data:`FINE_BINS`);
-    - a callable ``D(theta_m, phi_m)``: numerical (:func:`smith_g1_numerical`).
+    - any other object with ``ndf(theta_edges, phi_edges)``: its NDF in :data:`FINE_BINS`;
+    - a callable ``D(theta_m, phi_m)`` (radians): numerical (:func:`smith_g1_numerical`).
 
     Parameters
     ----------
@@ -380,20 +377,13 @@ def smith_g1(target, theta_i, phi_i, *, bins: tuple[int, int] | None = None) -> 
     numpy.ndarray
         ``G1``, the broadcast shape.
     """
+    family = getattr(target, "slope_family", None)
+    analytic = callable(family) and family() == "stretched"
+    if bins is not None and hasattr(target, "ndf") and not analytic and not isinstance(target, NDF):
+        return smith_g1_numerical(target.ndf(*uniform_edges(*bins)), theta_i, phi_i)
     own = getattr(target, "smith_g1", None)
     if callable(own):
         return np.asarray(own(theta_i, phi_i), dtype=np.float64)
-    name = getattr(target, "name", None)
-    if isinstance(name, str) and name in _CLOSED_LAMBDA:
-        ax = _check_alpha("alpha_x", getattr(target, "alpha_x", None) or target.alpha)
-        ay = _check_alpha("alpha_y", getattr(target, "alpha_y", None) or ax)
-        t, p = _angles(theta_i, phi_i)
-        return 1.0 / (1.0 + _CLOSED_LAMBDA[name](t, p, ax, ay))
-    if name == "heightfield" and bins is None and hasattr(target, "heightfield"):
-        return smith_g1_heightfield(target.heightfield, theta_i, phi_i, dx=target.dx, boundary=target.boundary)
-    if name == "tabulated" and isinstance(getattr(target, "table", None), NDF):
-        ndf = target.table if bins is None else target.ndf(*uniform_edges(*bins))
-        return smith_g1_numerical(ndf, theta_i, phi_i)
     if isinstance(target, NDF):
         return smith_g1_numerical(target, theta_i, phi_i)
     if hasattr(target, "ndf"):

@@ -481,8 +481,9 @@ def test_smith_lambda_closed_forms_and_dispatch():
     np.testing.assert_array_equal(S.smith_g1(Own(), [10.0, 20.0], 0.0), [0.25, 0.25])
     np.testing.assert_allclose(S.smith_lambda(Own(), 10.0, 0.0), 3.0)
 
-    class Duck:  # name and alpha only: the closed form
+    class Duck:  # a name is not a capability: targets say what they can do by their methods
         name = "beckmann"
         alpha = 0.3
 
-    np.testing.assert_array_equal(S.smith_g1(Duck(), THETAS, 0.0), S.smith_g1_beckmann(THETAS, 0.0, 0.3))
+    with pytest.raises(ValueError, match="cannot compute Smith G1"):
+        S.smith_g1(Duck(), THETAS, 0.0)
