@@ -151,6 +151,8 @@ def explore(cfg: DictConfig, *, command_overrides: list[str] | None = None) -> d
                 "g1_rmse_vs_smith": cur["g1_rmse"],
                 "g1_orientation_spread": orient["orientation_spread_rms"],
                 "brdf_rel_error": render.brdf_rel_error(br) if br is not None else math.nan,
+                "g2_rmse_uncorrelated": m.get("g2_rmse_uncorrelated", math.nan),
+                "g2_rmse_height_correlated": m.get("g2_rmse_height_correlated", math.nan),
                 "wall_time_s": m["wall_time_s"],
             })
         surf = pd.DataFrame(rows)
@@ -210,11 +212,17 @@ def ambiguity_markdown(surf, pairs, c0) -> str:
 
     scols = ["surface", "run_id", "best_mse", "heldout_rel_error", "wasserstein_theta_deg",
              "autocorrelation_length", "height_rms", "g1_rmse_vs_smith", "g1_orientation_spread",
-             "brdf_rel_error", "wall_time_s"]
+             "g2_rmse_uncorrelated", "g2_rmse_height_correlated", "brdf_rel_error", "wall_time_s"]
     pcols = [c for c in ("a", "b", "g1_rmse_between", "g1_by_orientation_rmse_between",
                          "appearance_rel_diff_between") if c in pairs]
+    verdict = ""
+    if surf["g2_rmse_uncorrelated"].notna().any():
+        closer = (surf["g2_rmse_height_correlated"] < surf["g2_rmse_uncorrelated"]).sum()
+        verdict = (f"\n\nJoint masking-shadowing: the height-correlated Smith form is the closer one on {closer} of "
+                   f"{len(surf)} surfaces (RMS over the direction pairs, by autocorrelation length in the table).")
     return (f"# Ambiguity: {len(surf)} surfaces, target {c0.target.name}, {c0.resolution}x{c0.resolution}\n\n"
-            "## Surfaces\n\n" + table(surf, scols) + "\n\n## Between surfaces\n\n" + table(pairs, pcols) + "\n")
+            "## Surfaces\n\n" + table(surf, scols) + verdict + "\n\n## Between surfaces\n\n" + table(pairs, pcols)
+            + "\n")
 
 
 @hydra.main(config_path=str(_config.CONF_DIR), config_name="ambiguity", version_base="1.3")

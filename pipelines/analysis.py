@@ -28,7 +28,9 @@ class AnalysisConf:
 
     ``masking``: ray-cast masking against the target's Smith G1 (periodic runs only) on incidences
     0..85 degrees every ``masking_theta_step`` at azimuths ``masking_phi``, with ``masking_samples``
-    points (null: the module's default). ``render``: ``auto`` (if Mitsuba is installed), ``on``
+    points (null: enough that the sampling error ``g1_sampling_rmse`` stays below 2e-3 at every
+    size); ``g2``: joint masking-shadowing G2 on :func:`ndf2hf.g2.g2_pairs` from the same cast
+    (``g2.csv``, ``g2.png``, ``g2_rmse_*``). ``render``: ``auto`` (if Mitsuba is installed), ``on``
     (required) or ``off``; ``render_spp`` samples per pixel, ``render_pixels`` per side.
     ``mesh``: export the heightfield as ``ply``, ``obj`` or ``none``.
     """
@@ -37,6 +39,7 @@ class AnalysisConf:
     masking_theta_step: float = 5.0
     masking_phi: list = field(default_factory=lambda: [0.0, 45.0, 90.0])
     masking_samples: Optional[int] = None
+    g2: bool = True
     render: str = "auto"
     render_spp: int = 16
     render_pixels: int = 64
@@ -156,21 +159,6 @@ def _say_once(key: str, msg: str, *args) -> None:
 MAX_RENDER_TRIANGLES = 1_000_000
 
 
-#: Ray-cast points per direction when ``analysis.masking_samples`` is null: one per triangle up to
-#: this many (a random subset beyond; the sampling error is then about 1e-3), so a 1024^2 run's
-#: masking costs about as much as a 362^2 one's.
-MAX_MASKING_SAMPLES = 1 << 18
-
-
-#: Incidences (theta_i, phi_i) for masking resolved by facet orientation: grazing, where Smith's
-#: assumption that masking does not depend on the facet's orientation matters.
-ORIENTATION_DIRECTIONS = [(t, p) for t in (60.0, 75.0, 85.0) for p in (0.0, 90.0)]
-
-
-def masking_samples(a, h) -> int:
-    return a.masking_samples if a.masking_samples is not None else min(2 * h.size, MAX_MASKING_SAMPLES)
-
-
 def render_tiles(h) -> int:
     return 3 if 2 * 9 * h.size <= MAX_RENDER_TRIANGLES else 1
 
@@ -197,21 +185,22 @@ def analyse(out: Path, job, h, details: dict | None = None) -> dict[str, float]:
     if a.masking and c.boundary != "periodic":
         _say_once("masking", "masking is measured on periodic heightfields only (boundary=%s): skipped", c.boundary)
     elif a.masking:
-        from ndf2hf.masking import masking_curves, masking_curves_to_csv
+        from ndf2hf.g2 import g2_pairs, g2_to_csv
+        from ndf2hf.masking import ORIENTATION_DIRECTIONS, masking_analysis, masking_curves_to_csv
 
         theta = np.arange(0.0, 85.0 + 1e-9, a.masking_theta_step)
-        curves = masking_curves(h, job.target, theta_deg=theta, phi_deg=a.masking_phi, dx=job.dx,
-                                n_samples=masking_samples(a, h), rng=c.seed)
-        masking_curves_to_csv(curves, out / "masking.csv")
-        plotting.save(plotting.plot_masking(curves), out / "masking.png")
-        metrics["g1_rmse"] = curves["g1_rmse"]
-        metrics["g1_max_abs"] = curves["g1_max_abs"]
-        from ndf2hf.masking import masking_by_orientation
-
-        orient = masking_by_orientation(h, ORIENTATION_DIRECTIONS, dx=job.dx, n_samples=masking_samples(a, h),
-                                        rng=c.seed)
-        metrics["g1_orientation_spread"] = orient["orientation_spread_rms"]  # 0 under Smith's assumption
-        details.update(masking=curves, orientation=orient)
+        # one cast: curves, orientation-resolved masking and G2 share every direction's rays
+        m = masking_analysis(h, job.target, theta_deg=theta, phi_deg=a.masking_phi,
+                             orientation_directions=ORIENTATION_DIRECTIONS,
+                             g2_pairs=g2_pairs() if a.g2 else None, dx=job.dx, n_samples=a.masking_samples,
+                             rng=c.seed)
+        masking_curves_to_csv(m.curves, out / "masking.csv")
+        plotting.save(plotting.plot_masking(m.curves), out / "masking.png")
+        metrics.update(m.metrics())  # g1_rmse, g1_max_abs, g1_sampling_rmse, n_rays, g1_orientation_spread, g2_*
+        if m.g2 is not None:
+            g2_to_csv(m.g2, out / "g2.csv")
+            plotting.save(plotting.plot_g2(m.g2.table), out / "g2.png")
+        details.update(masking=m.curves, orientation=m.orientation, g2=m.g2)
     if a.render != "off":
         from . import render
 

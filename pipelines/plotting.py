@@ -421,6 +421,27 @@ def plot_median_curves(panels: Sequence[tuple[str, Mapping[str, Sequence]]], *, 
 
 
 # --- analysis figures ---------------------------------------------------------------------------
+def plot_g2(table: dict, *, title: str = "joint masking-shadowing G2: Smith's forms against the ray cast") -> Figure:
+    """Smith's uncorrelated ``G1(wi) G1(wo)`` and height-correlated ``1 / (1 + Lambda_i + Lambda_o)``
+    forms (of the target's NDF) against the ray-cast ``G2`` of the surface, one point per
+    direction pair (``table``: :data:`ndf2hf.g2.G2_CSV_COLUMNS`); on the diagonal a form holds."""
+    fig, ax = plt.subplots(figsize=(5.2, 4.6))
+    fig.subplots_adjust(left=0.14, bottom=0.12, right=0.96, top=0.9)
+    meas = np.asarray(table["g2_measured"], dtype=np.float64)
+    for key, label, marker in (("g2_uncorrelated", "uncorrelated G1(wi) G1(wo)", "o"),
+                               ("g2_height_correlated", "height-correlated 1/(1+L(wi)+L(wo))", "^")):
+        v = np.asarray(table[key], dtype=np.float64)
+        rmse = float(np.sqrt(np.nanmean((meas - v) ** 2)))
+        ax.plot(meas, v, marker, ms=4, alpha=0.8, label=f"{label}  (RMS {rmse:.3g})")
+    lo = float(np.nanmin([meas.min(), 0.0]))
+    ax.plot([lo, 1.0], [lo, 1.0], "k-", lw=0.8)
+    ax.set_xlabel("G2 measured (ray cast on the surface)")
+    ax.set_ylabel("G2 by Smith's form (target NDF)")
+    ax.set_title(title, fontsize=9)
+    ax.legend(fontsize=7, loc="upper left")
+    return fig
+
+
 def plot_masking(curves: dict, *, title: str = "masking: measured G1 against Smith") -> Figure:
     """Measured masking (ray cast on the heightfield, markers) against the target's Smith G1
     (lines), one colour per incidence azimuth; ``curves`` from :func:`ndf2hf.masking.masking_curves`."""
