@@ -1,8 +1,9 @@
 """Annealer throughput and the paper's final experiment, printed as Markdown tables.
 
-    python benchmarks/bench_anneal.py [--quick]
+    python benchmarks/bench_anneal.py [--quick] [--compare-only] [--repeats R] [--seconds S]
 
-Iterations per second for each strategy at 8x8, 64x64 and 256x256, for a 1-D (9 theta bins) and a
+First the current kernel against the frozen kernel of 4ff2cc9 (before "Sweeps at the cost
+floor"), interleaved on the 8x8 paper problem, as a ratio. Then iterations per second for each strategy at 8x8, 64x64 and 256x256, for a 1-D (9 theta bins) and a
 2-D (18 x 36 bins) NDF, on one core (one process, one thread). The target is the NDF of a Gaussian
 random surface (alpha 0.5) at the same resolution; the walk runs at a constant temperature of 1% of
 the initial MSE, so moves are accepted at a realistic rate (shown). Then the paper's final
@@ -13,7 +14,13 @@ from __future__ import annotations
 
 import argparse
 import platform
+import sys
 import time
+from pathlib import Path
+
+# measure the checkout this file is in, not whichever ndf2hf the interpreter would import
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+sys.path.insert(1, str(Path(__file__).resolve().parent))
 
 import numpy as np
 
@@ -42,32 +49,80 @@ def gaussian_surface(n, alpha=0.5, corr=3.0, seed=0):
     return h * (alpha / np.sqrt(2) / s)
 
 
-def rate(strategy, n, bins, seconds):
+def _bench_annealer(strategy, n, bins):
     tgt = _HF(gaussian_surface(n))
     probe = Annealer(tgt, np.zeros((n, n)), strategy=strategy, theta_bins=bins[0], phi_bins=bins[1],
                      iterations=1, seed=kernel_seed(np.random.default_rng(0)))
     t_const = 0.01 * probe.current_loss
-    ann = Annealer(tgt, np.zeros((n, n)), strategy=strategy, step_size=0.5 if n == 8 else 0.2,
-                   schedule=Constant(t_const), theta_bins=bins[0], phi_bins=bins[1],
-                   iterations=10**9, seed=kernel_seed(np.random.default_rng(1)))
-    ann.run(20000, 20000)  # warm up (and compile)
+    return Annealer(tgt, np.zeros((n, n)), strategy=strategy, step_size=0.5 if n == 8 else 0.2,
+                    schedule=Constant(t_const), theta_bins=bins[0], phi_bins=bins[1],
+                    iterations=10**9, seed=kernel_seed(np.random.default_rng(1)))
+
+
+def _run_before(ann, n_steps, record_every):
+    """``ann.run`` through the frozen kernel of 4ff2cc9 (benchmarks/kernels_before.py)."""
+    from kernels_before import STRATEGY_CODES, anneal_chunk
+
+    st = ann.state
+    n_rec = n_steps // record_every + 2
+    rec = [np.zeros(n_rec, dtype=np.int64)] + [np.zeros(n_rec) for _ in range(3)] + [np.zeros(n_rec, dtype=np.int64)]
+    st.cnt[3] = 0
+    anneal_chunk(
+        st.h, ann.periodic, ann.dx, ann.theta_edges, ann.kphi_edges,
+        st.tri_kbin, st.tri_area, ann.loss_group, st.L, ann.tl, ann.guide_group, st.G, ann.tg,
+        ann.target.theta_bins, ann.n_sectors, ann.point_sector, ann.guide_tan2, ann.guide_is_loss,
+        st.acc, st.cnt, ann.t2, ann.scale,
+        STRATEGY_CODES[ann.strategy], ann.step_size, ann.schedule.code, ann.sched_p,
+        ann.tolerance, int(n_steps), int(record_every),
+        rec[0], rec[1], rec[2], rec[3], rec[4], st.best_h, st.journal, st.rng,
+    )
+
+
+def rate(strategy, n, bins, seconds, before=False):
+    """Moves per second (and acceptance) of the current kernel, or of the frozen one."""
+    ann = _bench_annealer(strategy, n, bins)
+    run = (lambda k: _run_before(ann, k, k)) if before else (lambda k: ann.run(k, k))
+    run(20000)  # warm up (and compile)
     steps, t0 = 0, time.perf_counter()
     chunk = 200_000
     while time.perf_counter() - t0 < seconds:
-        ann.run(chunk, chunk)
+        run(chunk)
         steps += chunk
     dt = time.perf_counter() - t0
     acc = ann.state.cnt[1] / ann.iteration
     return steps / dt, acc
 
 
+def compare(seconds, repeats):
+    """Old (4ff2cc9) against current kernel, interleaved, best of ``repeats``: both see the same
+    machine load, so the ratio means more than either rate on a shared machine."""
+    print(f"Kernel before (4ff2cc9, benchmarks/kernels_before.py) and now, best of {repeats} "
+          f"interleaved runs of {seconds:g} s:\n")
+    print("| strategy | resolution | NDF bins | before (moves/s) | now (moves/s) | now / before |")
+    print("|---|---|---|---:|---:|---:|")
+    for bins in ((9, 1), (18, 36)):
+        for strategy in ("basic", "theta", "phi"):
+            old = new = 0.0
+            for _ in range(repeats):
+                old = max(old, rate(strategy, 8, bins, seconds, before=True)[0])
+                new = max(new, rate(strategy, 8, bins, seconds)[0])
+            print(f"| {strategy} | 8x8 | {bins[0]}x{bins[1]} | {old:,.0f} | {new:,.0f} | {new / old:.2f} |", flush=True)
+    print()
+
+
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--quick", action="store_true", help="shorter timings")
     ap.add_argument("--seconds", type=float, default=None)
+    ap.add_argument("--compare-only", action="store_true",
+                    help="only the before/now table on the 8x8 paper problem")
+    ap.add_argument("--repeats", type=int, default=3, help="interleaved repeats of the before/now table")
     args = ap.parse_args()
     seconds = args.seconds or (0.3 if args.quick else 1.5)
     print(f"machine: {platform.processor() or platform.machine()}, python {platform.python_version()}, one core\n")
+    compare(seconds, args.repeats)
+    if args.compare_only:
+        return
     print("| strategy | resolution | NDF bins | iterations/s | acceptance | x paper (8 it/s) |")
     print("|---|---|---|---:|---:|---:|")
     for bins in ((9, 1), (18, 36)):

@@ -202,7 +202,12 @@ class Annealer:
                            self.guide_group, st.G, st.acc)
         st.acc[kernels.A_CUR] = kernels.loss_from_sums(st.acc[0], st.acc[1], st.acc[2], self.t2, self.scale)
         st.acc[kernels.A_BEST] = st.acc[kernels.A_CUR]
+        if st.acc[kernels.A_CUR] <= self.near_loss:  # near the tolerance the sums' loss is not exact
+            st.acc[kernels.A_BEST] = kernels.direct_mse(st.L, self.tl, self.scale)
         self.state = st
+        # index and threshold tables of the kernel (derived from the shape and the edges)
+        self.pt_n, self.pt_tri, self.pt_ds, self.tri_v = kernels.point_tables(h0.shape[0], h0.shape[1], self.periodic)
+        self.quad_phi = kernels.quadrant_phi(self.kphi_edges)
         #: (iteration, accepted moves) at the last history record
         self.last_record = (0, 0)
 
@@ -212,8 +217,16 @@ class Annealer:
         return int(self.state.cnt[kernels.C_ITER])
 
     @property
+    def near_loss(self) -> float:
+        """Below this the kernel's incremental loss is not exact (see :data:`kernels.LOSS_NEAR`)."""
+        return self.tolerance + kernels.LOSS_NEAR * self.scale
+
+    @property
     def current_loss(self) -> float:
-        return float(self.state.acc[kernels.A_CUR])
+        cur = float(self.state.acc[kernels.A_CUR])
+        if cur <= self.near_loss:  # the incremental value can be off, even negative: measure
+            return float(kernels.direct_mse(self.state.L, self.tl, self.scale))
+        return cur
 
     @property
     def best_loss(self) -> float:
@@ -223,6 +236,19 @@ class Annealer:
         m = measure_ndf(h, theta_edges=self.theta_edges, phi_edges=self.target.phi_edges,
                         boundary=self.boundary, dx=self.dx)
         return mse(m, self.target)
+
+    def confirm_converged(self) -> bool:
+        """Whether the best heightfield is really within the tolerance, by :meth:`exact_loss`
+        (what the result reports). If not, the best loss becomes that exact value and the run can
+        go on."""
+        kernel_best = self.best_loss
+        e = self.exact_loss(self.state.best_h)
+        self.state.acc[kernels.A_BEST] = e
+        if e <= self.tolerance:
+            return True
+        logger.info("best loss %.6g from the kernel is %.6g measured exactly, above tolerance %g: "
+                    "continuing", kernel_best, e, self.tolerance)
+        return False
 
     def run(self, n_steps: int, record_every: int) -> tuple[int, History]:
         """Make up to ``n_steps`` moves; returns (kernel status, records)."""
@@ -240,6 +266,7 @@ class Annealer:
             kernels.STRATEGY_CODES[self.strategy], self.step_size, self.schedule.code, self.sched_p,
             self.tolerance, int(n_steps), int(record_every),
             rec[0], rec[1], rec[2], rec[3], rec[4], st.best_h, st.journal, st.rng,
+            self.pt_n, self.pt_tri, self.pt_ds, self.tri_v, self.quad_phi,
         )
         k = int(st.cnt[kernels.C_REC])
         it_arr, cur, best, temp, nacc = (r[:k] for r in rec)
@@ -366,7 +393,7 @@ def run_annealer(ann: Annealer, *, initial_loss: float, callback=None, time_budg
     ann.run(0, record_every)  # loads the compiled kernel (numba's cache) outside the timed part
     t_start = time.perf_counter()
     status_name, message = "max_iterations", f"reached {total} iterations"
-    if ann.best_loss <= ann.tolerance:
+    if ann.best_loss <= ann.tolerance and ann.confirm_converged():
         status_name, message = "converged", f"loss {ann.best_loss:.6g} <= tolerance {ann.tolerance:g}"
     try:
         while ann.iteration < total and status_name == "max_iterations":
@@ -375,7 +402,7 @@ def run_annealer(ann: Annealer, *, initial_loss: float, callback=None, time_budg
             st, hist = ann.run(n, record_every)
             dt = time.perf_counter() - t0
             parts.append(hist)
-            if st == 1:
+            if st == 1 and ann.confirm_converged():
                 status_name = "converged"
                 message = f"loss {ann.best_loss:.6g} <= tolerance {ann.tolerance:g} after {ann.iteration} iterations"
                 break

@@ -247,6 +247,24 @@ def temperature(code, p, k):
     return p[0]
 
 
+@njit(cache=True)
+def direct_mse(L, tl, scale):
+    """The loss straight from the bin areas, ``scale * sum_g (L_g / A - t_g)^2``, as
+    :func:`ndf2hf.metrics.mse` computes it: no cancellation, so accurate down to 0 (unlike
+    :func:`loss_from_sums`, whose rounding is ``scale`` times a few ulps)."""
+    a = 0.0
+    for g in range(L.size):
+        a += L[g]
+    s = 0.0
+    for g in range(L.size):
+        d = 100.0 * (L[g] / a - tl[g])
+        s += d * d
+    return s / L.size
+
+
+# --------------------------------------------------------------------------------------------
+# per-point tables (what _gather computes, once per point instead of once per move)
+# --------------------------------------------------------------------------------------------
 @njit(cache=True, inline="always")
 def _gather(y, x, ny, nx, periodic, t_ids, t_cy, t_cx, t_k, t_dsx, t_dsy):
     """The up to six triangles around point ``(y, x)`` and d(slope)/d(height) (times dx)."""
@@ -323,6 +341,141 @@ def _gather(y, x, ny, nx, periodic, t_ids, t_cy, t_cx, t_k, t_dsx, t_dsy):
     return n
 
 
+@njit(cache=True)
+def point_tables(ny, nx, periodic):
+    """Per-point and per-triangle index tables for :func:`anneal_chunk`.
+
+    Returns ``(pt_n, pt_tri, pt_ds, tri_v)``: point ``p = y * nx + x`` has ``pt_n[p]`` triangles
+    ``pt_tri[p, :pt_n[p]]`` (in :func:`_gather`'s order, which the moves depend on) with
+    d(slope)/d(height) times dx ``pt_ds[p, j] = (d s_x, d s_y)``; triangle ``t`` has slopes
+    ``((hf[v1] - hf[v0]) / dx, (hf[v3] - hf[v2]) / dx)`` with ``(v0, v1, v2, v3) = tri_v[t]``
+    and ``hf`` the flat heightfield: exactly the operations of :func:`tri_slopes`."""
+    ncy = ny if periodic else ny - 1
+    ncx = nx if periodic else nx - 1
+    n_pts = ny * nx
+    pt_n = np.zeros(n_pts, dtype=np.int64)
+    pt_tri = np.zeros((n_pts, 6), dtype=np.int64)
+    pt_ds = np.zeros((n_pts, 6, 2))
+    t_ids = np.empty(6, dtype=np.int64)
+    t_cy = np.empty(6, dtype=np.int64)
+    t_cx = np.empty(6, dtype=np.int64)
+    t_k = np.empty(6, dtype=np.int64)
+    t_dsx = np.empty(6)
+    t_dsy = np.empty(6)
+    for y in range(ny):
+        for x in range(nx):
+            p = y * nx + x
+            n = _gather(y, x, ny, nx, periodic, t_ids, t_cy, t_cx, t_k, t_dsx, t_dsy)
+            pt_n[p] = n
+            for j in range(n):
+                pt_tri[p, j] = t_ids[j]
+                pt_ds[p, j, 0] = t_dsx[j]
+                pt_ds[p, j, 1] = t_dsy[j]
+    tri_v = np.zeros((2 * ncy * ncx, 4), dtype=np.int64)
+    for cy in range(ncy):
+        for cx in range(ncx):
+            y1 = cy + 1
+            x1 = cx + 1
+            if periodic:
+                if y1 == ny:
+                    y1 = 0
+                if x1 == nx:
+                    x1 = 0
+            i00 = cy * nx + cx
+            i10 = cy * nx + x1
+            i01 = y1 * nx + cx
+            i11 = y1 * nx + x1
+            t = 2 * (cy * ncx + cx)
+            # T1: s_x = (h10 - h00) / dx, s_y = (h11 - h10) / dx
+            tri_v[t, 0] = i00
+            tri_v[t, 1] = i10
+            tri_v[t, 2] = i10
+            tri_v[t, 3] = i11
+            # T2: s_x = (h11 - h01) / dx, s_y = (h01 - h00) / dx
+            tri_v[t + 1, 0] = i01
+            tri_v[t + 1, 1] = i11
+            tri_v[t + 1, 2] = i00
+            tri_v[t + 1, 3] = i01
+    return pt_n, pt_tri, pt_ds, tri_v
+
+
+# --------------------------------------------------------------------------------------------
+# phi bins of 4 quadrants without atan2: sign tests against the sector boundary directions
+# --------------------------------------------------------------------------------------------
+#: A facet direction ``(u, v) = (-s_x, -s_y)`` is tested by signs only if ``min(|u|, |v|) >
+#: QUAD_BAND * max(|u|, |v|)``, i.e. at least ``QUAD_BAND`` radians (5.7e-8 degrees) from both
+#: axes; closer (and flat facets) take the exact ``atan2`` path. The rounding of that path is
+#: below 1e-13 degrees, so both give the same quadrant wherever the sign test is used.
+QUAD_BAND = 1e-9
+
+
+def quadrant_phi(phi_edges: np.ndarray) -> bool:
+    """Whether the phi bins are the four quadrants (0, 90, 180, 270, 360 degrees): then
+    :func:`fast_bin` finds a facet's phi bin by sign tests instead of ``atan2``."""
+    return bool(np.array_equal(np.asarray(phi_edges, dtype=np.float64), [0.0, 90.0, 180.0, 270.0, 360.0]))
+
+
+@njit(cache=True, inline="always")
+def fast_bin(sx, sy, theta_edges, n_theta, t_lo, t_inv_w, phi_edges, n_phi, p_inv_w, quad):
+    """:func:`slope_bin`, bit for bit; with ``quad`` (see :func:`quadrant_phi`) the phi bin of a
+    facet clear of the axes is its quadrant, from the signs of ``(-s_x, -s_y)``."""
+    s2 = sx * sx + sy * sy
+    theta = math.atan(math.sqrt(s2)) * RAD2DEG
+    tb = find_bin(theta_edges, theta, n_theta, t_lo, t_inv_w)
+    if n_phi == 1:
+        return tb
+    u = -sx
+    v = -sy
+    au = abs(u)
+    av = abs(v)
+    lo = au if au < av else av
+    hi = av if au < av else au
+    if quad and lo > QUAD_BAND * hi:  # false for flat facets and NaN: the exact path
+        lower = v < 0.0
+        pb = (2 if lower else 0) + (1 if (u < 0.0) != lower else 0)
+    else:
+        if s2 == 0.0:
+            phi = 0.0
+        else:
+            phi = math.atan2(v, u) * RAD2DEG
+            if phi < 0.0:
+                phi += 360.0
+            if phi >= 360.0:
+                phi = 0.0
+        pb = find_bin(phi_edges, phi, n_phi, 0.0, p_inv_w)
+    return tb * n_phi + pb
+
+
+# --------------------------------------------------------------------------------------------
+# the annealer
+# --------------------------------------------------------------------------------------------
+#: Below ``tolerance + LOSS_NEAR * scale`` the incremental loss is not trusted for the best loss
+#: and the stop: :func:`loss_from_sums` cancels terms of order ``scale``, so its rounding (and the
+#: drift of ``S1``, ``S2`` between resyncs, at most about 1e-11 * scale) can take it below the
+#: true loss, even below 0. There the best loss is :func:`direct_mse` of the bin areas.
+LOSS_NEAR = 1e-10
+EPS = 2.220446049250313e-16
+
+
+@njit(cache=True, inline="always")
+def _xo_next(s0, s1, s2, s3):
+    """:func:`rng_next` on a state held in local variables."""
+    result = _rotl(s1 * U64(5), 7) * U64(9)
+    t = s1 << U64(17)
+    s2 ^= s0
+    s3 ^= s1
+    s1 ^= s2
+    s0 ^= s3
+    s2 ^= t
+    s3 = _rotl(s3, 45)
+    return result, s0, s1, s2, s3
+
+
+@njit(cache=True, inline="always")
+def _u01(r):
+    return float(r >> U64(11)) * INV_2_53
+
+
 @njit(cache=True, nogil=True)
 def anneal_chunk(
     h, periodic, dx, theta_edges, phi_edges,
@@ -332,16 +485,24 @@ def anneal_chunk(
     strategy, step, sched_code, sched_p, tol, n_steps, record_every,
     rec_iter, rec_cur, rec_best, rec_temp, rec_acc,
     best_h, journal, rng,
+    pt_n, pt_tri, pt_ds, tri_v, quad,
 ):
     """Make up to ``n_steps`` annealing moves. Returns 1 if the best loss reached ``tol``, else 0.
 
     State arrays are updated in place: ``h``, the triangle cache, ``L``/``G`` (loss / guide bin
-    areas; with ``guide_is_loss`` the guide reads ``L`` and ``G`` is only refreshed at resyncs), ``acc`` (area, S1, S2, current loss, best loss), ``cnt`` (iteration, accepted,
-    journal length, records written), ``best_h``, ``journal`` and ``rng``. A record (iteration,
-    current and best loss, temperature, accepted count) is written every ``record_every`` global
-    iterations.
+    areas; with ``guide_is_loss`` the guide reads ``L`` and ``G`` is only refreshed at resyncs),
+    ``acc`` (area, S1, S2, current loss, best loss), ``cnt`` (iteration, accepted, journal length,
+    records written), ``best_h``, ``journal`` and ``rng``. A record (iteration, current and best
+    loss, temperature, accepted count) is written every ``record_every`` global iterations.
+    ``pt_*``/``tri_v`` come from :func:`point_tables`; ``quad`` is :func:`quadrant_phi` of ``phi_edges``.
+
+    Near the tolerance (``loss <= tol + LOSS_NEAR * scale``) a new best is measured by
+    :func:`direct_mse`; when that, widened by a bound on the drift of ``L`` since it was last
+    rebuilt, could be within ``tol``, ``L`` is rebuilt from the triangle cache and measured again,
+    and the run stops only if that exact value is within ``tol``.
     """
     ny, nx = h.shape
+    hf = h.reshape(ny * nx)
     n_theta = theta_edges.size - 1
     n_phi = phi_edges.size - 1
     t_lo = theta_edges[0]
@@ -350,13 +511,12 @@ def anneal_chunk(
     area_scale = 0.5 * dx * dx
     n_points = ny * nx
     jcap = journal.size
+    n_loss = L.size
+    n_tri = tri_kbin.size
+    near = tol + LOSS_NEAR * scale
+    sq_tol = math.sqrt(tol)
+    sq_scale = math.sqrt(scale)
 
-    t_ids = np.empty(6, dtype=np.int64)
-    t_cy = np.empty(6, dtype=np.int64)
-    t_cx = np.empty(6, dtype=np.int64)
-    t_k = np.empty(6, dtype=np.int64)
-    t_dsx = np.empty(6)
-    t_dsy = np.empty(6)
     new_kb = np.empty(6, dtype=np.int64)
     new_area = np.empty(6)
     saved_g = np.empty(12, dtype=np.int64)
@@ -375,16 +535,21 @@ def anneal_chunk(
     if best <= tol:
         return 1
     next_rec = (it // record_every + 1) * record_every
+    last_rebuild = (it // RESYNC_BINS) * RESYNC_BINS  # at or before the last rebuild of L
+    q0 = rng[0]
+    q1 = rng[1]
+    q2 = rng[2]
+    q3 = rng[3]
 
     for _ in range(n_steps):
-        p = rng_int(rng, n_points)
-        y = p // nx
-        x = p - y * nx
-        n = _gather(y, x, ny, nx, periodic, t_ids, t_cy, t_cx, t_k, t_dsx, t_dsy)
+        r, q0, q1, q2, q3 = _xo_next(q0, q1, q2, q3)
+        p = int(_u01(r) * n_points)
+        n = pt_n[p]
 
         # ---- propose a height change
         if strategy == 0 or n == 0:
-            delta = step * (2.0 * rng_uniform(rng) - 1.0)
+            r, q0, q1, q2, q3 = _xo_next(q0, q1, q2, q3)
+            delta = step * (2.0 * _u01(r) - 1.0)
         else:
             sec = point_sector[p] if strategy == 2 else 0
             tb = 0
@@ -397,19 +562,24 @@ def anneal_chunk(
                 better = d > best_d
                 tb = t if better else tb
                 best_d = d if better else best_d
-            j = rng_int(rng, n)
-            fsx, fsy = tri_slopes(h, t_cy[j], t_cx[j], t_k[j], periodic, dx)
-            gdotc = fsx * t_dsx[j] + fsy * t_dsy[j]
-            mag = step * rng_uniform(rng)
+            r, q0, q1, q2, q3 = _xo_next(q0, q1, q2, q3)
+            j = int(_u01(r) * n)
+            ti = pt_tri[p, j]
+            fsx = (hf[tri_v[ti, 1]] - hf[tri_v[ti, 0]]) / dx
+            fsy = (hf[tri_v[ti, 3]] - hf[tri_v[ti, 2]]) / dx
+            gdotc = fsx * pt_ds[p, j, 0] + fsy * pt_ds[p, j, 1]
+            r, q0, q1, q2, q3 = _xo_next(q0, q1, q2, q3)
+            mag = step * _u01(r)
             if gdotc == 0.0:
-                delta = mag if rng_uniform(rng) < 0.5 else -mag
+                r, q0, q1, q2, q3 = _xo_next(q0, q1, q2, q3)
+                delta = mag if _u01(r) < 0.5 else -mag
             else:
                 steepen = (fsx * fsx + fsy * fsy) < guide_tan2[tb]
                 up = (gdotc > 0.0) == steepen
                 delta = mag if up else -mag
 
-        old_h = h[y, x]
-        h[y, x] = old_h + delta
+        old_h = hf[p]
+        hf[p] = old_h + delta
 
         # ---- incremental update of loss bins, remembering what to restore
         s1_old = s1
@@ -417,27 +587,28 @@ def anneal_chunk(
         a_old = a_tot
         ns = 0
         for j in range(n):
-            sx, sy = tri_slopes(h, t_cy[j], t_cx[j], t_k[j], periodic, dx)
-            kb = slope_bin(sx, sy, theta_edges, n_theta, t_lo, t_inv_w, phi_edges, n_phi, p_inv_w)
+            ti = pt_tri[p, j]
+            sx = (hf[tri_v[ti, 1]] - hf[tri_v[ti, 0]]) / dx
+            sy = (hf[tri_v[ti, 3]] - hf[tri_v[ti, 2]]) / dx
+            kb = fast_bin(sx, sy, theta_edges, n_theta, t_lo, t_inv_w, phi_edges, n_phi, p_inv_w, quad)
             ar = area_scale * math.sqrt(1.0 + sx * sx + sy * sy)
             new_kb[j] = kb
             new_area[j] = ar
-            ti = t_ids[j]
             g0 = loss_group[tri_kbin[ti]]
             g1 = loss_group[kb]
             a0 = tri_area[ti]
-            saved_g[ns] = g0
-            saved_v[ns] = L[g0]
-            ns += 1
             v = L[g0]
+            saved_g[ns] = g0
+            saved_v[ns] = v
+            ns += 1
             nv = v - a0
             s2 += nv * nv - v * v
             s1 -= a0 * tl[g0]
             L[g0] = nv
-            saved_g[ns] = g1
-            saved_v[ns] = L[g1]
-            ns += 1
             v = L[g1]
+            saved_g[ns] = g1
+            saved_v[ns] = v
+            ns += 1
             nv = v + ar
             s2 += nv * nv - v * v
             s1 += ar * tl[g1]
@@ -451,10 +622,11 @@ def anneal_chunk(
         if not accept:
             temp = temperature(sched_code, sched_p, it)
             if temp > 0.0:
-                accept = rng_uniform(rng) < math.exp(-dl / temp)
+                r, q0, q1, q2, q3 = _xo_next(q0, q1, q2, q3)
+                accept = _u01(r) < math.exp(-dl / temp)
         if accept:
             for j in range(n):
-                ti = t_ids[j]
+                ti = pt_tri[p, j]
                 if strategy != 0 and not guide_is_loss:
                     G[guide_group[tri_kbin[ti]]] -= tri_area[ti]
                     G[guide_group[new_kb[j]]] += new_area[j]
@@ -466,17 +638,36 @@ def anneal_chunk(
                 journal[jlen] = p
             jlen += 1
             if cur < best:
-                best = cur
-                if jlen <= jcap:
-                    for q in range(jlen):
-                        py = journal[q] // nx
-                        px = journal[q] - py * nx
-                        best_h[py, px] = h[py, px]
-                else:
-                    best_h[:, :] = h
-                jlen = 0
+                cand = cur
+                if cur <= near:  # the incremental loss is not to be trusted here: measure
+                    cand = direct_mse(L, tl, scale)
+                    # |sqrt(cand) - sqrt(exact)| <= sqrt(scale) * |error of L / A|_2, and L / A
+                    # is off by at most 12 roundings (eps / 2 of A each) per move since L was
+                    # rebuilt, the n_tri of a rebuild, and the few of direct_mse itself
+                    drift = sq_scale * EPS * (12.0 * (it + 1 - last_rebuild) + n_tri + 4.0 * n_loss + 4.0)
+                    if math.sqrt(cand) <= sq_tol + drift:  # could be within tol: rebuild exactly
+                        rebuild_bins(tri_kbin, tri_area, loss_group, L, guide_group, G)
+                        last_rebuild = it + 1
+                        acc[A_AREA] = a_tot
+                        resync_sums(L, tl, acc)
+                        a_tot = acc[A_AREA]
+                        s1 = acc[A_S1]
+                        s2 = acc[A_S2]
+                        cur = loss_from_sums(a_tot, s1, s2, t2, scale)
+                        cand = direct_mse(L, tl, scale)
+                if cand < best:
+                    best = cand
+                    if jlen <= jcap:
+                        for q in range(jlen):
+                            qp = journal[q]
+                            py = qp // nx
+                            px = qp - py * nx
+                            best_h[py, px] = hf[qp]
+                    else:
+                        best_h[:, :] = h
+                    jlen = 0
         else:
-            h[y, x] = old_h
+            hf[p] = old_h
             for q in range(ns - 1, -1, -1):
                 L[saved_g[q]] = saved_v[q]
             s1 = s1_old
@@ -487,6 +678,7 @@ def anneal_chunk(
         # ---- periodic resync at fixed global iterations (chunking-independent)
         if it % RESYNC_BINS == 0:
             rebuild_bins(tri_kbin, tri_area, loss_group, L, guide_group, G)
+            last_rebuild = it
         if it % RESYNC_SUMS == 0:
             acc[A_AREA] = a_tot
             resync_sums(L, tl, acc)
@@ -497,7 +689,7 @@ def anneal_chunk(
         if it == next_rec and rpos < rec_iter.size:
             next_rec += record_every
             rec_iter[rpos] = it
-            rec_cur[rpos] = cur
+            rec_cur[rpos] = cur if cur > near else direct_mse(L, tl, scale)
             rec_best[rpos] = best
             rec_temp[rpos] = temperature(sched_code, sched_p, it)
             rec_acc[rpos] = n_acc
@@ -506,6 +698,10 @@ def anneal_chunk(
             status = 1
             break
 
+    rng[0] = q0
+    rng[1] = q1
+    rng[2] = q2
+    rng[3] = q3
     acc[A_AREA] = a_tot
     acc[A_S1] = s1
     acc[A_S2] = s2
@@ -516,4 +712,3 @@ def anneal_chunk(
     cnt[C_JOURNAL] = jlen
     cnt[C_REC] = rpos
     return status
-

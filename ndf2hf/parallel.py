@@ -62,7 +62,8 @@ def run_chains(anns, *, mode: str, swap_every: int, ladder_ratio: float, rng: np
                 outs = list(pool.map(lambda a: a.run(k, record_every), anns))
                 for c, (st, hist) in enumerate(outs):
                     parts[c].append(hist)
-                if any(st == 1 for st, _ in outs):
+                # a chain's kernel stops at the tolerance; the exact loss of its best confirms it
+                if any(st == 1 and anns[c].confirm_converged() for c, (st, _) in enumerate(outs)):
                     status, message = "converged", f"a chain reached the tolerance after {anns[0].iteration} iterations"
                     break
                 if mode == "tempering" and n > 1:
