@@ -208,6 +208,7 @@ class Annealer:
         # index and threshold tables of the kernel (derived from the shape and the edges)
         self.pt_n, self.pt_tri, self.pt_ds, self.tri_v = kernels.point_tables(h0.shape[0], h0.shape[1], self.periodic)
         self.quad_phi = kernels.quadrant_phi(self.kphi_edges)
+        self.theta_tables = kernels.theta_tables(self.theta_edges)
         #: (iteration, accepted moves) at the last history record
         self.last_record = (0, 0)
 
@@ -266,7 +267,7 @@ class Annealer:
             kernels.STRATEGY_CODES[self.strategy], self.step_size, self.schedule.code, self.sched_p,
             self.tolerance, int(n_steps), int(record_every),
             rec[0], rec[1], rec[2], rec[3], rec[4], st.best_h, st.journal, st.rng,
-            self.pt_n, self.pt_tri, self.pt_ds, self.tri_v, self.quad_phi,
+            self.pt_n, self.pt_tri, self.pt_ds, self.tri_v, self.quad_phi, *self.theta_tables,
         )
         k = int(st.cnt[kernels.C_REC])
         it_arr, cur, best, temp, nacc = (r[:k] for r in rec)

@@ -416,6 +416,29 @@ def quadrant_phi(phi_edges: np.ndarray) -> bool:
 
 
 @njit(cache=True, inline="always")
+def phi_bin(sx, sy, s2, phi_edges, n_phi, p_inv_w, quad):
+    """The phi part of :func:`fast_bin`."""
+    u = -sx
+    v = -sy
+    au = abs(u)
+    av = abs(v)
+    lo = au if au < av else av
+    hi = av if au < av else au
+    if quad and lo > QUAD_BAND * hi:
+        lower = v < 0.0
+        return (2 if lower else 0) + (1 if (u < 0.0) != lower else 0)
+    if s2 == 0.0:
+        phi = 0.0
+    else:
+        phi = math.atan2(v, u) * RAD2DEG
+        if phi < 0.0:
+            phi += 360.0
+        if phi >= 360.0:
+            phi = 0.0
+    return find_bin(phi_edges, phi, n_phi, 0.0, p_inv_w)
+
+
+@njit(cache=True, inline="always")
 def fast_bin(sx, sy, theta_edges, n_theta, t_lo, t_inv_w, phi_edges, n_phi, p_inv_w, quad):
     """:func:`slope_bin`, bit for bit; with ``quad`` (see :func:`quadrant_phi`) the phi bin of a
     facet clear of the axes is its quadrant, from the signs of ``(-s_x, -s_y)``."""
@@ -444,6 +467,35 @@ def fast_bin(sx, sy, theta_edges, n_theta, t_lo, t_inv_w, phi_edges, n_phi, p_in
                 phi = 0.0
         pb = find_bin(phi_edges, phi, n_phi, 0.0, p_inv_w)
     return tb * n_phi + pb
+
+
+
+#: Half-width of the guard band around each theta edge, relative, in theta.
+THETA_BAND = 1e-9
+
+
+def theta_tables(theta_edges: np.ndarray):
+    """``(t_thr, t_slo, t_shi)`` for the theta bin by a threshold count (see :func:`anneal_chunk`).
+
+    Theta bin ``b`` is the number of interior edges at or below the facet's theta (the edge rule of
+    :func:`find_bin`), so also the number of ``t_thr = tan^2(edge)`` at or below its ``s^2 = s_x^2 +
+    s_y^2``, except within rounding of an edge. Each edge gets a guard band (``THETA_BAND`` of
+    theta, mapped to ``s^2``); a facet counted into bin ``b`` keeps it only if ``t_slo[b] < s^2 <
+    t_shi[b]`` (clear of both neighbouring bands) and takes the exact ``atan`` path otherwise. The
+    bands are some 1e6 times wider than the rounding of either path, so the bins are bit for bit
+    :func:`slope_bin`'s. Edges too close for their bands send every facet to the exact path."""
+    te = np.asarray(theta_edges, dtype=np.float64)
+    n_t = te.size - 1
+    e = te[1:-1]
+    r = np.radians(e)
+    t_thr = np.tan(r) ** 2
+    lo = np.tan(r * (1.0 - THETA_BAND)) ** 2
+    hi = np.tan(r * (1.0 + THETA_BAND)) ** 2
+    ok = (np.all(e > 0.0) and np.all(e * (1.0 + 1e-6) < 90.0) and np.all(lo < t_thr) and np.all(t_thr < hi)
+          and np.all(hi[:-1] < lo[1:]))
+    if not ok:
+        return np.ascontiguousarray(t_thr), np.full(n_t, np.inf), np.full(n_t, -np.inf)
+    return np.ascontiguousarray(t_thr), np.concatenate([[-1.0], hi]), np.concatenate([lo, [np.inf]])
 
 
 # --------------------------------------------------------------------------------------------
@@ -476,7 +528,7 @@ def _u01(r):
     return float(r >> U64(11)) * INV_2_53
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, error_model="numpy")
 def anneal_chunk(
     h, periodic, dx, theta_edges, phi_edges,
     tri_kbin, tri_area, loss_group, L, tl, guide_group, G, tg,
@@ -485,7 +537,7 @@ def anneal_chunk(
     strategy, step, sched_code, sched_p, tol, n_steps, record_every,
     rec_iter, rec_cur, rec_best, rec_temp, rec_acc,
     best_h, journal, rng,
-    pt_n, pt_tri, pt_ds, tri_v, quad,
+    pt_n, pt_tri, pt_ds, tri_v, quad, t_thr, t_slo, t_shi,
 ):
     """Make up to ``n_steps`` annealing moves. Returns 1 if the best loss reached ``tol``, else 0.
 
@@ -513,6 +565,7 @@ def anneal_chunk(
     jcap = journal.size
     n_loss = L.size
     n_tri = tri_kbin.size
+    n_thr = t_thr.size
     near = tol + LOSS_NEAR * scale
     sq_tol = math.sqrt(tol)
     sq_scale = math.sqrt(scale)
@@ -590,7 +643,17 @@ def anneal_chunk(
             ti = pt_tri[p, j]
             sx = (hf[tri_v[ti, 1]] - hf[tri_v[ti, 0]]) / dx
             sy = (hf[tri_v[ti, 3]] - hf[tri_v[ti, 2]]) / dx
-            kb = fast_bin(sx, sy, theta_edges, n_theta, t_lo, t_inv_w, phi_edges, n_phi, p_inv_w, quad)
+            # theta bin by threshold count (see theta_tables), phi by quadrant (see fast_bin)
+            s2f = sx * sx + sy * sy
+            tb = 0
+            for i in range(n_thr):
+                tb += s2f >= t_thr[i]
+            if not (s2f > 0.0 and t_slo[tb] < s2f and s2f < t_shi[tb]):
+                tb = find_bin(theta_edges, math.atan(math.sqrt(s2f)) * RAD2DEG, n_theta, t_lo, t_inv_w)
+            if n_phi == 1:
+                kb = tb
+            else:
+                kb = tb * n_phi + phi_bin(sx, sy, s2f, phi_edges, n_phi, p_inv_w, quad)
             ar = area_scale * math.sqrt(1.0 + sx * sx + sy * sy)
             new_kb[j] = kb
             new_area[j] = ar
