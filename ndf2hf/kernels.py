@@ -411,20 +411,21 @@ QUAD_BAND = 1e-9
 
 def quadrant_phi(phi_edges: np.ndarray) -> bool:
     """Whether the phi bins are the four quadrants (0, 90, 180, 270, 360 degrees): then
-    :func:`fast_bin` finds a facet's phi bin by sign tests instead of ``atan2``."""
+    :func:`phi_bin` finds a facet's phi bin by sign tests instead of ``atan2``."""
     return bool(np.array_equal(np.asarray(phi_edges, dtype=np.float64), [0.0, 90.0, 180.0, 270.0, 360.0]))
 
 
 @njit(cache=True, inline="always")
 def phi_bin(sx, sy, s2, phi_edges, n_phi, p_inv_w, quad):
-    """The phi part of :func:`fast_bin`."""
+    """Phi bin of a facet, bit for bit :func:`slope_bin`'s; with ``quad`` (see :func:`quadrant_phi`)
+    the bin of a facet clear of the axes is its quadrant, from the signs of ``(-s_x, -s_y)``."""
     u = -sx
     v = -sy
     au = abs(u)
     av = abs(v)
     lo = au if au < av else av
     hi = av if au < av else au
-    if quad and lo > QUAD_BAND * hi:
+    if quad and s2 > 0.0 and lo > QUAD_BAND * hi:  # s2 can underflow to 0: phi is 0 then
         lower = v < 0.0
         return (2 if lower else 0) + (1 if (u < 0.0) != lower else 0)
     if s2 == 0.0:
@@ -436,37 +437,6 @@ def phi_bin(sx, sy, s2, phi_edges, n_phi, p_inv_w, quad):
         if phi >= 360.0:
             phi = 0.0
     return find_bin(phi_edges, phi, n_phi, 0.0, p_inv_w)
-
-
-@njit(cache=True, inline="always")
-def fast_bin(sx, sy, theta_edges, n_theta, t_lo, t_inv_w, phi_edges, n_phi, p_inv_w, quad):
-    """:func:`slope_bin`, bit for bit; with ``quad`` (see :func:`quadrant_phi`) the phi bin of a
-    facet clear of the axes is its quadrant, from the signs of ``(-s_x, -s_y)``."""
-    s2 = sx * sx + sy * sy
-    theta = math.atan(math.sqrt(s2)) * RAD2DEG
-    tb = find_bin(theta_edges, theta, n_theta, t_lo, t_inv_w)
-    if n_phi == 1:
-        return tb
-    u = -sx
-    v = -sy
-    au = abs(u)
-    av = abs(v)
-    lo = au if au < av else av
-    hi = av if au < av else au
-    if quad and lo > QUAD_BAND * hi:  # false for flat facets and NaN: the exact path
-        lower = v < 0.0
-        pb = (2 if lower else 0) + (1 if (u < 0.0) != lower else 0)
-    else:
-        if s2 == 0.0:
-            phi = 0.0
-        else:
-            phi = math.atan2(v, u) * RAD2DEG
-            if phi < 0.0:
-                phi += 360.0
-            if phi >= 360.0:
-                phi = 0.0
-        pb = find_bin(phi_edges, phi, n_phi, 0.0, p_inv_w)
-    return tb * n_phi + pb
 
 
 
@@ -496,6 +466,29 @@ def theta_tables(theta_edges: np.ndarray):
     if not ok:
         return np.ascontiguousarray(t_thr), np.full(n_t, np.inf), np.full(n_t, -np.inf)
     return np.ascontiguousarray(t_thr), np.concatenate([[-1.0], hi]), np.concatenate([lo, [np.inf]])
+
+
+@njit(cache=True)
+def bin_slopes(sx, sy, theta_edges, phi_edges, quad, t_thr, t_slo, t_shi, out):
+    """Kernel bins of facets with slopes ``(sx[i], sy[i])`` into ``out``, by the code of
+    :func:`anneal_chunk`'s move loop (for the tests: it must equal :func:`slope_bin`)."""
+    n_theta = theta_edges.size - 1
+    n_phi = phi_edges.size - 1
+    t_lo = theta_edges[0]
+    t_inv_w = n_theta / (theta_edges[-1] - theta_edges[0])
+    p_inv_w = n_phi / 360.0
+    n_thr = t_thr.size
+    for k in range(sx.size):
+        s2f = sx[k] * sx[k] + sy[k] * sy[k]
+        tb = 0
+        for i in range(n_thr):
+            tb += s2f >= t_thr[i]
+        if not (s2f > 0.0 and t_slo[tb] < s2f and s2f < t_shi[tb]):
+            tb = find_bin(theta_edges, math.atan(math.sqrt(s2f)) * RAD2DEG, n_theta, t_lo, t_inv_w)
+        if n_phi == 1:
+            out[k] = tb
+        else:
+            out[k] = tb * n_phi + phi_bin(sx[k], sy[k], s2f, phi_edges, n_phi, p_inv_w, quad)
 
 
 # --------------------------------------------------------------------------------------------
@@ -643,7 +636,9 @@ def anneal_chunk(
             ti = pt_tri[p, j]
             sx = (hf[tri_v[ti, 1]] - hf[tri_v[ti, 0]]) / dx
             sy = (hf[tri_v[ti, 3]] - hf[tri_v[ti, 2]]) / dx
-            # theta bin by threshold count (see theta_tables), phi by quadrant (see fast_bin)
+            # theta bin by threshold count (see theta_tables), phi by quadrant (see phi_bin):
+            # the same code as bin_slopes (tested against slope_bin), written out here because
+            # handing the tables to a helper costs more than the atan it saves
             s2f = sx * sx + sy * sy
             tb = 0
             for i in range(n_thr):

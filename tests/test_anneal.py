@@ -201,3 +201,31 @@ def test_tuned_settings_beat_the_paper_final_settings_by_orders_of_magnitude():
                             iterations=5000, step_size=0.1, schedule=Geometric(1500.0, 0.999), rng=s))
     assert max(r.loss / r.initial_loss for r in tuned) < 1e-6
     assert min(r.loss / r.initial_loss for r in paper) > 1e-5
+
+
+def test_exact_stop_waits_for_an_exact_match():
+    """The incremental loss cancels terms of order 100^2 / bins, so near 0 it is off by ~1e-14 and
+    can go negative: this run (128x128 periodic, GGX 0.5) used to stop after 690,826 moves on
+    "loss -3.08e-14 <= tolerance 0" with a true best MSE of 2.85e-13. At tolerance 0 it now stops
+    only on an exact match, and no loss it reports is negative."""
+    from ndf2hf.targets import GGXTarget
+
+    r = ndf2hf.synthesize(GGXTarget(0.5), strategy="basic", resolution=128, boundary="periodic",
+                          iterations=750_000, step_size=0.5, schedule=Geometric(t0=1000, gamma=0.99), rng=0)
+    assert r.status == "max_iterations" and r.n_iters == 750_000
+    assert 0 < r.loss < 1e-9
+    h = r.history
+    assert np.all(h.mse >= 0) and np.all(h.best_mse >= 0)
+    assert np.isclose(h.best_mse[-1], r.loss, rtol=1e-6)
+
+
+def test_exact_stop_on_a_reachable_exact_match():
+    """All facets in the first theta bin is an exact match of a flat target, which the annealer
+    reaches from a rough start: it stops there, with a loss of exactly 0."""
+    flat = measure_ndf(np.zeros((6, 6)))
+    h0 = np.random.default_rng(0).random((6, 6)) * 0.3
+    r = anneal(flat, x0=h0, strategy="basic", iterations=10**6, step_size=0.05,
+               schedule=Geometric(10.0, 0.9999), tolerance=0.0, rng=0)
+    assert r.initial_loss > 0
+    assert r.status == "converged" and r.n_iters < 10**6 and r.loss == 0.0
+    assert mse(measure_ndf(r.heightfield), flat) == 0.0

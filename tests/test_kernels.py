@@ -1,5 +1,7 @@
 """numba kernels against their plain NumPy / Python references."""
 
+import math
+
 import numpy as np
 import pytest
 
@@ -114,3 +116,71 @@ def test_kernel_annealer_equals_full_recompute_reference(strategy, boundary, sha
     assert np.array_equal(h, ann.state.h)
     assert np.array_equal(best_h, ann.state.best_h)
     assert np.isclose(best, ann.best_loss, rtol=1e-9)
+
+
+@pytest.mark.parametrize("te,pe", [
+    (np.linspace(0, 90, 10), np.array([0.0, 360.0])),
+    (np.linspace(0, 90, 10), np.linspace(0, 360, 5)),  # the phi strategy's quadrants
+    (np.linspace(0, 90, 19), np.linspace(0, 360, 37)),
+    (np.array([0.0, 3.0, 20.0, 21.0, 45.0, 89.9, 90.0]), np.array([0.0, 10.0, 200.0, 360.0])),
+    (np.array([0.0, 1e-12, 90.0]), np.array([0.0, 360.0])),  # edges too close to band: exact path
+])
+def test_threshold_bins_equal_atan_bins_at_every_edge(te, pe):
+    """The move loop's bins (threshold counts, quadrant signs) are slope_bin's (atan, atan2) bit for
+    bit, also on facets within a few ulps of a theta edge, on and next to the axes, and flat."""
+    rng = np.random.default_rng(0)
+    sx, sy = [], []
+    for e in te[1:-1]:
+        t = math.tan(math.radians(e))
+        for k in range(-4, 5):
+            m = t * (1.0 + k * 2.2e-16)
+            for a in rng.uniform(0, 2 * np.pi, 6).tolist() + [0.0, np.pi / 2, np.pi, 1.5 * np.pi, np.pi / 4]:
+                sx.append(m * math.cos(a))
+                sy.append(m * math.sin(a))
+            sx += [m, -m, 0.0, 0.0]
+            sy += [0.0, 0.0, m, -m]
+        # exactly tan(e) by the same formula as slope_bin, after rounding of theta
+        sx.append(math.sqrt(t * t))
+        sy.append(0.0)
+    for m in (1e-300, 1e-20, 1e-9, 0.3, 1.0, 7.0):
+        for d in (0.0, -0.0, 1e-12, -1e-12, 1e-9, 2e-9):
+            sx += [m, -m, d * m, d * m, m, -m]
+            sy += [d * m, d * m, m, -m, m * (1 + d), -m]
+    sx += [0.0, -0.0, 0.0]
+    sy += [0.0, 0.0, -0.0]
+    sx += rng.normal(size=20000).tolist()
+    sy += rng.normal(size=20000).tolist()
+    sx, sy = np.array(sx), np.array(sy)
+    quad = kernels.quadrant_phi(pe)
+    got = np.empty(sx.size, dtype=np.int64)
+    kernels.bin_slopes(sx, sy, te, pe, quad, *kernels.theta_tables(te), got)
+    n_t, n_p = te.size - 1, pe.size - 1
+    want = np.array([kernels.slope_bin(a, b, te, n_t, te[0], n_t / (te[-1] - te[0]), pe, n_p, n_p / 360.0)
+                     for a, b in zip(sx, sy)])
+    assert np.array_equal(got, want)
+
+
+def test_incremental_loss_drift_over_ten_million_moves():
+    """10^7 moves (off the resync grids): the bin areas stay within the kernel's own worst-case
+    drift bound of a full recompute, 12 roundings of the total area A per move since L was last
+    rebuilt (about 1e-9 A here; in practice far less), and the loss within 1e-9 of the exact one."""
+    rng = np.random.default_rng(5)
+    target = HeightfieldTarget(rng.random((8, 8)), boundary="periodic")
+    n = 10**7
+    ann = Annealer(target, np.zeros((8, 8)), strategy="basic", step_size=0.3, schedule=Constant(5.0),
+                   iterations=n, boundary="periodic", theta_bins=9, seed=kernel_seed(rng))
+    ann.run(n, n)
+    st = ann.state
+    assert ann.iteration == n and st.cnt[kernels.C_ACC] > n // 10
+    f = facets(st.h, boundary="periodic")
+    full = histogram(f.theta_m, f.phi_m, f.area, ann.theta_edges, ann.kphi_edges).ravel()
+    L = np.zeros_like(st.L)
+    np.add.at(L, ann.loss_group, full)
+    a = L.sum()
+    m = n % kernels.RESYNC_BINS  # moves since the last rebuild of L
+    bound = (12 * m + L.size + f.area.size) * kernels.EPS * a
+    err = np.max(np.abs(st.L - L))
+    assert err <= bound, (err, bound)
+    assert err <= 1e-12 * a  # what rounding does in practice
+    exact = ann.exact_loss(st.h)
+    assert abs(ann.current_loss - exact) <= 1e-9 * max(1.0, exact)
