@@ -78,34 +78,35 @@ def _run_before(ann, n_steps, record_every):
     )
 
 
-def rate(strategy, n, bins, seconds, before=False):
+def rate(strategy, n, bins, seconds, before=False, clock=time.perf_counter):
     """Moves per second (and acceptance) of the current kernel, or of the frozen one."""
     ann = _bench_annealer(strategy, n, bins)
     run = (lambda k: _run_before(ann, k, k)) if before else (lambda k: ann.run(k, k))
     run(20000)  # warm up (and compile)
-    steps, t0 = 0, time.perf_counter()
+    steps, t0 = 0, clock()
     chunk = 200_000
-    while time.perf_counter() - t0 < seconds:
+    while clock() - t0 < seconds:
         run(chunk)
         steps += chunk
-    dt = time.perf_counter() - t0
+    dt = clock() - t0
     acc = ann.state.cnt[1] / ann.iteration
     return steps / dt, acc
 
 
 def compare(seconds, repeats):
-    """Old (4ff2cc9) against current kernel, interleaved, best of ``repeats``: both see the same
-    machine load, so the ratio means more than either rate on a shared machine."""
-    print(f"Kernel before (4ff2cc9, benchmarks/kernels_before.py) and now, best of {repeats} "
-          f"interleaved runs of {seconds:g} s:\n")
+    """Old (4ff2cc9) against current kernel, interleaved, best of ``repeats``, in CPU time of this
+    (single-threaded) process: both see the same machine load, and CPU time does not count the
+    time other processes hold the core, so the ratio holds on a shared machine."""
+    print(f"Kernel before (4ff2cc9, benchmarks/kernels_before.py) and now, moves per CPU second, "
+          f"best of {repeats} interleaved runs of {seconds:g} s:\n")
     print("| strategy | resolution | NDF bins | before (moves/s) | now (moves/s) | now / before |")
     print("|---|---|---|---:|---:|---:|")
     for bins in ((9, 1), (18, 36)):
         for strategy in ("basic", "theta", "phi"):
             old = new = 0.0
             for _ in range(repeats):
-                old = max(old, rate(strategy, 8, bins, seconds, before=True)[0])
-                new = max(new, rate(strategy, 8, bins, seconds)[0])
+                old = max(old, rate(strategy, 8, bins, seconds, before=True, clock=time.process_time)[0])
+                new = max(new, rate(strategy, 8, bins, seconds, clock=time.process_time)[0])
             print(f"| {strategy} | 8x8 | {bins[0]}x{bins[1]} | {old:,.0f} | {new:,.0f} | {new / old:.2f} |", flush=True)
     print()
 
