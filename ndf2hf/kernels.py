@@ -8,6 +8,8 @@ kernel                 reference
 ``init_state``         the same, grouped into loss / guide bins
 ``anneal_chunk``       :func:`ndf2hf.reference.anneal_reference` (full recompute per move)
 ``temperature``        :meth:`ndf2hf.schedules.Schedule.temperature`
+``bin_slopes``         :func:`slope_bin` (``atan``/``atan2``), bit for bit
+``direct_mse``         :func:`ndf2hf.metrics.mse`
 =====================  ==============================================================
 
 Kernels run a bounded number of moves and return, so Python can log curves, show progress,
@@ -23,6 +25,19 @@ restores the saved values exactly; ``S1``, ``S2``, ``A`` are recomputed from ``L
 :data:`RESYNC_SUMS` iterations and ``L`` from the per-triangle cache every :data:`RESYNC_BINS`
 iterations, at fixed global iteration counts, so rounding does not drift and chunking does not
 change the result.
+
+Per move, the six triangles come from per-point tables (:func:`point_tables`) and their bins from
+comparisons instead of ``atan``/``atan2``: theta by counting ``tan^2`` thresholds of the edges
+(:func:`theta_tables`), phi by quadrant signs when the phi bins are the four quadrants
+(:func:`quadrant_phi`, the phi strategy's sectors), each with a guard band around every edge
+inside which the exact path of :func:`slope_bin` decides, so the bins, and so the moves, are the
+same bit for bit (:func:`bin_slopes` runs the move loop's code for the tests).
+
+Near the tolerance the incremental loss is not exact (it cancels terms of order ``scale``, and
+near 0 can even go negative), so a new best there is measured from the bin areas
+(:func:`direct_mse`), and when that could be within the tolerance, from bin areas rebuilt from the
+triangle cache; :meth:`ndf2hf.annealing.Annealer.confirm_converged` checks a stop against the
+exact loss of the best heightfield.
 """
 
 from __future__ import annotations
