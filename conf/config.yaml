@@ -34,6 +34,8 @@ checkpoint_every_s: 60      # log a resumable checkpoint (checkpoint.npz) this o
 resume: null                # an MLflow run id: continue that run's checkpoint (same overrides) to the same result
 relaunch: skip_finished     # in a sweep: skip jobs FINISHED before with the same config_hash, resume FAILED/KILLED
                             # ones from their checkpoints (rerun: run every job again)
+threads: null               # threads one job may use (FFTs, ray casting, chains, Mitsuba); null: all cores,
+                            # or in a sweep the launcher's cores per job (parallel: cores / n_jobs)
 debug:
   fail_at_iteration: null   # testing hook: raise once this many moves are made
 analysis:                   # measured on every result besides its NDF

@@ -12,12 +12,12 @@ whatever the thread timing. The best chain's best heightfield is returned.
 from __future__ import annotations
 
 import math
-import os
 import time
 from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 
+from .threads import max_threads
 from . import kernels
 from .result import CallbackState, History, SynthesisResult
 
@@ -53,7 +53,7 @@ def run_chains(anns, *, mode: str, swap_every: int, ladder_ratio: float, rng: np
     for a in anns:
         a.run(0, record_every)  # load the compiled kernel outside the timed part
     t_start = time.perf_counter()
-    workers = workers or min(n, os.cpu_count() or 1)
+    workers = workers or min(n, max_threads())
     rnd = 0
     try:
         with ThreadPoolExecutor(max_workers=workers) as pool:

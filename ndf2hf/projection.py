@@ -42,13 +42,13 @@ from .geometry import check_boundary, check_heightfield, facet_slopes, resolve_s
 from .metrics import mse
 from .ndf import NDF, measure_ndf, uniform_edges
 from .options import CommonOptions, ProjectionOptions
+from .threads import max_threads
 from .result import CallbackState, History, SynthesisResult
 from .surfaces import gaussian_heightfield
 
 logger = logging.getLogger(__name__)
 
 _C, _P = CommonOptions, ProjectionOptions  # the defaults' one home
-_FFT_WORKERS = 2
 
 
 @dataclass(frozen=True)
@@ -303,28 +303,28 @@ def integrate(u: np.ndarray, v: np.ndarray, shape, boundary: str, mean: float = 
     if boundary == "periodic":
         kx = np.exp(2j * np.pi * np.fft.fftfreq(nx)) - 1.0
         ky = np.exp(2j * np.pi * np.fft.fftfreq(ny)) - 1.0
-        U = scipy.fft.fft2(u, workers=_FFT_WORKERS)
-        V = scipy.fft.fft2(v, workers=_FFT_WORKERS)
+        U = scipy.fft.fft2(u, workers=max_threads())
+        V = scipy.fft.fft2(v, workers=max_threads())
         num = np.conj(kx)[None, :] * U + np.conj(ky)[:, None] * V
         den = (np.abs(kx) ** 2)[None, :] + (np.abs(ky) ** 2)[:, None]
         den[0, 0] = 1.0
         H = num / den
         H[0, 0] = 0.0
-        return scipy.fft.ifft2(H, workers=_FFT_WORKERS).real + mean
+        return scipy.fft.ifft2(H, workers=max_threads()).real + mean
     # open: normal equations Dx^T Dx h + Dy^T Dy h = Dx^T u + Dy^T v (Neumann Laplacian), DCT-II
     rhs = np.zeros(shape)
     rhs[:, 1:] += u
     rhs[:, :-1] -= u
     rhs[1:, :] += v
     rhs[:-1, :] -= v
-    R = scipy.fft.dctn(rhs, type=2, norm="ortho", workers=_FFT_WORKERS)
+    R = scipy.fft.dctn(rhs, type=2, norm="ortho", workers=max_threads())
     lx = 2.0 - 2.0 * np.cos(np.pi * np.arange(nx) / nx)
     ly = 2.0 - 2.0 * np.cos(np.pi * np.arange(ny) / ny)
     den = lx[None, :] + ly[:, None]
     den[0, 0] = 1.0
     H = R / den
     H[0, 0] = 0.0
-    return scipy.fft.idctn(H, type=2, norm="ortho", workers=_FFT_WORKERS) + mean
+    return scipy.fft.idctn(H, type=2, norm="ortho", workers=max_threads()) + mean
 
 
 def fast_ndf(h, theta_edges, phi_edges, boundary: str, dx: float, dy: float | None = None) -> NDF:

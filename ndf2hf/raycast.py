@@ -45,7 +45,6 @@ does not depend on the number of workers.
 from __future__ import annotations
 
 import math
-import os
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from numbers import Integral
@@ -53,6 +52,7 @@ from numbers import Integral
 import numpy as np
 from numba import njit
 
+from .threads import max_threads
 from .directions import DEG, check_directions, check_theta
 from .directions import omega as _omega
 from .geometry import check_dx, check_heightfield, facets
@@ -655,7 +655,7 @@ def cast(h, points: SamplePoints, directions, *, dx: float = 1.0, workers: int |
     s_x, s_y = facet_slopes[0][points.facet], facet_slopes[1][points.facet]
     prep = _prepare(h, dx, method)
     out = np.empty((theta.size, points.size), dtype=np.uint8)
-    workers = workers or (os.cpu_count() or 1)
+    workers = workers or max_threads()
     with ThreadPoolExecutor(max_workers=workers) as pool:  # one pool for all directions
         for q in range(theta.size):
             active = (front_factor(s_x, s_y, _omega(theta[q], phi[q])) > 0.0).astype(np.uint8)
@@ -692,7 +692,7 @@ def _run_kernel(h, dx, points, theta_deg, phi_deg, active, workers, *, method="t
         kernel = _visibility_kernel
         args = (cx, cy, rise, hmax, tol)
     n = points.size
-    workers = workers or (os.cpu_count() or 1)
+    workers = workers or max_threads()
     if n <= _CHUNK or workers == 1:
         kernel(h, points.cell_x, points.cell_y, points.a, points.b, active, *args, out)
         return out

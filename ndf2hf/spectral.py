@@ -40,6 +40,7 @@ from .metrics import mse
 from .ndf import NDF, measure_ndf, uniform_edges
 from .options import CommonOptions
 from .projection import edge_targets, fast_ndf, integrate, make_matcher
+from .threads import max_threads
 from .result import CallbackState, History, SynthesisResult
 from .statistics import psd_log_rmse, radial_psd
 
@@ -47,7 +48,6 @@ logger = logging.getLogger(__name__)
 
 __all__ = ["SpectralOptions", "spectral", "target_psd"]
 
-_FFT_WORKERS = 2
 
 
 @dataclass(frozen=True)
@@ -178,7 +178,7 @@ def _psd_tiles(h_t: np.ndarray, shape, hann: bool = False) -> np.ndarray:
             a = np.where(ok, tile - tile[ok].mean(), 0.0)
             if window is not None:
                 a = a * window
-            acc += np.abs(scipy.fft.fft2(a, workers=_FFT_WORKERS)) ** 2
+            acc += np.abs(scipy.fft.fft2(a, workers=max_threads())) ** 2
     acc /= len(ys) * len(xs)
     acc[0, 0] = 0.0
     return acc
@@ -205,7 +205,7 @@ def _grad_power(H: np.ndarray, q2: np.ndarray) -> float:
 
 def _impose_psd(h: np.ndarray, amp: np.ndarray, q2: np.ndarray, rng: np.random.Generator) -> np.ndarray:
     """``h`` with ``|FFT(h)|`` replaced by ``amp`` (scaled to keep the gradient power), phases kept."""
-    H = scipy.fft.fft2(h, workers=_FFT_WORKERS)
+    H = scipy.fft.fft2(h, workers=max_threads())
     mag = np.abs(H)
     zero = mag == 0.0
     phase = np.where(zero, np.exp(2j * np.pi * rng.random(H.shape)), H / np.where(zero, 1.0, mag))
@@ -214,7 +214,7 @@ def _impose_psd(h: np.ndarray, amp: np.ndarray, q2: np.ndarray, rng: np.random.G
     if p_t > 0:
         target *= math.sqrt(_grad_power(H, q2) / p_t)
     target[0, 0] = H[0, 0]
-    return scipy.fft.ifft2(target, workers=_FFT_WORKERS).real
+    return scipy.fft.ifft2(target, workers=max_threads()).real
 
 
 def _psd_error_or_nan(*args, **kwargs) -> float:
@@ -306,8 +306,8 @@ def spectral(
     amp = np.sqrt(psd)
     q2 = _wavenumbers(shape, dx, dy) ** 2
     if x0 is None:
-        noise = scipy.fft.fft2(rng.standard_normal(shape), workers=_FFT_WORKERS)
-        h = scipy.fft.ifft2(amp * noise, workers=_FFT_WORKERS).real
+        noise = scipy.fft.fft2(rng.standard_normal(shape), workers=max_threads())
+        h = scipy.fft.ifft2(amp * noise, workers=max_threads()).real
     else:
         h = check_heightfield(x0, name="starting heightfield").copy()
 

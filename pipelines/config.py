@@ -401,6 +401,7 @@ class SynthesizeConfig:
     checkpoint_every_s: Optional[float] = 60.0
     resume: Optional[str] = None
     relaunch: str = "skip_finished"
+    threads: Optional[int] = None
     debug: DebugConf = field(default_factory=DebugConf)
     analysis: AnalysisConf = field(default_factory=AnalysisConf)
 
@@ -411,6 +412,8 @@ class SynthesizeConfig:
         if self.resume is not None and (not isinstance(self.resume, str) or not self.resume.strip()):
             raise ValueError(f"resume must be an MLflow run id or null, got {self.resume!r}")
         _check_choice("relaunch", self.relaunch, ["skip_finished", "rerun"])
+        if self.threads is not None:
+            _check_int("threads", self.threads, lo=1, hi=1024, what=" (threads one job may use) or null")
         _core_check("", CommonOptions, {k: getattr(self, k) for k in (
             "resolution", "boundary", "dx", "dy", "tolerance", "time_budget_s", "record_points")})
         _core_check("", AnnealOptions, {"iterations": self.iterations, "step_size": self.step_size})

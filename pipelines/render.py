@@ -130,6 +130,15 @@ def _mitsuba(variant: str):
         if variant not in mi.variants():
             raise ValueError(f"unknown Mitsuba variant {variant!r}; this build has {list(mi.variants())}")
         mi.set_variant(variant)
+    try:  # Mitsuba renders on Dr.Jit's thread pool: as many threads as the job may use
+        import drjit as dr
+
+        from ndf2hf.threads import max_threads
+
+        if dr.thread_count() != max_threads():
+            dr.set_thread_count(max_threads())
+    except (ImportError, AttributeError):
+        pass
     return mi
 
 

@@ -136,6 +136,9 @@ def run_job(conf: SynthesizeConfig, ctx: JobContext) -> float:
 
     job = prepare(conf)
     c = job.conf
+    from ndf2hf.threads import set_max_threads
+
+    set_max_threads(c.threads if c.threads is not None else (ctx.sweep or {}).get("threads_per_job"))
     uri = tracking.resolve_tracking_uri(c.mlflow.tracking_uri)
     sweep = ctx.sweep
     if sweep is not None and (sweep.get("tracking_uri") != uri or sweep.get("experiment") != c.mlflow.experiment):

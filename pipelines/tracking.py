@@ -552,7 +552,7 @@ class TrackingCallback(Callback):
         )
         info = {"sweep_id": sweep_id, "parent_run_id": run_id, "tracking_uri": uri,
                 "experiment": experiment, "experiment_id": exp_id, "sweep_dir": str(sweep_dir),
-                "swept_keys": swept_keys(overrides)}
+                "swept_keys": swept_keys(overrides), "threads_per_job": threads_per_job(config)}
         (sweep_dir / SWEEP_FILE).write_text(json.dumps(info, indent=2), encoding="utf-8")
         _OPEN_SWEEPS[run_id] = info
         logger.info("sweep %s: parent run %s in %s (experiment %s)", sweep_id, run_id, uri, experiment)
@@ -562,6 +562,25 @@ class TrackingCallback(Callback):
         if info is not None and info.get("parent_run_id") in _OPEN_SWEEPS:
             if finish_sweep(_OPEN_SWEEPS[info["parent_run_id"]]) == "FAILED":
                 sys.exit(1)  # the other jobs ran; the listing of failed ones is logged above
+
+
+def threads_per_job(config: DictConfig) -> int | None:
+    """The cores one job of a sweep gets from its launcher's own resource key, so jobs that thread
+    inside do not oversubscribe: joblib (``parallel``) ``cores // n_jobs``; submitit (``slurm``)
+    ``cpus_per_task``; Ray ``ray.remote.num_cpus``; None (all cores) for the serial launcher."""
+    target = str(OmegaConf.select(config, "hydra.launcher._target_") or "")
+    cores = os.cpu_count() or 1
+    if "joblib" in target.lower():
+        n = int(OmegaConf.select(config, "hydra.launcher.n_jobs") or 1)
+        n = cores if n < 0 else n
+        return max(1, cores // max(1, n))
+    if "submitit" in target.lower():
+        v = OmegaConf.select(config, "hydra.launcher.cpus_per_task")
+        return int(v) if v else None
+    if "ray" in target.lower():
+        v = OmegaConf.select(config, "hydra.launcher.ray.remote.num_cpus")
+        return max(1, int(v)) if v else None
+    return None
 
 
 def swept_keys(overrides: Iterable[str]) -> list[str]:

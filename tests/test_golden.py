@@ -79,3 +79,14 @@ def test_golden_covers_every_solver():
 if __name__ == "__main__":  # python tests/test_golden.py prints the current hashes
     for n in ("basic", "theta", "phi", "chains", "projection", "hybrid", "anisotropic", "spectral"):
         print(f'    "{n}": "{digest(_case(n).heightfield)}",')
+
+
+@pytest.mark.parametrize("name", ["projection", "chains", "spectral"])
+def test_the_thread_count_does_not_change_the_result(name):
+    from ndf2hf import threads
+
+    threads.set_max_threads(1)
+    try:
+        assert digest(_case(name).heightfield) == GOLDEN[name]
+    finally:
+        threads.set_max_threads(None)

@@ -138,3 +138,27 @@ def test_a_new_analytic_target_gets_a_schema(monkeypatch):
     monkeypatch.setitem(T.TARGETS, "toy", Toy)
     schema = C.derived_target_schema("toy")
     assert schema().name == "toy" and schema().alpha == C.MicrofacetTargetConf.alpha
+
+
+def test_threads_per_job_follow_the_launchers_resource_key():
+    from omegaconf import OmegaConf
+
+    from ndf2hf import threads
+    from pipelines.tracking import threads_per_job
+
+    def cfg(**launcher):
+        return OmegaConf.create({"hydra": {"launcher": launcher}})
+
+    cores = __import__("os").cpu_count() or 1
+    assert threads_per_job(cfg(_target_="hydra_plugins.hydra_joblib_launcher.joblib_launcher.JoblibLauncher",
+                               n_jobs=2)) == max(1, cores // 2)
+    assert threads_per_job(cfg(_target_="x.submitit_launcher.SlurmLauncher", cpus_per_task=3)) == 3
+    assert threads_per_job(cfg(_target_="hydra._internal.core_plugins.basic_launcher.BasicLauncher")) is None
+    threads.set_max_threads(1)
+    try:
+        assert threads.max_threads() == 1
+    finally:
+        threads.set_max_threads(None)
+    assert threads.max_threads() >= 1
+    with pytest.raises(ValueError, match="threads"):
+        threads.set_max_threads(0)

@@ -20,7 +20,7 @@ account: null               # sbatch --account, if your site charges jobs to an 
 qos: null                   # sbatch --qos
 timeout_min: 60             # wall-time limit per job (minutes); a 1024x1024 anisotropic projection
                             #   run takes about 40 s here; raise it with a long time_budget_s
-cpus_per_task: 1            # cores per job; `chains=N` runs N threads: give it N
+cpus_per_task: 1            # cores per job, and the threads it may use (ndf2hf.threads); `chains=N`: give it N
 mem_gb: 2                   # memory per job; that 1024x1024 run peaks at about 0.7 GB
 nodes: 1
 tasks_per_node: 1           # one Hydra job per array task
