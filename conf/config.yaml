@@ -47,6 +47,8 @@ analysis:                   # measured on every result besides its NDF
   render_spp: 16            # 16 or 64: Mitsuba's low-discrepancy sampler
   render_pixels: 64
   mesh: ply                 # heightfield mesh artifact: ply | obj | none
+  mesh_max_points: 262144   # no mesh file above this many points (512^2; heightfield.npy determines it)
+  g2: true                  # joint masking-shadowing G2 from the same cast (g2.csv, g2.png)
 
 hydra:
   job:

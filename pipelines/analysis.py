@@ -32,7 +32,9 @@ class AnalysisConf:
     size); ``g2``: joint masking-shadowing G2 on :func:`ndf2hf.g2.g2_pairs` from the same cast
     (``g2.csv``, ``g2.png``, ``g2_rmse_*``). ``render``: ``auto`` (if Mitsuba is installed), ``on``
     (required) or ``off``; ``render_spp`` samples per pixel, ``render_pixels`` per side.
-    ``mesh``: export the heightfield as ``ply``, ``obj`` or ``none``.
+    ``mesh``: export the heightfield as ``ply``, ``obj`` or ``none``, for heightfields of at most
+    ``mesh_max_points`` points (512^2: a 10 MB PLY; a 1024^2 one is 52 MB, which ``heightfield.npy``,
+    8 MB, determines exactly: ``ndf2hf.mesh.export_mesh`` writes it from there).
     """
 
     masking: bool = True
@@ -44,6 +46,7 @@ class AnalysisConf:
     render_spp: int = 16
     render_pixels: int = 64
     mesh: str = "ply"
+    mesh_max_points: int = 512 * 512
 
     def __post_init__(self):
         check_float("analysis.masking_theta_step", self.masking_theta_step, lo=0.0, lo_open=True, hi=85.0)
@@ -55,6 +58,7 @@ class AnalysisConf:
         check_int("analysis.render_spp", self.render_spp, lo=1, hi=4096)
         check_int("analysis.render_pixels", self.render_pixels, lo=4, hi=2048)
         check_choice("analysis.mesh", self.mesh, ["ply", "obj", "none"])
+        check_int("analysis.mesh_max_points", self.mesh_max_points, lo=4)
 
 
 
@@ -178,7 +182,11 @@ def analyse(out: Path, job, h, details: dict | None = None) -> dict[str, float]:
     c = job.conf
     a = c.analysis
     metrics: dict[str, float] = {}
-    if a.mesh != "none":
+    if a.mesh != "none" and h.size > a.mesh_max_points:
+        _say_once("mesh", "no heightfield.%s above analysis.mesh_max_points=%d points (this one has %d); "
+                  "heightfield.npy holds it exactly: ndf2hf.mesh.export_mesh(np.load('heightfield.npy'), "
+                  "'heightfield.%s', boundary='%s')", a.mesh, a.mesh_max_points, h.size, a.mesh, c.boundary)
+    elif a.mesh != "none":
         from ndf2hf.mesh import export_mesh
 
         export_mesh(h, out / f"heightfield.{a.mesh}", dx=job.dx, boundary=c.boundary)
