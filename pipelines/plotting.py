@@ -480,3 +480,92 @@ def plot_appearance(data: dict) -> Figure:
         axes[1, j].set_xlabel(data["labels"][j], fontsize=7)
     fig.suptitle("rendered appearance: heightfield mesh (smooth conductor) vs microfacet BRDF")
     return fig
+
+
+# --- measured surfaces --------------------------------------------------------------------------
+def plot_measured_comparison(measurement, tile, *, dx: float, dy: float | None = None, unit: str = "",
+                             target_ndf=None, tile_ndf=None, spectra: Mapping | None = None,
+                             acl: tuple[float, float] = (math.nan, math.nan), title: str = "") -> Figure:
+    """A measured surface beside the tile synthesized from it.
+
+    Top: both as images on one colour scale (the 0.5-99.5 percentiles of their heights together,
+    the colour bar extended beyond), axes in ``unit``, missing points of the measurement grey and
+    the tile's size outlined on it. Bottom: the two NDFs over theta (summed over phi, %), the
+    radially averaged PSDs (log-log) and the radially averaged autocorrelations with 1/e and the
+    autocorrelation lengths ``acl`` (measurement, tile) marked. ``spectra`` as
+    :func:`pipelines.report_measured.spectra` returns.
+    """
+    dy = dx if dy is None else dy
+    u = _unit(unit)
+    meas = np.asarray(measurement, dtype=np.float64)
+    tile = np.asarray(tile, dtype=np.float64)
+    both = np.concatenate([meas[np.isfinite(meas)], tile[np.isfinite(tile)]])
+    lo, hi = (np.percentile(both, [0.5, 99.5]) if both.size else (0.0, 1.0))
+    if not hi > lo:
+        hi = lo + 1.0
+    fig = plt.figure(figsize=(12.0, 8.2), layout="constrained")
+    gs = fig.add_gridspec(2, 6, height_ratios=[1.25, 1.0])
+    cmap = matplotlib.colormaps[HEIGHT_CMAP].copy()
+    cmap.set_bad("#b0b0b0")
+    im = None
+    colors = (TARGET_COLOR, MEASURED_COLOR)
+    names = ("measurement", "synthesized tile")
+    for k, (a, name) in enumerate(((meas, "measurement (detrended)"), (tile, "synthesized tile"))):
+        ax = fig.add_subplot(gs[0, 3 * k: 3 * k + 3])
+        ny, nx = a.shape
+        im = ax.imshow(a, cmap=cmap, vmin=lo, vmax=hi, origin="upper", interpolation="nearest",
+                       extent=(0.0, nx * dx, ny * dy, 0.0))
+        ax.set_xlabel(f"x ({u})")
+        ax.set_ylabel(f"y ({u})")
+        missing = int(np.count_nonzero(~np.isfinite(a)))
+        ax.set_title(f"{name}: {ny}x{nx} points, {nx * dx:.6g} x {ny * dy:.6g} {u}"
+                     + (f"\n{missing} missing points (grey)" if missing else ""), fontsize=9)
+        if k == 0 and (tile.shape[0] < ny or tile.shape[1] < nx):
+            ax.add_patch(matplotlib.patches.Rectangle((0, 0), tile.shape[1] * dx, tile.shape[0] * dy, fill=False,
+                                                      ls="--", lw=1.2, ec="black"))
+            ax.text(tile.shape[1] * dx, tile.shape[0] * dy, " tile size", fontsize=7, va="top")
+    fig.colorbar(im, ax=fig.axes[:2], label=f"height ({u})", extend="both", shrink=0.85)
+    # NDFs
+    ax = fig.add_subplot(gs[1, 0:2])
+    if target_ndf is not None and tile_ndf is not None:
+        edges = np.asarray(target_ndf.theta_edges, dtype=np.float64)
+        ax.stairs(target_ndf.percent().sum(axis=1), edges, color=colors[0], fill=True, alpha=0.35,
+                  label=names[0])
+        ax.stairs(tile_ndf.percent().sum(axis=1), np.asarray(tile_ndf.theta_edges, dtype=np.float64),
+                  color=colors[1], lw=1.8, label=names[1])
+        ax.set_xlim(edges[0], edges[-1])
+    ax.set_xlabel(r"$\theta_m$ (deg)")
+    ax.set_ylabel("relative frequency (%)")
+    ax.set_title("NDF", fontsize=9)
+    ax.legend(fontsize=8, frameon=False)
+    ax.grid(alpha=0.3)
+    # PSDs
+    ax = fig.add_subplot(gs[1, 2:4])
+    if spectra:
+        for (q, c), col, name in zip(spectra["psd"], colors, names):
+            ok = np.isfinite(c) & (c > 0)
+            ax.loglog(q[ok], c[ok], "-o", ms=2.5, color=col, label=name)
+    ax.set_xlabel(f"wavenumber q (rad/{u})")
+    ax.set_ylabel(f"PSD ({u}$^4$)")
+    ax.set_title("radially averaged PSD", fontsize=9)
+    ax.legend(fontsize=8, frameon=False)
+    ax.grid(alpha=0.3, which="major", lw=0.5)
+    # ACFs
+    ax = fig.add_subplot(gs[1, 4:6])
+    if spectra:
+        for (r, c), col, name, length in zip(spectra["acf"], colors, names, acl):
+            ok = np.isfinite(c)
+            lab = name + (f" (length {length:.3g} {u})" if length is not None and math.isfinite(length) else "")
+            ax.plot(r[ok], c[ok], color=col, lw=1.6, label=lab)
+            if length is not None and math.isfinite(length):
+                ax.axvline(length, color=col, ls="--", lw=0.9)
+    ax.axhline(math.exp(-1.0), color="black", ls=":", lw=0.9)
+    ax.axhline(0.0, color="black", lw=0.5)
+    ax.set_xlabel(f"lag r ({u})")
+    ax.set_ylabel("autocorrelation")
+    ax.set_title("radially averaged autocorrelation", fontsize=9)
+    ax.legend(fontsize=8, frameon=False)
+    ax.grid(alpha=0.3)
+    if title:
+        fig.suptitle(title, fontsize=11)
+    return fig
