@@ -10,6 +10,8 @@ earlier reports are skipped), optionally narrowed by ``report.sweep_id`` and an 
   (figures as PNG files in ``DIR``); it lists every run up to :data:`MD_MAX_RUNS` runs, beyond that
   it points to ``runs.csv``;
 - ``DIR/runs.csv`` and ``DIR/summary.csv`` (the contract's columns);
+- with runs on measured targets, ``DIR/measured.csv`` and a section comparing each shown
+  measurement with its synthesized tile (:mod:`pipelines.report_measured`);
 - with ``report.verify=N``, ``DIR/verify.csv`` (:mod:`pipelines.report_verify`), the verdict at the
   top of both documents.
 
@@ -305,6 +307,22 @@ def ambiguity_sections(uri: str, experiment: str, tmp: Path) -> list[dict]:
     return out
 
 
+MEASURED_INTRO = ("Runs on measured surfaces (target.name = measured): for the best run (lowest best_mse) of each "
+                  "measured file and strategy, the detrended measurement beside the synthesized tile, and the ISO 25178 "
+                  "areal parameters of both (ndf2hf.statistics.areal_parameters: the measurement as an open surface "
+                  "without its missing points, the tile periodic when its boundary is). Also in measured.csv.")
+
+
+def measured_view(views, left: int) -> dict | None:
+    """The templates' measured section (None without measured runs)."""
+    if not views:
+        return None
+    more = f"{left} more (file, strategy) pairs are not shown." if left else ""
+    return {"intro": MEASURED_INTRO, "more": more,
+            "runs": [{"run_id": v.run.run_id, "file": v.file, "strategy": v.run.strategy, "figure": v.figure,
+                      "table": v.table} for v in views]}
+
+
 def load_runs(uri: str, experiment: str, flt: str):
     from . import tracking
     from .report_data import search
@@ -331,7 +349,7 @@ def build_report(uri: str, experiment: str, out: Path, *, user_filter: str = "",
     Raises:
         ReportError: no such experiment, an invalid filter, or no runs selected.
     """
-    from . import report_figures, report_paper, report_verify, tracking
+    from . import report_figures, report_measured, report_paper, report_verify, tracking
 
     t0 = time.perf_counter()
     flt = selection_filter(user_filter, sweep_id)
@@ -355,6 +373,9 @@ def build_report(uri: str, experiment: str, out: Path, *, user_filter: str = "",
             curve_budget -= per
             figures[s.name] = figs
         ambiguity = ambiguity_sections(uri, experiment, Path(tmp)) if not sweep_id else []
+        measured, measured_left = report_measured.measured_section(uri, runs, Path(tmp))
+    if measured:
+        files.append(report_measured.write_measured_csv(out, measured))
     set_views = []
     for s in sets:
         set_views.append({
@@ -373,10 +394,13 @@ def build_report(uri: str, experiment: str, out: Path, *, user_filter: str = "",
     ctx = {"meta": meta, "css": CSS, "intro": INTRO, "verdict": verdict, "overview": overview_table(sets),
            "paper": paper_table(prows) if any(p.n for p in prows) else None, "paper_intro": PAPER_INTRO,
            "ambiguity": ambiguity, "verify_table": verify_table(verdict), "runs_table": runs_table(runs, sets),
-           "n_runs": len(runs),
+           "n_runs": len(runs), "measured": measured_view(measured, measured_left),
            "runs_listed": [{"run_id": r.run_id, "set": r.set, "label": r.config_label(by_name[r.set].factors),
                             "command": r.command or "(no command tag)"} for r in runs] if len(runs) <= MD_MAX_RUNS else []}
     html_text, md_text = render(ctx, set_views)
+    for v in measured:
+        (out / v.figure.name).write_bytes(v.figure.png)
+        files.append(out / v.figure.name)
     for a in ambiguity:
         (out / a["name"]).write_bytes(a["png"])
         files.append(out / a["name"])

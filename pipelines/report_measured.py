@@ -140,7 +140,9 @@ def table(v: MeasuredView):
     rows = []
     for p, dim in PARAMETERS:
         a, b = v.measurement_params.get(p), v.tile_params.get(p)
-        ratio = b / a if (a is not None and b is not None and math.isfinite(a) and math.isfinite(b) and a != 0) else None
+        signed = p == "Ssk"  # a ratio of skewnesses says little
+        ratio = (b / a if not signed and a is not None and b is not None and math.isfinite(a) and math.isfinite(b)
+                 and a > 0 else None)
         rows.append([p, u if dim == "L" else "-", fmt(a), fmt(b), fmt(ratio)])
     return Table(["parameter", "unit", "measurement", "synthesized tile", "tile / measurement"], rows, {0, 1})
 
