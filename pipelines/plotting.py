@@ -483,13 +483,34 @@ def plot_appearance(data: dict) -> Figure:
 
 
 # --- measured surfaces --------------------------------------------------------------------------
+#: Length units in metres, for the heights' colour bar (:func:`height_unit`).
+LENGTH_UNITS = {"m": 1.0, "mm": 1e-3, "um": 1e-6, "µm": 1e-6, "nm": 1e-9, "pm": 1e-12}
+
+
+def height_unit(unit: str, span: float) -> tuple[float, str]:
+    """``(factor, unit)`` to draw heights spanning ``span`` (in ``unit``) with at least one unit
+    of range: the largest of m, mm, µm, nm, pm that does (the lateral axes keep ``unit``); ``(1, unit)``
+    for an unknown unit."""
+    if unit not in LENGTH_UNITS or not span > 0:
+        return 1.0, unit
+    for cand in ("m", "mm", "µm", "nm", "pm"):
+        f = LENGTH_UNITS[unit] / LENGTH_UNITS[cand]
+        if span * f >= 1.0:
+            return f, (unit if LENGTH_UNITS[cand] == LENGTH_UNITS[unit] else cand)
+    return LENGTH_UNITS[unit] / LENGTH_UNITS["pm"], "pm"
+
+
+def _length(v: float) -> str:
+    return f"{v:.0f}" if abs(v) >= 1000 else f"{v:.4g}"
+
+
 def plot_measured_comparison(measurement, tile, *, dx: float, dy: float | None = None, unit: str = "",
                              target_ndf=None, tile_ndf=None, spectra: Mapping | None = None,
                              acl: tuple[float, float] = (math.nan, math.nan), title: str = "") -> Figure:
     """A measured surface beside the tile synthesized from it.
 
     Top: both as images on one colour scale (the 0.5-99.5 percentiles of their heights together,
-    the colour bar extended beyond), axes in ``unit``, missing points of the measurement grey and
+    the colour bar extended beyond; heights in the unit of :func:`height_unit`), axes in ``unit``, missing points of the measurement grey and
     the tile's size outlined on it. Bottom: the two NDFs over theta (summed over phi, %), the
     radially averaged PSDs (log-log) and the radially averaged autocorrelations with 1/e and the
     autocorrelation lengths ``acl`` (measurement, tile) marked. ``spectra`` as
@@ -503,6 +524,8 @@ def plot_measured_comparison(measurement, tile, *, dx: float, dy: float | None =
     lo, hi = (np.percentile(both, [0.5, 99.5]) if both.size else (0.0, 1.0))
     if not hi > lo:
         hi = lo + 1.0
+    zf, zu = height_unit(unit, float(hi - lo))
+    meas, tile, lo, hi = meas * zf, tile * zf, lo * zf, hi * zf
     fig = plt.figure(figsize=(12.0, 8.2), layout="constrained")
     gs = fig.add_gridspec(2, 6, height_ratios=[1.25, 1.0])
     cmap = matplotlib.colormaps[HEIGHT_CMAP].copy()
@@ -518,13 +541,13 @@ def plot_measured_comparison(measurement, tile, *, dx: float, dy: float | None =
         ax.set_xlabel(f"x ({u})")
         ax.set_ylabel(f"y ({u})")
         missing = int(np.count_nonzero(~np.isfinite(a)))
-        ax.set_title(f"{name}: {ny}x{nx} points, {nx * dx:.6g} x {ny * dy:.6g} {u}"
+        ax.set_title(f"{name}: {ny}x{nx} points, {_length(nx * dx)} x {_length(ny * dy)} {u}"
                      + (f"\n{missing} missing points (grey)" if missing else ""), fontsize=9)
         if k == 0 and (tile.shape[0] < ny or tile.shape[1] < nx):
             ax.add_patch(matplotlib.patches.Rectangle((0, 0), tile.shape[1] * dx, tile.shape[0] * dy, fill=False,
                                                       ls="--", lw=1.2, ec="black"))
             ax.text(tile.shape[1] * dx, tile.shape[0] * dy, " tile size", fontsize=7, va="top")
-    fig.colorbar(im, ax=fig.axes[:2], label=f"height ({u})", extend="both", shrink=0.85)
+    fig.colorbar(im, ax=fig.axes[:2], label=f"height ({_unit(zu)})", extend="both", shrink=0.85)
     # NDFs
     ax = fig.add_subplot(gs[1, 0:2])
     if target_ndf is not None and tile_ndf is not None:

@@ -158,7 +158,7 @@ def measured_figure(v: MeasuredView, tag: str):
         title=f"{v.file}: {r.strategy}, run {r.run_id[:8]}")
     caption = (f"Run {r.run_id} ({r.strategy}, best_mse {r.metric('best_mse'):.4g}, psd_log_rmse "
                f"{r.metric('psd_log_rmse'):.3g}). Top: the detrended measurement (grey: missing points; dashed: "
-               f"the tile's size) and the synthesized tile on one colour scale, lengths in {v.unit or 'units of dx'}. "
+               f"the tile's size) and the synthesized tile on one colour scale, x and y in {v.unit or 'units of dx'}. "
                "Bottom: their NDFs over theta (summed over phi), radially averaged PSDs (log-log; the measurement "
                "Hann-windowed as an open surface) and radially averaged autocorrelations (dotted: 1/e; "
                "vertical lines: the autocorrelation lengths).")
