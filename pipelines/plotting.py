@@ -528,8 +528,7 @@ def plot_measured_comparison(measurement, tile, *, dx: float, dy: float | None =
     meas, tile, lo, hi = meas * zf, tile * zf, lo * zf, hi * zf
     fig = plt.figure(figsize=(12.0, 8.2), layout="constrained")
     gs = fig.add_gridspec(2, 6, height_ratios=[1.25, 1.0])
-    cmap = matplotlib.colormaps[HEIGHT_CMAP].copy()
-    cmap.set_bad("#b0b0b0")
+    cmap = matplotlib.colormaps[HEIGHT_CMAP].with_extremes(bad="#b0b0b0")
     im = None
     colors = (TARGET_COLOR, MEASURED_COLOR)
     names = ("measurement", "synthesized tile")
