@@ -48,6 +48,7 @@ def measured(tmp_path_factory):
     return {"store": store, "out": out, "files": files, "runs": runs, "rows": _read(out / "measured.csv")}
 
 
+@pytest.mark.slow  # two real synthesis runs (subprocesses)
 def test_section_and_csv_with_measured_runs(measured):
     out, rows = measured["out"], measured["rows"]
     assert out / "measured.csv" in measured["files"]
@@ -70,6 +71,7 @@ def test_section_and_csv_with_measured_runs(measured):
             assert p in doc
 
 
+@pytest.mark.slow  # two real synthesis runs (subprocesses)
 def test_areal_parameters_equal_the_core_on_the_downloaded_arrays(measured, tmp_path):
     from ndf2hf.statistics import areal_parameters
 
@@ -94,6 +96,7 @@ def test_areal_parameters_equal_the_core_on_the_downloaded_arrays(measured, tmp_
                     assert float(got) == params[p], (side, p)  # repr round-trips exactly
 
 
+@pytest.mark.slow  # two real synthesis runs (subprocesses)
 def test_figures_are_embedded(measured):
     out = measured["out"]
     html = (out / "report.html").read_text(encoding="utf-8")
@@ -141,6 +144,7 @@ def _fake_measured_runs(uri: str, source: Path, pairs) -> None:
         c.set_terminated(run.info.run_id, "FINISHED")
 
 
+@pytest.mark.slow  # two real synthesis runs (subprocesses)
 def test_many_sets_and_measured_runs_keep_report_md_short(measured, tmp_path):
     runs = []
     for k in range(40):  # 40 sets of 2 runs, as test_report's budget test
