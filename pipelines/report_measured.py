@@ -17,6 +17,7 @@ side by side) and the rows of ``measured.csv`` (:data:`CSV_COLUMNS`).
 
 from __future__ import annotations
 
+import hashlib
 import logging
 import math
 import os
@@ -89,9 +90,10 @@ def pick(runs, max_runs: int = MAX_RUNS) -> tuple[list[Run], int]:
     return best[:max_runs], max(0, len(best) - max_runs)
 
 
-def load(uri: str, r: Run, tmp: Path) -> MeasuredView | None:
+def load(uri: str, r: Run, tmp: Path, cache: dict | None = None) -> MeasuredView | None:
     """Download the run's arrays and NDFs and compute both surfaces' areal parameters; None (and a
-    warning) when an artifact is missing."""
+    warning) when an artifact is missing. ``cache`` keeps a measurement's parameters for the next
+    run on the same one (same heights and spacing)."""
     import ndf2hf
     from ndf2hf.statistics import areal_parameters
 
@@ -110,10 +112,14 @@ def load(uri: str, r: Run, tmp: Path) -> MeasuredView | None:
     dy_s = _param(r, "dy", "None")
     dy = dx if dy_s in ("", "None", "null") else float(dy_s)
     periodic = _param(r, "boundary") == "periodic"
+    cache = {} if cache is None else cache
+    key = (hashlib.sha1(meas.tobytes()).hexdigest(), meas.shape, dx, dy)
+    if key not in cache:
+        cache[key] = areal_parameters(meas, dx=dx, dy=dy, periodic=False)
     return MeasuredView(
         run=r, file=os.path.basename(_param(r, "target.path")), unit=r.tags.get("unit", ""), dx=dx, dy=dy,
         periodic=periodic, measurement=meas, tile=tile, target_ndf=tndf, tile_ndf=mndf,
-        measurement_params=areal_parameters(meas, dx=dx, dy=dy, periodic=False),
+        measurement_params=dict(cache[key]),
         tile_params=areal_parameters(tile, dx=dx, dy=dy, periodic=periodic))
 
 
@@ -144,6 +150,9 @@ def table(v: MeasuredView):
         ratio = (b / a if not signed and a is not None and b is not None and math.isfinite(a) and math.isfinite(b)
                  and a > 0 else None)
         rows.append([p, u if dim == "L" else "-", fmt(a), fmt(b), fmt(ratio)])
+    a, b = v.run.metric("target_autocorrelation_length"), v.run.metric("autocorrelation_length")
+    rows.append(["autocorrelation length (1/e)", u, fmt(a), fmt(b),
+                 fmt(b / a) if math.isfinite(a) and math.isfinite(b) and a > 0 else ""])
     return Table(["parameter", "unit", "measurement", "synthesized tile", "tile / measurement"], rows, {0, 1})
 
 
@@ -157,7 +166,7 @@ def measured_figure(v: MeasuredView, tag: str):
         spectra=spectra(v), acl=(r.metric("target_autocorrelation_length"), r.metric("autocorrelation_length")),
         title=f"{v.file}: {r.strategy}, run {r.run_id[:8]}")
     caption = (f"Run {r.run_id} ({r.strategy}, best_mse {r.metric('best_mse'):.4g}, psd_log_rmse "
-               f"{r.metric('psd_log_rmse'):.3g}). Top: the detrended measurement (grey: missing points; dashed: "
+               f"{r.metric('psd_log_rmse'):.3g}, heldout_rel_error {r.metric('heldout_rel_error'):.3g}). Top: the detrended measurement (grey: missing points; dashed: "
                f"the tile's size) and the synthesized tile on one colour scale, x and y in {v.unit or 'units of dx'}. "
                "Bottom: their NDFs over theta (summed over phi), radially averaged PSDs (log-log; the measurement "
                "Hann-windowed as an open surface) and radially averaged autocorrelations (dotted: 1/e; "
@@ -169,9 +178,9 @@ def measured_section(uri: str, runs, tmp: Path, max_runs: int = MAX_RUNS) -> tup
     """The shown runs (each with its figure and table) and the number of (file, strategy) pairs
     left out; ``([], 0)`` without measured runs."""
     chosen, left = pick(runs, max_runs)
-    views = []
+    views, cache = [], {}
     for i, r in enumerate(chosen):
-        v = load(uri, r, tmp)
+        v = load(uri, r, tmp, cache)
         if v is None:
             continue
         v.figure = measured_figure(v, f"{i + 1:02d}")
