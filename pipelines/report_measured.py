@@ -113,9 +113,12 @@ def load(uri: str, r: Run, tmp: Path, cache: dict | None = None) -> MeasuredView
     dy = dx if dy_s in ("", "None", "null") else float(dy_s)
     periodic = _param(r, "boundary") == "periodic"
     cache = {} if cache is None else cache
-    key = (hashlib.sha1(meas.tobytes()).hexdigest(), meas.shape, dx, dy)
+    # the measurement's own spacing (tags target_dx/target_dy; older runs: the tile's, equal by default)
+    mdx = float(r.tags.get("target_dx", dx))
+    mdy = float(r.tags.get("target_dy", dy))
+    key = (hashlib.sha1(meas.tobytes()).hexdigest(), meas.shape, mdx, mdy)
     if key not in cache:
-        cache[key] = areal_parameters(meas, dx=dx, dy=dy, periodic=False)
+        cache[key] = areal_parameters(meas, dx=mdx, dy=mdy, periodic=False)
     return MeasuredView(
         run=r, file=os.path.basename(_param(r, "target.path")), unit=r.tags.get("unit", ""), dx=dx, dy=dy,
         periodic=periodic, measurement=meas, tile=tile, target_ndf=tndf, tile_ndf=mndf,

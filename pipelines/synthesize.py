@@ -114,8 +114,9 @@ def run_tags(job: Job, ctx: JobContext, command: str) -> dict:
     }
     if c.uses("schedule"):
         tags["schedule"] = c.schedule.name
-    if getattr(job.target, "unit", None):
-        tags["unit"] = job.target.unit  # of heights, dx and dy (a measured target's)
+    if getattr(job.target, "unit", None) is not None:  # a measured target
+        tags["unit"] = job.target.unit  # of heights, dx and dy
+        tags["target_dx"], tags["target_dy"] = job.target.dx, job.target.dy  # the measurement's own spacing
     if ctx.preset:
         tags["experiment_preset"] = ctx.preset
     if ctx.sweep is not None:
