@@ -27,10 +27,7 @@ with ``g = min(1, 2 <m, z> <w, z> / <w, m>)`` per wall (both hidden parts start 
 
 from __future__ import annotations
 
-import csv
-import io
 import math
-import os
 from dataclasses import dataclass
 
 import numpy as np
@@ -243,20 +240,10 @@ def g2_table(h, target, *, pairs=None, dx: float = 1.0, n_samples=None, rng=None
 
 def g2_to_csv(result: G2Result, path_or_buf=None, *, extra: bool = True) -> str | None:
     """Write the table (:data:`G2_CSV_COLUMNS`, then :data:`G2_EXTRA_COLUMNS` if ``extra``); text if no path."""
+    from .csvfile import write_csv
+
     cols = G2_CSV_COLUMNS + (G2_EXTRA_COLUMNS if extra else ())
-    buf = io.StringIO()
-    w = csv.writer(buf, lineterminator="\n")
-    w.writerow(cols)
-    for row in zip(*(result.table[c] for c in cols)):
-        w.writerow([repr(float(v)) for v in row])
-    if path_or_buf is None:
-        return buf.getvalue()
-    if isinstance(path_or_buf, (str, os.PathLike)):
-        with open(path_or_buf, "w", encoding="utf-8") as f:
-            f.write(buf.getvalue())
-    else:
-        path_or_buf.write(buf.getvalue())
-    return None
+    return write_csv(cols, zip(*(result.table[c] for c in cols)), path_or_buf)
 
 
 def v_groove_g2(pairs, slope: float) -> np.ndarray:

@@ -75,11 +75,8 @@ get many rays per triangle (cheap, short rays) and ``g1_sampling_rmse`` (RMS ove
 
 from __future__ import annotations
 
-import csv
-import io
 import logging
 import math
-import os
 import time
 from dataclasses import dataclass
 
@@ -539,20 +536,10 @@ def masking_curves(h, target, *, theta_deg=np.arange(0, 86, 5), phi_deg=(0, 45, 
 
 def masking_curves_to_csv(curves: dict, path_or_buf=None) -> str | None:
     """Write ``curves["table"]`` (columns :data:`MASKING_CSV_COLUMNS`); returns the text if no path."""
+    from .csvfile import write_csv
+
     table = curves["table"]
-    buf = io.StringIO()
-    w = csv.writer(buf, lineterminator="\n")
-    w.writerow(MASKING_CSV_COLUMNS)
-    for row in zip(*(table[c] for c in MASKING_CSV_COLUMNS)):
-        w.writerow([repr(float(v)) for v in row])
-    if path_or_buf is None:
-        return buf.getvalue()
-    if isinstance(path_or_buf, (str, os.PathLike)):
-        with open(path_or_buf, "w", encoding="utf-8") as f:
-            f.write(buf.getvalue())
-    else:
-        path_or_buf.write(buf.getvalue())
-    return None
+    return write_csv(MASKING_CSV_COLUMNS, zip(*(table[c] for c in MASKING_CSV_COLUMNS)), path_or_buf)
 
 
 # --------------------------------------------------------------------------------------------

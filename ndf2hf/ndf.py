@@ -13,9 +13,6 @@ of ``D(m) cos(theta_m)`` over the hemisphere is 1.
 
 from __future__ import annotations
 
-import csv
-import io
-import os
 from dataclasses import dataclass
 
 import numpy as np
@@ -201,28 +198,12 @@ class NDF:
     # --- CSV -----------------------------------------------------------------------------------
     def to_csv(self, path_or_buf=None) -> str | None:
         """Write the contract's columns, one row per bin (theta-major). Returns text if no path."""
-        buf = io.StringIO()
-        w = csv.writer(buf, lineterminator="\n")
-        w.writerow(CSV_COLUMNS)
-        for i in range(self.theta_bins):
-            for j in range(self.phi_bins):
-                w.writerow(
-                    [
-                        repr(float(self.theta_edges[i])),
-                        repr(float(self.theta_edges[i + 1])),
-                        repr(float(self.phi_edges[j])),
-                        repr(float(self.phi_edges[j + 1])),
-                        repr(float(self.values[i, j])),
-                    ]
-                )
-        if path_or_buf is None:
-            return buf.getvalue()
-        if isinstance(path_or_buf, (str, os.PathLike)):
-            with open(path_or_buf, "w", encoding="utf-8") as f:
-                f.write(buf.getvalue())
-        else:
-            path_or_buf.write(buf.getvalue())
-        return None
+        from .csvfile import write_csv
+
+        te, pe, v = self.theta_edges, self.phi_edges, self.values
+        rows = ((te[i], te[i + 1], pe[j], pe[j + 1], v[i, j])
+                for i in range(self.theta_bins) for j in range(self.phi_bins))
+        return write_csv(CSV_COLUMNS, rows, path_or_buf)
 
     @classmethod
     def from_csv(cls, path) -> NDF:
