@@ -59,9 +59,35 @@ def _bench_annealer(strategy, n, bins):
                     iterations=10**9, seed=kernel_seed(np.random.default_rng(1)))
 
 
+BEFORE = "4ff2cc9"
+
+
+def _kernels_before():
+    """``ndf2hf/kernels.py`` as of :data:`BEFORE`, loaded from git into this process (the
+    comparison needs the old kernel beside the new one, not a copy of it in the tree)."""
+    import importlib.util
+    import subprocess
+    import sys
+    import tempfile
+
+    name = "ndf2hf._kernels_before"
+    if name in sys.modules:
+        return sys.modules[name]
+    root = Path(__file__).resolve().parent.parent
+    src = subprocess.check_output(["git", "-C", str(root), "show", f"{BEFORE}:ndf2hf/kernels.py"])
+    path = Path(tempfile.gettempdir()) / f"ndf2hf_kernels_{BEFORE}.py"
+    path.write_bytes(src)
+    spec = importlib.util.spec_from_file_location(name, path)
+    mod = importlib.util.module_from_spec(spec)
+    sys.modules[name] = mod
+    spec.loader.exec_module(mod)
+    return mod
+
+
 def _run_before(ann, n_steps, record_every):
-    """``ann.run`` through the frozen kernel of 4ff2cc9 (benchmarks/kernels_before.py)."""
-    from kernels_before import STRATEGY_CODES, anneal_chunk
+    """``ann.run`` through the kernel as of commit 4ff2cc9 (read from git: :func:`_kernels_before`)."""
+    kb = _kernels_before()
+    STRATEGY_CODES, anneal_chunk = kb.STRATEGY_CODES, kb.anneal_chunk
 
     st = ann.state
     n_rec = n_steps // record_every + 2
@@ -97,7 +123,7 @@ def compare(seconds, repeats):
     """Old (4ff2cc9) against current kernel, interleaved, best of ``repeats``, in CPU time of this
     (single-threaded) process: both see the same machine load, and CPU time does not count the
     time other processes hold the core, so the ratio holds on a shared machine."""
-    print(f"Kernel before (4ff2cc9, benchmarks/kernels_before.py) and now, moves per CPU second, "
+    print(f"Kernel before ({BEFORE}, read from git) and now, moves per CPU second, "
           f"best of {repeats} interleaved runs of {seconds:g} s:\n")
     print("| strategy | resolution | NDF bins | before (moves/s) | now (moves/s) | now / before |")
     print("|---|---|---|---:|---:|---:|")
