@@ -5,7 +5,6 @@ artifact folder fail in seconds, naming the URI or path."""
 from __future__ import annotations
 
 import shutil
-import socket
 import subprocess
 import time
 
@@ -13,6 +12,7 @@ import pytest
 
 from cli_support import run_main
 from pipeline_support import Store
+from server_support import free_port
 
 
 @pytest.fixture
@@ -81,14 +81,8 @@ def test_ambiguity_and_tune_errors_are_one_line(store, capsys, monkeypatch):
     check("pipelines.report", "report.outt=x", needle="did you mean 'report.out'")
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 def test_unreachable_server_fails_fast(store):
-    uri = f"http://127.0.0.1:{_free_port()}"
+    uri = f"http://127.0.0.1:{free_port()}"
     t = time.monotonic()
     p = store.run("pipelines.synthesize", f"mlflow.tracking_uri={uri}", f"hydra.run.dir={store.tmp / 'out'}")
     _one_line_exit_2(p, uri, "no tracking server answers")

@@ -13,13 +13,8 @@ from __future__ import annotations
 import json
 import os
 import shutil
-import signal
-import socket
 import subprocess
 import sys
-import time
-import urllib.error
-import urllib.request
 from pathlib import Path
 
 import pytest
@@ -27,48 +22,13 @@ import pytest
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 import report_store  # noqa: E402
+from server_support import HOST, free_port, stop, wait_until_up  # noqa: E402
 
-HOST = "127.0.0.1"
 CHROMIUM = shutil.which("chromium") or "/usr/bin/chromium"
 FLAGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking",
          "--disable-component-update", "--disable-sync", "--no-first-run"]
 
 pytestmark = pytest.mark.slow
-
-
-def _free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.bind((HOST, 0))
-        return s.getsockname()[1]
-
-
-def _wait(url: str, proc: subprocess.Popen, log: Path, timeout: float = 90) -> None:
-    opener = urllib.request.build_opener(urllib.request.ProxyHandler({}))
-    start = time.monotonic()
-    while time.monotonic() - start < timeout:
-        if proc.poll() is not None:
-            pytest.fail(f"mlflow server exited with {proc.returncode}:\n{log.read_text()[-3000:]}")
-        try:
-            with opener.open(f"{url}/health", timeout=2) as r:
-                if r.status == 200:
-                    return
-        except (urllib.error.URLError, OSError):
-            pass
-        time.sleep(0.3)
-    pytest.fail(f"mlflow server did not answer within {timeout} s:\n{log.read_text()[-3000:]}")
-
-
-def _stop(proc: subprocess.Popen) -> None:
-    for sig, wait in ((signal.SIGTERM, 15), (signal.SIGKILL, 10)):
-        try:
-            os.killpg(proc.pid, sig)
-        except ProcessLookupError:
-            break
-        try:
-            proc.wait(timeout=wait)
-            break
-        except subprocess.TimeoutExpired:
-            continue
 
 
 @pytest.fixture
@@ -78,7 +38,7 @@ def dashboard(tmp_path):
     pytest.importorskip("playwright.sync_api", reason="playwright is not installed (pip install playwright)")
     runs = [d for d in report_store.designs(1) if d[1]["target.name"] == "beckmann" and d[1]["resolution"] == "8"]
     uri = report_store.make_store(tmp_path / "store", runs)
-    port = _free_port()
+    port = free_port()
     log = tmp_path / "server.log"
     env = {**os.environ, "MLFLOW_DISABLE_TELEMETRY": "true", "MLFLOW_SERVER_ENABLE_JOB_EXECUTION": "false"}
     env["NO_PROXY"] = env["no_proxy"] = f"{HOST},localhost"
@@ -89,14 +49,14 @@ def dashboard(tmp_path):
                                 stdin=subprocess.DEVNULL, start_new_session=True)
     try:
         url = f"http://{HOST}:{port}"
-        _wait(url, proc, log)
+        wait_until_up(url, proc, log, 90)
         from mlflow import MlflowClient
 
         c = MlflowClient(tracking_uri=uri)
         exp = c.get_experiment_by_name(report_store.EXPERIMENT)
         yield url, exp.experiment_id, c.search_runs([exp.experiment_id]), tmp_path / "screens"
     finally:
-        _stop(proc)
+        stop(proc)
     assert proc.poll() is not None
 
 

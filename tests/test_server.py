@@ -9,29 +9,18 @@ process id, whatever the test's outcome.
 from __future__ import annotations
 
 import os
-import signal
-import socket
 import subprocess
 import sys
-import time
-import urllib.error
-import urllib.request
 from pathlib import Path
 
 import pytest
 
 from pipeline_support import ROOT, Store
+from server_support import HOST, free_port, stop, wait_until_up
 from pipelines.synthesize import ARTIFACTS
 
-HOST = "127.0.0.1"  # loopback only
 SCRIPT = ROOT / "scripts" / "tracking_server.sh"
 STARTUP_TIMEOUT_S = 60
-
-
-def free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.bind((HOST, 0))
-        return s.getsockname()[1]
 
 
 def server_env(base: dict[str, str]) -> dict[str, str]:
@@ -40,37 +29,6 @@ def server_env(base: dict[str, str]) -> dict[str, str]:
                 "PYTHON": sys.executable})  # the script runs `$PYTHON -m mlflow server`
     env["NO_PROXY"] = env["no_proxy"] = ",".join(filter(None, [HOST, "localhost", env.get("NO_PROXY")]))
     return env
-
-
-def wait_until_up(url: str, proc: subprocess.Popen, log: Path) -> float:
-    """Poll ``url``/health until it answers 200; returns the seconds it took."""
-    opener = urllib.request.build_opener(urllib.request.ProxyHandler({}))  # never via a proxy
-    start = time.monotonic()
-    while time.monotonic() - start < STARTUP_TIMEOUT_S:
-        if proc.poll() is not None:
-            pytest.fail(f"mlflow server exited with {proc.returncode}:\n{log.read_text()[-3000:]}")
-        try:
-            with opener.open(f"{url}/health", timeout=2) as r:
-                if r.status == 200:
-                    return time.monotonic() - start
-        except (urllib.error.URLError, OSError):
-            pass
-        time.sleep(0.25)
-    pytest.fail(f"mlflow server did not answer within {STARTUP_TIMEOUT_S} s:\n{log.read_text()[-3000:]}")
-
-
-def stop(proc: subprocess.Popen) -> None:
-    """SIGTERM to the server's process group (its pid), then SIGKILL if it lingers."""
-    for sig, wait in ((signal.SIGTERM, 15), (signal.SIGKILL, 10)):
-        try:
-            os.killpg(proc.pid, sig)
-        except ProcessLookupError:
-            break
-        try:
-            proc.wait(timeout=wait)
-            break
-        except subprocess.TimeoutExpired:
-            continue
 
 
 @pytest.fixture
@@ -87,7 +45,7 @@ def server(tmp_path):
         proc = subprocess.Popen(cmd, cwd=root, env=server_env(os.environ), stdout=out, stderr=subprocess.STDOUT,
                                 stdin=subprocess.DEVNULL, start_new_session=True)
     try:
-        wait_until_up(f"http://{HOST}:{port}", proc, log)
+        wait_until_up(f"http://{HOST}:{port}", proc, log, STARTUP_TIMEOUT_S)
         yield f"http://{HOST}:{port}", root
     finally:
         stop(proc)
