@@ -141,6 +141,9 @@ def _probe_writable(folder: Path, what: str, hint: str) -> None:
         raise ValueError(f"{what} {folder} is not writable ({e.strerror or e}); {hint}") from None
 
 
+_CHECKED: dict[tuple[str, str], str | None] = {}
+
+
 def check_store(uri: str, experiment: str, *, timeout_s: float = STORE_CHECK_TIMEOUT_S) -> str | None:
     """Check, in at most about ``timeout_s`` seconds and before any run starts, that runs can be
     recorded at ``uri``: a server answers, or a sqlite file (and its folder) is writable, and the
@@ -148,9 +151,18 @@ def check_store(uri: str, experiment: str, *, timeout_s: float = STORE_CHECK_TIM
     experiment (so a sweep's workers never race to create a sqlite file). Returns the experiment
     id (None for servers, checked by a request only).
 
+    Checked once per process and (store, experiment): the command-line checks and the job share it.
+
     Raises:
         ValueError: one line naming the URI or path and what to do.
     """
+    if (uri, experiment) in _CHECKED:
+        return _CHECKED[(uri, experiment)]
+    _CHECKED[(uri, experiment)] = exp_id = _check_store(uri, experiment, timeout_s)
+    return exp_id
+
+
+def _check_store(uri: str, experiment: str, timeout_s: float) -> str | None:
     if uri.startswith(("http://", "https://")):
         import urllib.error
         import urllib.request
