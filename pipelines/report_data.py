@@ -32,7 +32,7 @@ import numpy as np
 
 #: Params that are bookkeeping, not part of an experiment's design.
 IGNORED_PREFIXES = ("mlflow.", "analysis.", "debug.", "hydra.")
-IGNORED = {"progress", "checkpoint_every_s", "resume", "record_points"}
+IGNORED = {"progress", "checkpoint_every_s", "resume", "record_points", "relaunch", "threads"}
 #: Params that define a set (with every ``target.*`` and ``ndf.*`` param).
 SET_PARAMS = ("resolution", "boundary", "dx")
 SET_PREFIXES = ("target.", "ndf.")
