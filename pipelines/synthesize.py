@@ -261,9 +261,10 @@ def solve_and_record(job: Job, rec, *, monitor=None, progress=None, details: dic
     if progress is not None:
         progress.finish(result)
     curves = ANNEAL_CURVES if job.strategy in ndf2hf.ANNEAL_STRATEGIES else ("mse",)
-    rec.log_curves(result.history, start_ms=start_ms, wall_time_s=result.wall_time_s, keys=curves)
     metrics = analysis.summary_metrics(result)
+    # files first, then the network: should the store fail now, local_dir holds the heightfield
     metrics.update(analysis.write_artifacts(rec.local_dir, job, result, details))
+    rec.log_curves(result.history, start_ms=start_ms, wall_time_s=result.wall_time_s, keys=curves)
     rec.log_metrics(metrics)
     rec.set_tags({"stop_status": result.status, "stop_message": result.message})
     if monitor is not None and result.checkpoint is not None and result.status not in ("converged", "max_iterations"):
