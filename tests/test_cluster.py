@@ -92,10 +92,11 @@ class Cluster:
         return subprocess.run(self.sweep_cmd(tmp, experiment, *overrides, python=python, sweep_dir=sweep_dir),
                               cwd=tmp, env=self.env(), capture_output=True, text=True, timeout=timeout)
 
-    def popen_sweep(self, tmp: Path, experiment: str, *overrides, sweep_dir=None):
+    def popen_sweep(self, tmp: Path, experiment: str, *overrides, sweep_dir=None, env=None):
         log = open(tmp / "sweep.log", "w")
         return subprocess.Popen(self.sweep_cmd(tmp, experiment, *overrides, sweep_dir=sweep_dir), cwd=tmp,
-                                env=self.env(), stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL)
+                                env=self.env(**(env or {})), stdout=log, stderr=subprocess.STDOUT,
+                                stdin=subprocess.DEVNULL)
 
 
 def _value(lines: str, key: str) -> str:
@@ -214,10 +215,14 @@ def _job_logs(sweep_dir: Path) -> dict[int, str]:
     return out
 
 
-def test_tracking_server_restarted_mid_sweep(cluster, tmp_path):
+@pytest.mark.parametrize("retries", ["default", "patient"])
+def test_tracking_server_restarted_mid_sweep(cluster, tmp_path, retries):
+    """default: the client gives up after ~7 s (3 retries); patient: MLFLOW_HTTP_REQUEST_MAX_RETRIES=6
+    (~63 s) rides out the outage, and every job FINISHES."""
     exp = _exp("restart")
     n = 6
-    proc = cluster.popen_sweep(tmp_path, exp, *SLURM, "iterations=300", f"seed=range({n})")
+    env = {"MLFLOW_HTTP_REQUEST_MAX_RETRIES": "6"} if retries == "patient" else {}
+    proc = cluster.popen_sweep(tmp_path, exp, *SLURM, "iterations=300", f"seed=range({n})", env=env)
     try:
         _wait(lambda: len(_split(cluster.runs(exp))[1]) >= 1, 180, "the first run on the server")
         pid = int((cluster.dir / "pids" / "mlflow.pid").read_text().split()[0])
@@ -249,16 +254,22 @@ def test_tracking_server_restarted_mid_sweep(cluster, tmp_path):
         if finished:
             _check_finished(c, finished[0], tmp_path)
             outcome[k] = "finished"
-        elif kept:
+        elif by_num.get(k):
+            # its run started, the server went away: the job names the folder that keeps it all
+            assert kept, logs[k][-3000:]
             h = np.load(Path(kept[-1]) / "heightfield.npy")  # the heightfield, kept locally
-            assert h.shape == (8, 8)
-            outcome[k] = "kept locally"
+            assert h.shape == (8, 8) and np.isfinite(h).all()
+            assert (Path(kept[-1]) / "history.csv").is_file()
+            outcome[k] = f"{by_num[k][0].info.status} on the server, kept locally"
         else:
-            # it could not even start its run: nothing was computed, and the job says why
-            assert re.search(r"(ConnectionError|MlflowException|Max retries|Connection refused|API request)",
-                             logs[k]), logs[k][-3000:]
-            outcome[k] = "not started"
-    print("\njobs across a server restart:", outcome)
+            # it could not even start its run (the relaunch check or the run's creation failed):
+            # nothing was computed, and the job's log says why
+            assert "Connection refused" in logs[k], logs[k][-3000:]
+            assert not list((tmp_path / "multi" / str(k)).rglob("heightfield.npy"))
+            outcome[k] = "no run (server down at its start)"
+    print(f"\njobs across a server restart ({retries} retries):", outcome)
+    if retries == "patient":
+        assert set(outcome.values()) == {"finished"}, outcome
     if set(outcome.values()) != {"finished"}:
         assert rc != 0, sweep_log[-3000:]  # not silent
     else:
@@ -325,6 +336,7 @@ def test_relaunch_after_a_cancelled_array_skips_finished_jobs(cluster, tmp_path)
           120, "the cancelled array to drain")
     first = _split(cluster.runs(exp))[1]
     done_before = {r.data.params["seed"]: r.info.run_id for r in first if r.info.status == "FINISHED"}
+    broken = [r for r in first if r.info.status in ("KILLED", "FAILED")]  # stopped mid-run by scancel
     assert 2 <= len(done_before) < n, [(r.data.params["seed"], r.info.status) for r in first]
 
     p = cluster.sweep(tmp_path, exp, *args, sweep_dir=tmp_path / "second", timeout=600)
@@ -336,6 +348,10 @@ def test_relaunch_after_a_cancelled_array_skips_finished_jobs(cluster, tmp_path)
     new = [r for r in children if r.data.tags["sweep_id"] == second.data.tags["sweep_id"]]
     assert sorted(r.data.params["seed"] for r in new) == sorted(set(map(str, range(n))) - set(done_before))
     assert all(r.info.status == "FINISHED" for r in new)
+    m = second.data.metrics
+    assert m.get("sweep_n_resumed", 0) + m.get("sweep_n_rerun", 0) == len(broken)
+    resumed = [r for r in new if "resumed_from" in r.data.tags]
+    assert {r.data.tags["resumed_from"] for r in resumed} <= {r.info.run_id for r in broken}
     finished_per_seed = {}
     for r in children:
         if r.info.status == "FINISHED":
