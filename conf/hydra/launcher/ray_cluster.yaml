@@ -17,5 +17,7 @@ defaults:
 ray:
   init:
     address: ${oc.env:RAY_ADDRESS,auto}   # the cluster to join; never starts a private one
+    object_store_memory: null # set by the cluster, not here (the plugin's 75 MB default is refused
+                              #   when joining an existing cluster)
   remote:
     num_cpus: 1               # cores reserved per job

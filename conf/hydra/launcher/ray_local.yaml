@@ -8,9 +8,8 @@
 # file cannot itself be called ray.yaml: a file of that name in conf/ would shadow the plugin's
 # config, and Hydra would then find this file when looking for its parent.
 # To use an existing cluster instead (this project installed on its nodes, the MLflow store reachable
-# from them, e.g. a tracking server: scripts/tracking_server.sh), name it and drop the local-only keys:
-#   hydra.launcher.ray.init.address=auto '~hydra.launcher.ray.init.num_cpus' \
-#   '~hydra.launcher.ray.init._node_ip_address'
+# from them, e.g. a tracking server: scripts/tracking_server.sh), use the preset
+#   hydra/launcher=ray_cluster hydra.launcher.ray.init.address=HOST:PORT
 # Every key is passed on: ray.init.* to ray.init(), ray.remote.* to ray.remote() of each job.
 defaults:
   - ray             # the plugin's config in this group (hydra_plugins.hydra_ray_launcher)
