@@ -9,6 +9,7 @@
 #   scripts/local_cluster.sh status   # MLFLOW_TRACKING_URI=..., BACKEND_STORE_URI=postgresql://...,
 #                                     #   one line per service; exit 0 when all run, 3 otherwise
 #   scripts/local_cluster.sh down     # stop what `up` started, by the pids in DIR/pids (nothing else)
+#   scripts/local_cluster.sh install  # only install what is missing (CI does this before the tests)
 #
 # Then:
 #   python -m pipelines.synthesize -m hydra/launcher=slurm hydra.launcher.partition=debug \
@@ -130,18 +131,26 @@ start_munge() {
 }
 
 # --- slurm ------------------------------------------------------------------------------------------
-link_conf() {  # link_conf NAME: /etc/slurm/NAME -> DIR/slurm/NAME, unless someone else's file is there
-    local dst="/etc/slurm/$1" src="$DIR/slurm/$1"
+link_conf() {  # link_conf NAME [check]: /etc/slurm/NAME -> DIR/slurm/NAME, unless someone else's file is there
+    local dst="/etc/slurm/$1" src="$DIR/slurm/$1" check="${2:-}"
     mkdir -p /etc/slurm
     if [[ -L "$dst" && "$(readlink "$dst")" == "$src" ]]; then return 0; fi
+    if [[ -n "$check" && ! -e "$dst" && ! -L "$dst" ]]; then return 0; fi
     if [[ -e "$dst" || -L "$dst" ]]; then
         if [[ -L "$dst" && "$(readlink "$dst")" == */slurm/"$1" ]] && grep -q "$MARK" "$dst" 2>/dev/null; then
-            rm -f "$dst"  # an earlier local cluster of ours in another folder
+            local other; other="$(dirname "$(dirname "$(readlink "$dst")")")"
+            local opid; opid="$(head -n1 "$other/pids/slurmctld.pid" 2>/dev/null | tr -dc '0-9' || true)"
+            if [[ -n "$opid" && -r "/proc/$opid/cmdline" ]] && tr '\0' ' ' < "/proc/$opid/cmdline" | grep -q slurmctld; then
+                die "another local cluster runs in $other: NDF2HF_CLUSTER_DIR=$other $0 down (or use it)"
+            fi
+            [[ -n "$check" ]] || rm -f "$dst"  # an earlier local cluster of ours, in another folder, no longer running
+        elif [[ -L "$dst" && ! -e "$dst" && "$(readlink "$dst")" == */slurm/"$1" ]]; then
+            [[ -n "$check" ]] || rm -f "$dst"  # a dangling link of ours (its scratch folder was deleted)
         else
             die "$dst exists and is not ours; move it away, or use that cluster"
         fi
     fi
-    ln -s "$src" "$dst"
+    [[ -n "$check" ]] || ln -s "$src" "$dst"
 }
 write_slurm_conf() {
     local node cpus mem
@@ -320,6 +329,7 @@ cmd_up() {
     [[ "$(id -u)" == 0 ]] || die "run as root (slurmd runs as root; apt-get)"
     mkdir -p "$PIDS" "$LOGS"
     install_missing
+    link_conf slurm.conf check  # before starting anything: is /etc/slurm free for us?
     pick_ports
     start_munge
     start_slurm
@@ -377,6 +387,7 @@ cmd_down() {
 
 case "${1:-}" in
     up) cmd_up ;;
+    install) [[ "$(id -u)" == 0 ]] || die "run as root (apt-get)"; mkdir -p "$PIDS" "$LOGS"; install_missing ;;
     down) cmd_down ;;
     status) cmd_status ;;
     -h|--help|"") sed -n '2,/^set -euo/p' "$0" | sed '$d; s/^# \{0,1\}//'; [[ -n "${1:-}" ]] ;;
