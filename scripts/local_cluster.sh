@@ -370,8 +370,9 @@ cmd_down() {
     load_ports
     stop_pid mlflow group
     if alive postgres; then
-        local bin; bin="$(pg_bin)"
+        local bin pgpid; bin="$(pg_bin)"; pgpid="$(pid_of postgres)"
         pg_as "$bin/pg_ctl" -D "$DIR/pg/data" -m fast -w stop >/dev/null 2>&1 || true
+        alive postgres || { rm -f "$PIDS/postgres.pid"; say "stopped postgres (pid $pgpid)"; }
     fi
     stop_pid postgres
     stop_pid slurmd
