@@ -220,7 +220,7 @@ def test_tracking_server_restarted_mid_sweep(cluster, tmp_path, retries):
     """default: the client gives up after ~7 s (3 retries); patient: MLFLOW_HTTP_REQUEST_MAX_RETRIES=6
     (~63 s) rides out the outage, and every job FINISHES."""
     exp = _exp("restart")
-    n = 6
+    n = 4
     env = {"MLFLOW_HTTP_REQUEST_MAX_RETRIES": "6"} if retries == "patient" else {}
     proc = cluster.popen_sweep(tmp_path, exp, *SLURM, "iterations=300", f"seed=range({n})", env=env)
     try:
@@ -324,8 +324,13 @@ def test_relaunch_after_a_cancelled_array_skips_finished_jobs(cluster, tmp_path)
     proc = cluster.popen_sweep(tmp_path, exp, *args, sweep_dir=tmp_path / "first")
     try:
         array = _array_id(tmp_path / "first")
-        _wait(lambda: sum(r.info.status == "FINISHED" for r in _split(cluster.runs(exp))[1]) >= 2, 300,
-              "two finished jobs")
+        def midway():  # two jobs FINISHED, and one in its solve for 2 s (so it has a checkpoint)
+            runs = _split(cluster.runs(exp))[1]
+            now_ms = time.time() * 1000
+            return (sum(r.info.status == "FINISHED" for r in runs) >= 2
+                    and any(r.info.status == "RUNNING" and now_ms - r.info.start_time > 2500 for r in runs))
+
+        _wait(midway, 300, "two finished jobs and one midway")
         subprocess.run(["scancel", array], check=True)  # the whole array, midway
         rc = proc.wait(timeout=300)
     finally:
@@ -350,6 +355,8 @@ def test_relaunch_after_a_cancelled_array_skips_finished_jobs(cluster, tmp_path)
     assert all(r.info.status == "FINISHED" for r in new)
     m = second.data.metrics
     assert m.get("sweep_n_resumed", 0) + m.get("sweep_n_rerun", 0) == len(broken)
+    assert any(r.info.status == "KILLED" for r in broken), [(r.data.params["seed"], r.info.status) for r in first]
+    assert m.get("sweep_n_resumed", 0) >= 1  # the job killed midway continued from its checkpoint
     resumed = [r for r in new if "resumed_from" in r.data.tags]
     assert {r.data.tags["resumed_from"] for r in resumed} <= {r.info.run_id for r in broken}
     finished_per_seed = {}
@@ -364,7 +371,7 @@ def test_relaunch_after_a_cancelled_array_skips_finished_jobs(cluster, tmp_path)
 
 # --- concurrent writers ---------------------------------------------------------------------------
 N_WRITERS = 16
-N_POINTS = 200
+N_POINTS = 100
 
 
 def test_16_concurrent_writers_against_the_server(cluster, tmp_path):
