@@ -487,9 +487,19 @@ def finish_sweep(info: dict, *, failed: bool = False) -> str:
         metrics.update({f"sweep_n_{k}": v for k, v in relaunch.items()})
         logger.info("sweep %s relaunched: %s", info["sweep_id"],
                     ", ".join(f"{v} {k}" for k, v in sorted(relaunch.items())))
+    # jobs launched that left no run here (their store was unreachable when they started): say so
+    expected = info.get("n_jobs_launched")
+    missing = 0
+    if expected is not None:
+        missing = max(0, int(expected) - len(children) - relaunch.get("skipped", 0))
+        metrics["sweep_n_launched"] = int(expected)
+        metrics["sweep_n_missing"] = missing
+        if missing:
+            logger.error("sweep %s: %d of %d launched jobs left no run in %s (see their job logs in %s)",
+                         info["sweep_id"], missing, expected, info["tracking_uri"], info["sweep_dir"])
     log_metrics(c, run_id, metrics)
     log_artifacts(c, run_id, [Path(info["sweep_dir"]) / "multirun.yaml"])
-    status = "FAILED" if (failed or n_failed) else "FINISHED"
+    status = "FAILED" if (failed or n_failed or missing) else "FINISHED"
     end_run(c, run_id, status)
     logger.info("sweep %s: %d jobs, %d failed; parent run %s %s", info["sweep_id"], len(children),
                 n_failed, run_id, status)
@@ -564,7 +574,8 @@ class TrackingCallback(Callback):
         )
         info = {"sweep_id": sweep_id, "parent_run_id": run_id, "tracking_uri": uri,
                 "experiment": experiment, "experiment_id": exp_id, "sweep_dir": str(sweep_dir),
-                "swept_keys": swept_keys(overrides), "threads_per_job": threads_per_job(config)}
+                "swept_keys": swept_keys(overrides), "threads_per_job": threads_per_job(config),
+                "n_jobs_launched": n_sweep_jobs(config)}
         (sweep_dir / SWEEP_FILE).write_text(json.dumps(info, indent=2), encoding="utf-8")
         _OPEN_SWEEPS[run_id] = info
         logger.info("sweep %s: parent run %s in %s (experiment %s)", sweep_id, run_id, uri, experiment)
@@ -574,6 +585,23 @@ class TrackingCallback(Callback):
         if info is not None and info.get("parent_run_id") in _OPEN_SWEEPS:
             if finish_sweep(_OPEN_SWEEPS[info["parent_run_id"]]) == "FAILED":
                 sys.exit(1)  # the other jobs ran; the listing of failed ones is logged above
+
+
+def n_sweep_jobs(config: DictConfig) -> int | None:
+    """The number of jobs a basic-sweeper multirun launches (None for other sweepers)."""
+    if "basic_sweeper" not in str(OmegaConf.select(config, "hydra.sweeper._target_") or ""):
+        return None
+    try:
+        from hydra._internal.core_plugins.basic_sweeper import BasicSweeper
+        from hydra.core.override_parser.overrides_parser import OverridesParser
+
+        args = [f"{k}={v}" for k, v in (OmegaConf.select(config, "hydra.sweeper.params") or {}).items()]
+        args += [str(o) for o in OmegaConf.to_container(config.hydra.overrides.task)]
+        parsed = OverridesParser.create().parse_overrides(args)
+        return sum(len(batch) for batch in BasicSweeper.split_arguments(parsed, None))
+    except Exception as e:  # noqa: BLE001 - counting is a courtesy; the sweep itself decides
+        logger.debug("could not count the sweep's jobs: %s", e)
+        return None
 
 
 def threads_per_job(config: DictConfig) -> int | None:
