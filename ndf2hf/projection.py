@@ -49,6 +49,8 @@ logger = logging.getLogger(__name__)
 
 _C, _P = CommonOptions, ProjectionOptions  # the defaults' one home
 _FFT_WORKERS = 2
+#: 1-D transport steps per iteration of the stretched (anisotropic Beckmann / GGX) matching
+STRETCHED_SLICES = 32
 
 
 @dataclass(frozen=True)
@@ -163,6 +165,92 @@ def rank_match_stretched(sx: np.ndarray, sy: np.ndarray, tan_quantile, alpha_x: 
             idx = order[a:b]
             r_new[idx[np.argsort(r[idx], kind="stable")]] = tan_quantile((np.arange(b - a) + 0.5) / (b - a))
     return alpha_x * r_new * np.cos(ang_new), alpha_y * r_new * np.sin(ang_new)
+
+
+def projected_quantile_table(radius_quantile, n_radii: int = 2048, n_grid: int = 2049) -> tuple[np.ndarray, np.ndarray]:
+    """``(cdf, x)``: the CDF of the 1-D projection ``x = u . d`` (any unit ``d``) of an isotropic 2-D
+    distribution whose radius has quantile function ``radius_quantile``, tabulated for interpolation.
+
+    ``P(u . d <= x) = E_R[1 - arccos(clip(x / R, -1, 1)) / pi]`` (the azimuth is uniform and
+    independent of the radius), by the midpoint rule over ``n_radii`` radial quantiles crowded into the
+    tail (levels ``1 - (1 - t)^2``, weighted); ``x`` runs over
+    a grid that follows the distribution (radial quantiles, both signs), so heavy tails are covered.
+    """
+    t = (np.arange(n_radii) + 0.5) / n_radii
+    qr = 1.0 - (1.0 - t) ** 2  # quantile levels crowded into the tail, weighted by dq/dt
+    wr = 1.0 - t
+    wr /= wr.sum()
+    r = np.asarray(radius_quantile(qr), dtype=np.float64)
+    rq = np.asarray(radius_quantile(1.0 - (1.0 - np.linspace(0.0, 1.0, n_grid // 2 + 1)[1:-1]) ** 4), dtype=np.float64)
+    rmax = float(r[-1])
+    pos = np.unique(np.concatenate([rq, np.linspace(0.0, rmax, n_grid // 2 + 1)[1:]]))
+    x = np.concatenate([-pos[::-1], [0.0], pos])
+    cdf = np.empty(x.size)
+    for a in range(0, x.size, 256):  # blocks of (256, n_radii)
+        xb = x[a:a + 256, None]
+        cdf[a:a + 256] = 1.0 - np.arccos(np.clip(xb / np.where(r > 0, r, np.inf)[None, :], -1.0, 1.0)) @ wr / np.pi
+    cdf = np.maximum.accumulate(cdf)
+    cdf[x.size // 2] = 0.5
+    return cdf, x
+
+
+def _rank_order(p: np.ndarray, idx: np.ndarray, bits: int) -> np.ndarray:
+    """A permutation sorting ``p`` (ties and values equal to about 1e-9 relative in arbitrary but
+    deterministic order): one ``int64`` sort of the order-preserving bit pattern of ``p``, its low
+    ``bits`` bits replaced by the index (about twice as fast as ``argsort``)."""
+    k = p.view(np.int64)
+    k = k ^ ((k >> 63) & np.int64(0x7FFFFFFFFFFFFFFF))  # IEEE doubles ordered as signed integers
+    k = (k >> bits) << bits
+    k |= idx
+    k.sort()
+    return k & np.int64((1 << bits) - 1)
+
+
+class SlicedStretchedMatcher:
+    """Sliced optimal transport of stretched slopes ``u = (s_x / alpha_x, s_y / alpha_y)``.
+
+    The target is isotropic in ``u``, so its projection on every direction ``d`` has one 1-D
+    distribution (:func:`projected_quantile_table`). One call makes ``slices`` 1-D optimal-transport
+    steps: for direction ``d_k`` (angles following the golden-ratio sequence over [0, pi), continued
+    from call to call), the facets sorted by ``u . d_k`` are moved along ``d_k`` onto that
+    distribution's quantiles at ``(i + 0.5) / N``. Every step is a small displacement once the facets
+    are near the target (1-D transport of an almost matched sample), so the least-squares integration
+    keeps most of it; repeated steps match the joint 2-D distribution, not only the radius and the
+    azimuth separately, and the iterates drive it far below the error of i.i.d. samples.
+    """
+
+    GOLDEN = (math.sqrt(5.0) - 1.0) / 2.0
+
+    def __init__(self, radius_quantile, alpha_x: float, alpha_y: float, slices: int):
+        self.alpha_x, self.alpha_y = float(alpha_x), float(alpha_y)
+        self.slices = int(slices)
+        self.cdf, self.x = projected_quantile_table(radius_quantile)
+        self.k = 0
+        self._n = -1
+
+    def _prepare(self, n: int) -> None:
+        if n != self._n:
+            self._n = n
+            self._bits = max(1, int(n - 1).bit_length())
+            self._idx = np.arange(n, dtype=np.int64)
+            self._q = np.interp((np.arange(n) + 0.5) / n, self.cdf, self.x)
+
+    def __call__(self, sx: np.ndarray, sy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        n = sx.size
+        self._prepare(n)
+        ux = sx / self.alpha_x
+        uy = sy / self.alpha_y
+        d = np.empty(n)
+        for _ in range(self.slices):
+            a = math.pi * ((self.k * self.GOLDEN) % 1.0)
+            self.k += 1
+            c, s = math.cos(a), math.sin(a)
+            p = c * ux + s * uy
+            o = _rank_order(p, self._idx, self._bits)
+            d[o] = self._q - p[o]
+            ux += c * d
+            uy += s * d
+        return self.alpha_x * ux, self.alpha_y * uy
 
 
 def _weighted_quantile_table(values: np.ndarray, weights: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -375,8 +463,11 @@ def make_matcher(target, loss_ndf: NDF, *, theta_res_deg: float = 0.05, phi_sect
         def tan_q(q):
             return np.tan(np.radians(unit_dist.theta_quantiles(q)))
 
-        def match(sx, sy):
-            return rank_match_stretched(sx, sy, tan_q, target.alpha_x, target.alpha_y, stretched_sectors)
+        if STRETCHED_SLICES > 0:
+            match = SlicedStretchedMatcher(tan_q, target.alpha_x, target.alpha_y, STRETCHED_SLICES)
+        else:
+            def match(sx, sy):
+                return rank_match_stretched(sx, sy, tan_q, target.alpha_x, target.alpha_y, stretched_sectors)
     else:
         mode = "theta" if loss_ndf.phi_bins == 1 else "polar"
         dist = slope_distribution(target, loss_ndf=loss_ndf, isotropic=mode == "theta",
