@@ -18,6 +18,15 @@ The target distribution is tabulated on a fine grid (``theta_res_deg``, ``phi_se
 ``target.ndf`` (true-area frequencies times ``cos(theta)`` at the fine bin centre), piecewise uniform
 within fine bins; a table that cannot be refined is used at its own bins.
 
+Anisotropic analytic lobes (``target.slope_family() == "stretched"``) are matched in stretched slope
+space ``u = (s_x / alpha_x, s_y / alpha_y)``, where they are isotropic. Light-tailed ones (Beckmann:
+unit-roughness probability of ``|u| > 10`` below ``SLICED_MAX_TAIL``) by sliced optimal transport
+(:class:`SlicedStretchedMatcher`: ``STRETCHED_SLICES`` 1-D transports along golden-ratio directions per
+iteration), which matches the joint 2-D distribution: at 1024^2 the held-out error of anisotropic
+Beckmann falls about 15x below the i.i.d. level, where per-sector rank matching sat at that level
+(the radii within a sector were coupled to the azimuths at random). Heavy-tailed ones (GGX) keep the
+per-sector matching (:func:`rank_match_stretched`), which did better for them.
+
 A target that has its own facets (``target.facet_sample()``, e.g. a
 :class:`~ndf2hf.targets.MeasuredTarget`) is matched to *their* distribution instead, not to a
 binned table: by rank, facets get the target facets' weighted azimuth quantiles and, within each of
@@ -43,6 +52,7 @@ from .metrics import mse
 from .ndf import NDF, measure_ndf, uniform_edges
 from .options import CommonOptions, ProjectionOptions
 from .result import CallbackState, History, SynthesisResult
+from .sliced_kernels import slice_step
 from .surfaces import gaussian_heightfield
 
 logger = logging.getLogger(__name__)
@@ -51,6 +61,8 @@ _C, _P = CommonOptions, ProjectionOptions  # the defaults' one home
 _FFT_WORKERS = 2
 #: 1-D transport steps per iteration of the stretched (anisotropic Beckmann / GGX) matching
 STRETCHED_SLICES = 32
+#: the sliced matching is for light-tailed lobes: unit-roughness projected-area probability of |u| > 10 below this
+SLICED_MAX_TAIL = 1e-6
 
 
 @dataclass(frozen=True)
@@ -172,13 +184,13 @@ def projected_quantile_table(radius_quantile, n_radii: int = 2048, n_grid: int =
     distribution whose radius has quantile function ``radius_quantile``, tabulated for interpolation.
 
     ``P(u . d <= x) = E_R[1 - arccos(clip(x / R, -1, 1)) / pi]`` (the azimuth is uniform and
-    independent of the radius), by the midpoint rule over ``n_radii`` radial quantiles crowded into the
-    tail (levels ``1 - (1 - t)^2``, weighted); ``x`` runs over
-    a grid that follows the distribution (radial quantiles, both signs), so heavy tails are covered.
+    independent of the radius), by the midpoint rule over ``n_radii`` radial quantiles at levels
+    ``(1 - cos(pi t)) / 2`` (crowded at both ends, weighted); ``x`` runs over a grid that follows the
+    distribution (radial quantiles, both signs, and a uniform grid), so heavy tails are covered.
     """
     t = (np.arange(n_radii) + 0.5) / n_radii
-    qr = 1.0 - (1.0 - t) ** 2  # quantile levels crowded into the tail, weighted by dq/dt
-    wr = 1.0 - t
+    qr = 0.5 - 0.5 * np.cos(np.pi * t)  # levels crowded at both ends (the kink of arccos(x / R)
+    wr = np.sin(np.pi * t)  # at R = |x| is resolved for small |x|; the tail), weighted by dq/dt
     wr /= wr.sum()
     r = np.asarray(radius_quantile(qr), dtype=np.float64)
     rq = np.asarray(radius_quantile(1.0 - (1.0 - np.linspace(0.0, 1.0, n_grid // 2 + 1)[1:-1]) ** 4), dtype=np.float64)
@@ -192,18 +204,6 @@ def projected_quantile_table(radius_quantile, n_radii: int = 2048, n_grid: int =
     cdf = np.maximum.accumulate(cdf)
     cdf[x.size // 2] = 0.5
     return cdf, x
-
-
-def _rank_order(p: np.ndarray, idx: np.ndarray, bits: int) -> np.ndarray:
-    """A permutation sorting ``p`` (ties and values equal to about 1e-9 relative in arbitrary but
-    deterministic order): one ``int64`` sort of the order-preserving bit pattern of ``p``, its low
-    ``bits`` bits replaced by the index (about twice as fast as ``argsort``)."""
-    k = p.view(np.int64)
-    k = k ^ ((k >> 63) & np.int64(0x7FFFFFFFFFFFFFFF))  # IEEE doubles ordered as signed integers
-    k = (k >> bits) << bits
-    k |= idx
-    k.sort()
-    return k & np.int64((1 << bits) - 1)
 
 
 class SlicedStretchedMatcher:
@@ -228,29 +228,20 @@ class SlicedStretchedMatcher:
         self.k = 0
         self._n = -1
 
-    def _prepare(self, n: int) -> None:
-        if n != self._n:
-            self._n = n
-            self._bits = max(1, int(n - 1).bit_length())
-            self._idx = np.arange(n, dtype=np.int64)
-            self._q = np.interp((np.arange(n) + 0.5) / n, self.cdf, self.x)
-
     def __call__(self, sx: np.ndarray, sy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         n = sx.size
-        self._prepare(n)
-        ux = sx / self.alpha_x
-        uy = sy / self.alpha_y
-        d = np.empty(n)
+        if n != self._n:
+            self._n = n
+            self._q = np.interp((np.arange(n) + 0.5) / n, self.cdf, self.x)
+        u = np.empty((n, 2))
+        u[:, 0] = sx / self.alpha_x
+        u[:, 1] = sy / self.alpha_y
         for _ in range(self.slices):
             a = math.pi * ((self.k * self.GOLDEN) % 1.0)
             self.k += 1
-            c, s = math.cos(a), math.sin(a)
-            p = c * ux + s * uy
-            o = _rank_order(p, self._idx, self._bits)
-            d[o] = self._q - p[o]
-            ux += c * d
-            uy += s * d
-        return self.alpha_x * ux, self.alpha_y * uy
+            slice_step(u, math.cos(a), math.sin(a), self._q)
+        return self.alpha_x * u[:, 0], self.alpha_y * u[:, 1]
+
 
 
 def _weighted_quantile_table(values: np.ndarray, weights: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -444,8 +435,9 @@ def make_matcher(target, loss_ndf: NDF, *, theta_res_deg: float = 0.05, phi_sect
     """The rank-matching step for ``target``: ``(mode, match)`` with ``match(sx, sy) -> (sx', sy')``.
 
     ``mode`` is ``"empirical"`` (the target's own facets, :func:`rank_match_empirical`),
-    ``"stretched"`` (anisotropic Beckmann / GGX, :func:`rank_match_stretched`), ``"theta"`` or
-    ``"polar"`` (a tabulated fine distribution, :func:`rank_match`).
+    ``"sliced"`` (anisotropic light-tailed lobes such as Beckmann, :class:`SlicedStretchedMatcher`),
+    ``"stretched"`` (anisotropic heavy-tailed lobes such as GGX, :func:`rank_match_stretched`),
+    ``"theta"`` or ``"polar"`` (a tabulated fine distribution, :func:`rank_match`).
     """
     family = target.slope_family() if callable(getattr(target, "slope_family", None)) else "binned"
     if family == "empirical":
@@ -463,9 +455,11 @@ def make_matcher(target, loss_ndf: NDF, *, theta_res_deg: float = 0.05, phi_sect
         def tan_q(q):
             return np.tan(np.radians(unit_dist.theta_quantiles(q)))
 
-        if STRETCHED_SLICES > 0:
+        tail = float(unit_dist.weights[unit_dist.theta_edges[1:] > math.degrees(math.atan(10.0))].sum())
+        if STRETCHED_SLICES > 0 and tail < SLICED_MAX_TAIL:
+            mode = "sliced"
             match = SlicedStretchedMatcher(tan_q, target.alpha_x, target.alpha_y, STRETCHED_SLICES)
-        else:
+        else:  # heavy tails (GGX: slopes of infinite variance): per-sector radii did better there
             def match(sx, sy):
                 return rank_match_stretched(sx, sy, tan_q, target.alpha_x, target.alpha_y, stretched_sectors)
     else:

@@ -59,7 +59,7 @@ GOLDEN = {
     "chains": "f5a199feb2c647b3",
     "projection": "c702189844dec4ec",
     "hybrid": "54fa815888290f07",
-    "anisotropic": "0cb90af24684571b",
+    "anisotropic": "e671ae575c828941",
     "spectral": "b7ae48e984a3ec4e",
 }
 
