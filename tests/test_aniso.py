@@ -116,3 +116,12 @@ def test_isotropic_ggx_at_256_no_regression(seed):
     r = synthesize(tgt, strategy="projection", resolution=256, boundary="periodic", rng=seed)
     assert r.info["matching"] == "theta"
     assert _heldout(r, tgt, 9, 1) < 1.53e-5
+
+
+def test_anisotropic_beckmann_open_boundary_beats_iid_samples_by_2x():
+    """Open boundary (Neumann integration): 2.0e-3 at 128^2 (the per-sector matching: 7.6e-3)."""
+    tgt = BeckmannTarget(0.2, alpha_y=0.5)
+    r = synthesize(tgt, strategy="projection", resolution=128, boundary="open", theta_bins=9, phi_bins=8, rng=0)
+    te, pe = uniform_edges(9, 8)
+    err = evaluate(r.heightfield, tgt, theta_edges=te, phi_edges=pe, boundary="open")["heldout_rel_error"]
+    assert err < iid_heldout_level(tgt, 2 * 127 * 127, 9, 8) / 2
