@@ -23,7 +23,7 @@ space ``u = (s_x / alpha_x, s_y / alpha_y)``, where they are isotropic. Light-ta
 unit-roughness probability of ``|u| > 10`` below ``SLICED_MAX_TAIL``) by sliced optimal transport
 (:class:`SlicedStretchedMatcher`: ``STRETCHED_SLICES`` 1-D transports along golden-ratio directions per
 iteration), which matches the joint 2-D distribution: at 1024^2 the held-out error of anisotropic
-Beckmann falls about 15x below the i.i.d. level, where per-sector rank matching sat at that level
+Beckmann falls about 13x below the i.i.d. level, where per-sector rank matching sat at that level
 (the radii within a sector were coupled to the azimuths at random). Heavy-tailed ones (GGX) keep the
 per-sector matching (:func:`rank_match_stretched`), which did better for them.
 
@@ -59,7 +59,7 @@ logger = logging.getLogger(__name__)
 
 _C, _P = CommonOptions, ProjectionOptions  # the defaults' one home
 _FFT_WORKERS = 2
-#: 1-D transport steps per iteration of the stretched (anisotropic Beckmann / GGX) matching
+#: 1-D transport steps per projection iteration of the sliced matching (light-tailed anisotropic lobes)
 STRETCHED_SLICES = 32
 #: the sliced matching is for light-tailed lobes: unit-roughness projected-area probability of |u| > 10 below this
 SLICED_MAX_TAIL = 1e-6
@@ -217,6 +217,8 @@ class SlicedStretchedMatcher:
     are near the target (1-D transport of an almost matched sample), so the least-squares integration
     keeps most of it; repeated steps match the joint 2-D distribution, not only the radius and the
     azimuth separately, and the iterates drive it far below the error of i.i.d. samples.
+    Stateful (the direction sequence goes on from call to call): one matcher per run, which keeps
+    a run deterministic per seed.
     """
 
     GOLDEN = (math.sqrt(5.0) - 1.0) / 2.0
@@ -241,7 +243,6 @@ class SlicedStretchedMatcher:
             self.k += 1
             slice_step(u, math.cos(a), math.sin(a), self._q)
         return self.alpha_x * u[:, 0], self.alpha_y * u[:, 1]
-
 
 
 def _weighted_quantile_table(values: np.ndarray, weights: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -611,5 +612,6 @@ def project(
     )
 
 
-__all__ = ["project", "make_matcher", "rank_match", "rank_match_stretched", "rank_match_empirical", "EmpiricalSlopes",
+__all__ = ["project", "make_matcher", "rank_match", "rank_match_stretched", "SlicedStretchedMatcher",
+           "projected_quantile_table", "rank_match_empirical", "EmpiricalSlopes",
            "edge_targets", "integrate", "fast_ndf", "slope_distribution", "SlopeDistribution"]
