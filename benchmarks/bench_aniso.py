@@ -2,11 +2,12 @@
 
     python benchmarks/bench_aniso.py [--sizes 256 1024] [--draws 3]
 
-Targets: anisotropic Beckmann (0.2, 0.5) with loss bins 9 theta x 8 phi, and isotropic GGX 0.5 with
-9 theta bins; periodic, dx = 1, ``rng=0``, every other option at its default. Methods: ``sectors``
+Targets: anisotropic Beckmann (0.2, 0.5) and GGX (0.3, 0.6) with loss bins 9 theta x 8 phi, and
+isotropic GGX 0.5 with 9 theta bins; periodic, dx = 1, ``rng=0``, every other option at its default. Methods: ``sectors``
 (the old per-sector rank matching in stretched slope space, ``rank_match_stretched``) and ``sliced``
 (the sliced optimal transport, :class:`ndf2hf.projection.SlicedStretchedMatcher`, today's default for
-light-tailed lobes); isotropic GGX on 9 x 1 bins is matched by theta alone (``theta``, unchanged).
+light-tailed lobes; ``sliced_gaussianised`` for heavy-tailed ones, GGX); isotropic GGX on 9 x 1 bins
+is matched by theta alone (``theta``, unchanged).
 
 The held-out relative error (:func:`ndf2hf.metrics.evaluate`, 4x finer bins: 36 x 32 or 36 x 1) is
 measured from the heightfield. The i.i.d. level: N = the number of facets (2 n^2) slopes drawn i.i.d.
@@ -57,6 +58,7 @@ def iid_level(target, n, theta_bins, phi_bins, draws, seed=12345):
 
 CASES = [
     ("Beckmann (0.2, 0.5)", BeckmannTarget(0.2, alpha_y=0.5), 8, ("sectors", "sliced")),
+    ("GGX (0.3, 0.6)", GGXTarget(0.3, alpha_y=0.6), 8, ("sectors", "sliced_gaussianised")),
     ("GGX 0.5", GGXTarget(0.5), 1, ("theta",)),
 ]
 

@@ -24,8 +24,10 @@ unit-roughness probability of ``|u| > 10`` below ``SLICED_MAX_TAIL``) by sliced 
 (:class:`SlicedStretchedMatcher`: ``STRETCHED_SLICES`` 1-D transports along golden-ratio directions per
 iteration), which matches the joint 2-D distribution: at 1024^2 the held-out error of anisotropic
 Beckmann falls about 13x below the i.i.d. level, where per-sector rank matching sat at that level
-(the radii within a sector were coupled to the azimuths at random). Heavy-tailed ones (GGX) keep the
-per-sector matching (:func:`rank_match_stretched`), which did better for them.
+(the radii within a sector were coupled to the azimuths at random). Heavy-tailed ones (GGX) are
+transported the same way after a radial Gaussianisation of ``u`` (plain slices did worse there than
+the per-sector matching; Gaussianised ones did better, about 2x below the i.i.d. level at 256^2).
+``STRETCHED_SLICES = 0`` restores the per-sector matching (:func:`rank_match_stretched`).
 
 A target that has its own facets (``target.facet_sample()``, e.g. a
 :class:`~ndf2hf.targets.MeasuredTarget`) is matched to *their* distribution instead, not to a
@@ -44,6 +46,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import scipy.fft
+import scipy.special
 
 from . import kernels
 from .annealing import normalize_rng, resolve_target
@@ -219,29 +222,53 @@ class SlicedStretchedMatcher:
     azimuth separately, and the iterates drive it far below the error of i.i.d. samples.
     Stateful (the direction sequence goes on from call to call): one matcher per run, which keeps
     a run deterministic per seed.
+
+    With ``radius_cdf`` (heavy-tailed lobes, GGX) the transport runs in Gaussianised coordinates:
+    each ``u`` is rescaled radially to ``w = u g(|u|) / |u|``, ``g(r) = sqrt(-log(1 - F(r)))``
+    (``F = radius_cdf``), which maps the isotropic target to the standard isotropic Gaussian
+    (``|w|^2 ~ Exp(1)``), so the 1-D marginals are ``N(0, 1/2)``; the transported ``w`` go back by
+    ``|u| = radius_quantile(1 - exp(-|w|^2))``. The tail is compressed where the slices work.
     """
 
     GOLDEN = (math.sqrt(5.0) - 1.0) / 2.0
 
-    def __init__(self, radius_quantile, alpha_x: float, alpha_y: float, slices: int):
+    def __init__(self, radius_quantile, alpha_x: float, alpha_y: float, slices: int, radius_cdf=None):
         self.alpha_x, self.alpha_y = float(alpha_x), float(alpha_y)
         self.slices = int(slices)
-        self.cdf, self.x = projected_quantile_table(radius_quantile)
+        self.radius_quantile, self.radius_cdf = radius_quantile, radius_cdf
+        if radius_cdf is None:
+            self.cdf, self.x = projected_quantile_table(radius_quantile)
         self.k = 0
         self._n = -1
+
+    def _to_gaussian(self, u: np.ndarray) -> None:
+        r = np.hypot(u[:, 0], u[:, 1])
+        g = np.sqrt(-np.log1p(-np.minimum(self.radius_cdf(r), 1.0 - 1e-15)))
+        u *= np.where(r > 0, g / np.where(r > 0, r, 1.0), 1.0)[:, None]
+
+    def _from_gaussian(self, u: np.ndarray) -> None:
+        g = np.hypot(u[:, 0], u[:, 1])
+        r = self.radius_quantile(-np.expm1(-g * g))
+        u *= np.where(g > 0, r / np.where(g > 0, g, 1.0), 0.0)[:, None]
 
     def __call__(self, sx: np.ndarray, sy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         n = sx.size
         if n != self._n:
             self._n = n
-            self._q = np.interp((np.arange(n) + 0.5) / n, self.cdf, self.x)
+            q = (np.arange(n) + 0.5) / n
+            # Gaussianised: u . d ~ N(0, 1/2), whose quantiles are erfinv(2q - 1)
+            self._q = scipy.special.erfinv(2.0 * q - 1.0) if self.radius_cdf is not None else np.interp(q, self.cdf, self.x)
         u = np.empty((n, 2))
         u[:, 0] = sx / self.alpha_x
         u[:, 1] = sy / self.alpha_y
+        if self.radius_cdf is not None:
+            self._to_gaussian(u)
         for _ in range(self.slices):
             a = math.pi * ((self.k * self.GOLDEN) % 1.0)
             self.k += 1
             slice_step(u, math.cos(a), math.sin(a), self._q)
+        if self.radius_cdf is not None:
+            self._from_gaussian(u)
         return self.alpha_x * u[:, 0], self.alpha_y * u[:, 1]
 
 
@@ -437,7 +464,9 @@ def make_matcher(target, loss_ndf: NDF, *, theta_res_deg: float = 0.05, phi_sect
 
     ``mode`` is ``"empirical"`` (the target's own facets, :func:`rank_match_empirical`),
     ``"sliced"`` (anisotropic light-tailed lobes such as Beckmann, :class:`SlicedStretchedMatcher`),
-    ``"stretched"`` (anisotropic heavy-tailed lobes such as GGX, :func:`rank_match_stretched`),
+    ``"sliced_gaussianised"`` (anisotropic heavy-tailed lobes such as GGX, the same in Gaussianised
+    coordinates), ``"stretched"`` (per-sector matching, :func:`rank_match_stretched`, with
+    ``STRETCHED_SLICES = 0``),
     ``"theta"`` or ``"polar"`` (a tabulated fine distribution, :func:`rank_match`).
     """
     family = target.slope_family() if callable(getattr(target, "slope_family", None)) else "binned"
@@ -460,7 +489,17 @@ def make_matcher(target, loss_ndf: NDF, *, theta_res_deg: float = 0.05, phi_sect
         if STRETCHED_SLICES > 0 and tail < SLICED_MAX_TAIL:
             mode = "sliced"
             match = SlicedStretchedMatcher(tan_q, target.alpha_x, target.alpha_y, STRETCHED_SLICES)
-        else:  # heavy tails (GGX: slopes of infinite variance): per-sector radii did better there
+        elif STRETCHED_SLICES > 0:  # heavy tails (GGX: slopes of infinite variance): Gaussianised
+            mode = "sliced_gaussianised"
+            w = unit_dist.weights.sum(axis=1)
+            cum = np.concatenate([[0.0], np.cumsum(w)]) / w.sum()
+
+            def radius_cdf(r):  # the table's own CDF (piecewise uniform in theta), inverse of tan_q
+                return np.interp(np.degrees(np.arctan(r)), unit_dist.theta_edges, cum)
+
+            match = SlicedStretchedMatcher(tan_q, target.alpha_x, target.alpha_y, STRETCHED_SLICES,
+                                           radius_cdf=radius_cdf)
+        else:
             def match(sx, sy):
                 return rank_match_stretched(sx, sy, tan_q, target.alpha_x, target.alpha_y, stretched_sectors)
     else:

@@ -17,7 +17,7 @@ from ndf2hf.targets import BeckmannTarget, GGXTarget
 
 
 def iid_heldout_level(target, n, theta_bins, phi_bins, *, draws=3, seed=123, heldout_factor=4):
-    """Mean held-out relative error of ``n`` i.i.d. facets drawn from a Beckmann ``target``'s slope
+    """Mean held-out relative error of ``n`` i.i.d. facets drawn from a Beckmann or GGX ``target``'s slope
     distribution (projected area: every triangle has the same projected area), histogrammed with
     their true areas ``sqrt(1 + s^2)``, as :func:`ndf2hf.metrics.evaluate` measures a heightfield."""
     te, pe = uniform_edges(theta_bins, phi_bins)
@@ -26,8 +26,14 @@ def iid_heldout_level(target, n, theta_bins, phi_bins, *, draws=3, seed=123, hel
     rng = np.random.default_rng(seed)
     out = []
     for _ in range(draws):
-        sx = rng.normal(0.0, target.alpha_x / np.sqrt(2.0), n)
-        sy = rng.normal(0.0, target.alpha_y / np.sqrt(2.0), n)
+        if isinstance(target, GGXTarget):  # unit GGX, projected area: P(|u| <= r) = r^2 / (1 + r^2)
+            q = rng.random(n)
+            r = np.sqrt(q / (1.0 - q))
+            a = rng.uniform(0.0, 2.0 * np.pi, n)
+            sx, sy = target.alpha_x * r * np.cos(a), target.alpha_y * r * np.sin(a)
+        else:
+            sx = rng.normal(0.0, target.alpha_x / np.sqrt(2.0), n)
+            sy = rng.normal(0.0, target.alpha_y / np.sqrt(2.0), n)
         th, ph = facet_angles(sx, sy)
         m = histogram(th, ph, np.sqrt(1.0 + sx * sx + sy * sy), fte, fpe)
         m /= m.sum()
@@ -99,13 +105,14 @@ def test_anisotropic_beckmann_at_256_beats_iid_samples_by_5x():
     assert np.isclose(np.std(sy), 0.5 / np.sqrt(2), rtol=0.01)
 
 
-def test_anisotropic_ggx_keeps_the_sector_matching():
-    """GGX's heavy tails (infinite slope variance): the sliced transport did worse there (held-out
-    1.09e-2 vs 7.2e-3 at 256^2), so the per-sector matching stays."""
+def test_anisotropic_ggx_gaussianised_slices_beat_iid_samples():
+    """GGX's heavy tails (infinite slope variance): plain slices did worse than the per-sector
+    matching (held-out 1.09e-2 vs 7.2e-3 at 256^2, seed 1); in Gaussianised coordinates 4.9e-3,
+    against an i.i.d. level of 1.18e-2."""
     tgt = GGXTarget(0.3, alpha_y=0.6)
-    r = synthesize(tgt, strategy="projection", resolution=96, boundary="periodic", theta_bins=9, phi_bins=8, rng=1)
-    assert r.info["matching"] == "stretched"
-    assert r.loss < 1e-2 * r.initial_loss
+    r = synthesize(tgt, strategy="projection", resolution=256, boundary="periodic", theta_bins=9, phi_bins=8, rng=1)
+    assert r.info["matching"] == "sliced_gaussianised"
+    assert _heldout(r, tgt, 9, 8) < iid_heldout_level(tgt, 2 * 256 * 256, 9, 8) / 1.8
 
 
 @pytest.mark.parametrize("seed", [0])
