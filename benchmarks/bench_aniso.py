@@ -6,8 +6,9 @@ Targets: anisotropic Beckmann (0.2, 0.5) and GGX (0.3, 0.6) with loss bins 9 the
 isotropic GGX 0.5 with 9 theta bins; periodic, dx = 1, ``rng=0``, every other option at its default. Methods: ``sectors``
 (the old per-sector rank matching in stretched slope space, ``rank_match_stretched``) and ``sliced``
 (the sliced optimal transport, :class:`ndf2hf.projection.SlicedStretchedMatcher`, today's default for
-light-tailed lobes; ``sliced_gaussianised`` for heavy-tailed ones, GGX); isotropic GGX on 9 x 1 bins
-is matched by theta alone (``theta``, unchanged).
+light-tailed lobes; GGX keeps ``sectors`` by default, ``sliced_gaussianised`` is the experimental
+``HEAVY_TAILS = "gaussianised"``); isotropic GGX on 9 x 1 bins is matched by theta alone (``theta``,
+unchanged).
 
 The held-out relative error (:func:`ndf2hf.metrics.evaluate`, 4x finer bins: 36 x 32 or 36 x 1) is
 measured from the heightfield. The i.i.d. level: N = the number of facets (2 n^2) slopes drawn i.i.d.
@@ -64,13 +65,14 @@ CASES = [
 
 
 def run(target, size, phi_bins, method):
-    saved = projection.STRETCHED_SLICES
-    projection.STRETCHED_SLICES = 0 if method == "sectors" else saved
+    saved = projection.STRETCHED_SLICES, projection.HEAVY_TAILS
+    projection.STRETCHED_SLICES = 0 if method == "sectors" else saved[0]
+    projection.HEAVY_TAILS = "gaussianised" if method == "sliced_gaussianised" else saved[1]
     try:
         r = synthesize(target, strategy="projection", resolution=size, boundary="periodic", theta_bins=9,
                        phi_bins=phi_bins, rng=0)
     finally:
-        projection.STRETCHED_SLICES = saved
+        projection.STRETCHED_SLICES, projection.HEAVY_TAILS = saved
     assert r.info["matching"] == ("stretched" if method == "sectors" else method), r.info
     te, pe = uniform_edges(9, phi_bins)
     ev = evaluate(r.heightfield, target, theta_edges=te, phi_edges=pe, boundary="periodic")

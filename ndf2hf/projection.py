@@ -24,10 +24,11 @@ unit-roughness probability of ``|u| > 10`` below ``SLICED_MAX_TAIL``) by sliced 
 (:class:`SlicedStretchedMatcher`: ``STRETCHED_SLICES`` 1-D transports along golden-ratio directions per
 iteration), which matches the joint 2-D distribution: at 1024^2 the held-out error of anisotropic
 Beckmann falls about 13x below the i.i.d. level, where per-sector rank matching sat at that level
-(the radii within a sector were coupled to the azimuths at random). Heavy-tailed ones (GGX) are
-transported the same way after a radial Gaussianisation of ``u`` (plain slices did worse there than
-the per-sector matching; Gaussianised ones did better, about 2x below the i.i.d. level at 256^2).
-``STRETCHED_SLICES = 0`` restores the per-sector matching (:func:`rank_match_stretched`).
+(the radii within a sector were coupled to the azimuths at random). Heavy-tailed ones (GGX) keep the
+per-sector matching (:func:`rank_match_stretched`): plain slices did worse there, and slices after a
+radial Gaussianisation of ``u`` (``HEAVY_TAILS = "gaussianised"``) did better at 256^2 (held-out
+4.6e-3..6.9e-3 vs 7.2e-3..9.4e-3 over three seeds) but worse at 1024^2 (8.2e-4 vs 6.8e-4), all near
+the i.i.d. level. ``STRETCHED_SLICES = 0`` restores the per-sector matching for every lobe.
 
 A target that has its own facets (``target.facet_sample()``, e.g. a
 :class:`~ndf2hf.targets.MeasuredTarget`) is matched to *their* distribution instead, not to a
@@ -66,6 +67,9 @@ _FFT_WORKERS = 2
 STRETCHED_SLICES = 32
 #: the sliced matching is for light-tailed lobes: unit-roughness projected-area probability of |u| > 10 below this
 SLICED_MAX_TAIL = 1e-6
+#: heavy-tailed lobes (GGX): ``"sectors"`` (per-sector matching, the default) or ``"gaussianised"``
+#: (sliced transport after a radial Gaussianisation: better at 256^2, worse at 1024^2, both near i.i.d.)
+HEAVY_TAILS = "sectors"
 
 
 @dataclass(frozen=True)
@@ -464,9 +468,9 @@ def make_matcher(target, loss_ndf: NDF, *, theta_res_deg: float = 0.05, phi_sect
 
     ``mode`` is ``"empirical"`` (the target's own facets, :func:`rank_match_empirical`),
     ``"sliced"`` (anisotropic light-tailed lobes such as Beckmann, :class:`SlicedStretchedMatcher`),
-    ``"sliced_gaussianised"`` (anisotropic heavy-tailed lobes such as GGX, the same in Gaussianised
-    coordinates), ``"stretched"`` (per-sector matching, :func:`rank_match_stretched`, with
-    ``STRETCHED_SLICES = 0``),
+    ``"stretched"`` (anisotropic heavy-tailed lobes such as GGX, or any lobe with
+    ``STRETCHED_SLICES = 0``: per-sector matching, :func:`rank_match_stretched`),
+    ``"sliced_gaussianised"`` (heavy-tailed lobes with ``HEAVY_TAILS = "gaussianised"``),
     ``"theta"`` or ``"polar"`` (a tabulated fine distribution, :func:`rank_match`).
     """
     family = target.slope_family() if callable(getattr(target, "slope_family", None)) else "binned"
@@ -489,7 +493,7 @@ def make_matcher(target, loss_ndf: NDF, *, theta_res_deg: float = 0.05, phi_sect
         if STRETCHED_SLICES > 0 and tail < SLICED_MAX_TAIL:
             mode = "sliced"
             match = SlicedStretchedMatcher(tan_q, target.alpha_x, target.alpha_y, STRETCHED_SLICES)
-        elif STRETCHED_SLICES > 0:  # heavy tails (GGX: slopes of infinite variance): Gaussianised
+        elif STRETCHED_SLICES > 0 and HEAVY_TAILS == "gaussianised":  # heavy tails (GGX), experimental
             mode = "sliced_gaussianised"
             w = unit_dist.weights.sum(axis=1)
             cum = np.concatenate([[0.0], np.cumsum(w)]) / w.sum()
@@ -499,7 +503,7 @@ def make_matcher(target, loss_ndf: NDF, *, theta_res_deg: float = 0.05, phi_sect
 
             match = SlicedStretchedMatcher(tan_q, target.alpha_x, target.alpha_y, STRETCHED_SLICES,
                                            radius_cdf=radius_cdf)
-        else:
+        else:  # heavy tails (GGX: slopes of infinite variance) by default: per-sector matching
             def match(sx, sy):
                 return rank_match_stretched(sx, sy, tan_q, target.alpha_x, target.alpha_y, stretched_sectors)
     else:

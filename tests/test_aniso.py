@@ -105,10 +105,19 @@ def test_anisotropic_beckmann_at_256_beats_iid_samples_by_5x():
     assert np.isclose(np.std(sy), 0.5 / np.sqrt(2), rtol=0.01)
 
 
-def test_anisotropic_ggx_gaussianised_slices_beat_iid_samples():
-    """GGX's heavy tails (infinite slope variance): plain slices did worse than the per-sector
-    matching (held-out 1.09e-2 vs 7.2e-3 at 256^2, seed 1); in Gaussianised coordinates 4.9e-3,
-    against an i.i.d. level of 1.18e-2."""
+def test_anisotropic_ggx_keeps_the_sector_matching_by_default():
+    tgt = GGXTarget(0.3, alpha_y=0.6)
+    r = synthesize(tgt, strategy="projection", resolution=96, boundary="periodic", theta_bins=9, phi_bins=8, rng=1)
+    assert r.info["matching"] == "stretched"
+    assert r.loss < 1e-2 * r.initial_loss
+
+
+def test_anisotropic_ggx_gaussianised_slices_beat_iid_samples(monkeypatch):
+    """The experimental heavy-tail path: 4.9e-3 at 256^2 (seed 1) against an i.i.d. level of 1.18e-2
+    (per-sector matching: 7.2e-3; plain slices: 1.09e-2)."""
+    import ndf2hf.projection as projection
+
+    monkeypatch.setattr(projection, "HEAVY_TAILS", "gaussianised")
     tgt = GGXTarget(0.3, alpha_y=0.6)
     r = synthesize(tgt, strategy="projection", resolution=256, boundary="periodic", theta_bins=9, phi_bins=8, rng=1)
     assert r.info["matching"] == "sliced_gaussianised"
