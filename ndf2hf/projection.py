@@ -18,6 +18,18 @@ The target distribution is tabulated on a fine grid (``theta_res_deg``, ``phi_se
 ``target.ndf`` (true-area frequencies times ``cos(theta)`` at the fine bin centre), piecewise uniform
 within fine bins; a table that cannot be refined is used at its own bins.
 
+Anisotropic analytic lobes (``target.slope_family() == "stretched"``) are matched in stretched slope
+space ``u = (s_x / alpha_x, s_y / alpha_y)``, where they are isotropic. Light-tailed ones (Beckmann:
+unit-roughness probability of ``|u| > 10`` below ``SLICED_MAX_TAIL``) by sliced optimal transport
+(:class:`SlicedStretchedMatcher`: ``STRETCHED_SLICES`` 1-D transports along golden-ratio directions per
+iteration), which matches the joint 2-D distribution: at 1024^2 the held-out error of anisotropic
+Beckmann falls about 13x below the i.i.d. level, where per-sector rank matching sat at that level
+(the radii within a sector were coupled to the azimuths at random). Heavy-tailed ones (GGX) keep the
+per-sector matching (:func:`rank_match_stretched`): plain slices did worse there, and slices after a
+radial Gaussianisation of ``u`` (``HEAVY_TAILS = "gaussianised"``) did better at 256^2 (held-out
+4.6e-3..6.9e-3 vs 7.2e-3..9.4e-3 over three seeds) but worse at 1024^2 (8.2e-4 vs 6.8e-4), all near
+the i.i.d. level. ``STRETCHED_SLICES = 0`` restores the per-sector matching for every lobe.
+
 A target that has its own facets (``target.facet_sample()``, e.g. a
 :class:`~ndf2hf.targets.MeasuredTarget`) is matched to *their* distribution instead, not to a
 binned table: by rank, facets get the target facets' weighted azimuth quantiles and, within each of
@@ -35,6 +47,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import scipy.fft
+import scipy.special
 
 from . import kernels
 from .annealing import normalize_rng, resolve_target
@@ -44,11 +57,19 @@ from .ndf import NDF, measure_ndf, uniform_edges
 from .options import CommonOptions, ProjectionOptions
 from .threads import max_threads
 from .result import CallbackState, History, SynthesisResult
+from .sliced_kernels import slice_step
 from .surfaces import gaussian_heightfield
 
 logger = logging.getLogger(__name__)
 
 _C, _P = CommonOptions, ProjectionOptions  # the defaults' one home
+#: 1-D transport steps per projection iteration of the sliced matching (light-tailed anisotropic lobes)
+STRETCHED_SLICES = 32
+#: the sliced matching is for light-tailed lobes: unit-roughness projected-area probability of |u| > 10 below this
+SLICED_MAX_TAIL = 1e-6
+#: heavy-tailed lobes (GGX): ``"sectors"`` (per-sector matching, the default) or ``"gaussianised"``
+#: (sliced transport after a radial Gaussianisation: better at 256^2, worse at 1024^2, both near i.i.d.)
+HEAVY_TAILS = "sectors"
 
 
 @dataclass(frozen=True)
@@ -163,6 +184,96 @@ def rank_match_stretched(sx: np.ndarray, sy: np.ndarray, tan_quantile, alpha_x: 
             idx = order[a:b]
             r_new[idx[np.argsort(r[idx], kind="stable")]] = tan_quantile((np.arange(b - a) + 0.5) / (b - a))
     return alpha_x * r_new * np.cos(ang_new), alpha_y * r_new * np.sin(ang_new)
+
+
+def projected_quantile_table(radius_quantile, n_radii: int = 2048, n_grid: int = 2049) -> tuple[np.ndarray, np.ndarray]:
+    """``(cdf, x)``: the CDF of the 1-D projection ``x = u . d`` (any unit ``d``) of an isotropic 2-D
+    distribution whose radius has quantile function ``radius_quantile``, tabulated for interpolation.
+
+    ``P(u . d <= x) = E_R[1 - arccos(clip(x / R, -1, 1)) / pi]`` (the azimuth is uniform and
+    independent of the radius), by the midpoint rule over ``n_radii`` radial quantiles at levels
+    ``(1 - cos(pi t)) / 2`` (crowded at both ends, weighted); ``x`` runs over a grid that follows the
+    distribution (radial quantiles, both signs, and a uniform grid), so heavy tails are covered.
+    """
+    t = (np.arange(n_radii) + 0.5) / n_radii
+    qr = 0.5 - 0.5 * np.cos(np.pi * t)  # levels crowded at both ends (the kink of arccos(x / R)
+    wr = np.sin(np.pi * t)  # at R = |x| is resolved for small |x|; the tail), weighted by dq/dt
+    wr /= wr.sum()
+    r = np.asarray(radius_quantile(qr), dtype=np.float64)
+    rq = np.asarray(radius_quantile(1.0 - (1.0 - np.linspace(0.0, 1.0, n_grid // 2 + 1)[1:-1]) ** 4), dtype=np.float64)
+    rmax = float(r[-1])
+    pos = np.unique(np.concatenate([rq, np.linspace(0.0, rmax, n_grid // 2 + 1)[1:]]))
+    x = np.concatenate([-pos[::-1], [0.0], pos])
+    cdf = np.empty(x.size)
+    for a in range(0, x.size, 256):  # blocks of (256, n_radii)
+        xb = x[a:a + 256, None]
+        cdf[a:a + 256] = 1.0 - np.arccos(np.clip(xb / np.where(r > 0, r, np.inf)[None, :], -1.0, 1.0)) @ wr / np.pi
+    cdf = np.maximum.accumulate(cdf)
+    cdf[x.size // 2] = 0.5
+    return cdf, x
+
+
+class SlicedStretchedMatcher:
+    """Sliced optimal transport of stretched slopes ``u = (s_x / alpha_x, s_y / alpha_y)``.
+
+    The target is isotropic in ``u``, so its projection on every direction ``d`` has one 1-D
+    distribution (:func:`projected_quantile_table`). One call makes ``slices`` 1-D optimal-transport
+    steps: for direction ``d_k`` (angles following the golden-ratio sequence over [0, pi), continued
+    from call to call), the facets sorted by ``u . d_k`` are moved along ``d_k`` onto that
+    distribution's quantiles at ``(i + 0.5) / N``. Every step is a small displacement once the facets
+    are near the target (1-D transport of an almost matched sample), so the least-squares integration
+    keeps most of it; repeated steps match the joint 2-D distribution, not only the radius and the
+    azimuth separately, and the iterates drive it far below the error of i.i.d. samples.
+    Stateful (the direction sequence goes on from call to call): one matcher per run, which keeps
+    a run deterministic per seed.
+
+    With ``radius_cdf`` (heavy-tailed lobes, GGX) the transport runs in Gaussianised coordinates:
+    each ``u`` is rescaled radially to ``w = u g(|u|) / |u|``, ``g(r) = sqrt(-log(1 - F(r)))``
+    (``F = radius_cdf``), which maps the isotropic target to the standard isotropic Gaussian
+    (``|w|^2 ~ Exp(1)``), so the 1-D marginals are ``N(0, 1/2)``; the transported ``w`` go back by
+    ``|u| = radius_quantile(1 - exp(-|w|^2))``. The tail is compressed where the slices work.
+    """
+
+    GOLDEN = (math.sqrt(5.0) - 1.0) / 2.0
+
+    def __init__(self, radius_quantile, alpha_x: float, alpha_y: float, slices: int, radius_cdf=None):
+        self.alpha_x, self.alpha_y = float(alpha_x), float(alpha_y)
+        self.slices = int(slices)
+        self.radius_quantile, self.radius_cdf = radius_quantile, radius_cdf
+        if radius_cdf is None:
+            self.cdf, self.x = projected_quantile_table(radius_quantile)
+        self.k = 0
+        self._n = -1
+
+    def _to_gaussian(self, u: np.ndarray) -> None:
+        r = np.hypot(u[:, 0], u[:, 1])
+        g = np.sqrt(-np.log1p(-np.minimum(self.radius_cdf(r), 1.0 - 1e-15)))
+        u *= np.where(r > 0, g / np.where(r > 0, r, 1.0), 1.0)[:, None]
+
+    def _from_gaussian(self, u: np.ndarray) -> None:
+        g = np.hypot(u[:, 0], u[:, 1])
+        r = self.radius_quantile(-np.expm1(-g * g))
+        u *= np.where(g > 0, r / np.where(g > 0, g, 1.0), 0.0)[:, None]
+
+    def __call__(self, sx: np.ndarray, sy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        n = sx.size
+        if n != self._n:
+            self._n = n
+            q = (np.arange(n) + 0.5) / n
+            # Gaussianised: u . d ~ N(0, 1/2), whose quantiles are erfinv(2q - 1)
+            self._q = scipy.special.erfinv(2.0 * q - 1.0) if self.radius_cdf is not None else np.interp(q, self.cdf, self.x)
+        u = np.empty((n, 2))
+        u[:, 0] = sx / self.alpha_x
+        u[:, 1] = sy / self.alpha_y
+        if self.radius_cdf is not None:
+            self._to_gaussian(u)
+        for _ in range(self.slices):
+            a = math.pi * ((self.k * self.GOLDEN) % 1.0)
+            self.k += 1
+            slice_step(u, math.cos(a), math.sin(a), self._q)
+        if self.radius_cdf is not None:
+            self._from_gaussian(u)
+        return self.alpha_x * u[:, 0], self.alpha_y * u[:, 1]
 
 
 def _weighted_quantile_table(values: np.ndarray, weights: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -356,8 +467,11 @@ def make_matcher(target, loss_ndf: NDF, *, theta_res_deg: float = 0.05, phi_sect
     """The rank-matching step for ``target``: ``(mode, match)`` with ``match(sx, sy) -> (sx', sy')``.
 
     ``mode`` is ``"empirical"`` (the target's own facets, :func:`rank_match_empirical`),
-    ``"stretched"`` (anisotropic Beckmann / GGX, :func:`rank_match_stretched`), ``"theta"`` or
-    ``"polar"`` (a tabulated fine distribution, :func:`rank_match`).
+    ``"sliced"`` (anisotropic light-tailed lobes such as Beckmann, :class:`SlicedStretchedMatcher`),
+    ``"stretched"`` (anisotropic heavy-tailed lobes such as GGX, or any lobe with
+    ``STRETCHED_SLICES = 0``: per-sector matching, :func:`rank_match_stretched`),
+    ``"sliced_gaussianised"`` (heavy-tailed lobes with ``HEAVY_TAILS = "gaussianised"``),
+    ``"theta"`` or ``"polar"`` (a tabulated fine distribution, :func:`rank_match`).
     """
     family = target.slope_family() if callable(getattr(target, "slope_family", None)) else "binned"
     if family == "empirical":
@@ -375,8 +489,23 @@ def make_matcher(target, loss_ndf: NDF, *, theta_res_deg: float = 0.05, phi_sect
         def tan_q(q):
             return np.tan(np.radians(unit_dist.theta_quantiles(q)))
 
-        def match(sx, sy):
-            return rank_match_stretched(sx, sy, tan_q, target.alpha_x, target.alpha_y, stretched_sectors)
+        tail = float(unit_dist.weights[unit_dist.theta_edges[1:] > math.degrees(math.atan(10.0))].sum())
+        if STRETCHED_SLICES > 0 and tail < SLICED_MAX_TAIL:
+            mode = "sliced"
+            match = SlicedStretchedMatcher(tan_q, target.alpha_x, target.alpha_y, STRETCHED_SLICES)
+        elif STRETCHED_SLICES > 0 and HEAVY_TAILS == "gaussianised":  # heavy tails (GGX), experimental
+            mode = "sliced_gaussianised"
+            w = unit_dist.weights.sum(axis=1)
+            cum = np.concatenate([[0.0], np.cumsum(w)]) / w.sum()
+
+            def radius_cdf(r):  # the table's own CDF (piecewise uniform in theta), inverse of tan_q
+                return np.interp(np.degrees(np.arctan(r)), unit_dist.theta_edges, cum)
+
+            match = SlicedStretchedMatcher(tan_q, target.alpha_x, target.alpha_y, STRETCHED_SLICES,
+                                           radius_cdf=radius_cdf)
+        else:  # heavy tails (GGX: slopes of infinite variance) by default: per-sector matching
+            def match(sx, sy):
+                return rank_match_stretched(sx, sy, tan_q, target.alpha_x, target.alpha_y, stretched_sectors)
     else:
         mode = "theta" if loss_ndf.phi_bins == 1 else "polar"
         dist = slope_distribution(target, loss_ndf=loss_ndf, isotropic=mode == "theta",
@@ -526,5 +655,6 @@ def project(
     )
 
 
-__all__ = ["project", "make_matcher", "rank_match", "rank_match_stretched", "rank_match_empirical", "EmpiricalSlopes",
+__all__ = ["project", "make_matcher", "rank_match", "rank_match_stretched", "SlicedStretchedMatcher",
+           "projected_quantile_table", "rank_match_empirical", "EmpiricalSlopes",
            "edge_targets", "integrate", "fast_ndf", "slope_distribution", "SlopeDistribution"]
