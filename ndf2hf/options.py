@@ -146,7 +146,8 @@ class ProjectionOptions:
             ``patience`` iterations in a row.
         correlation_length: of the Gaussian random starting surface, in cells.
         relaxation: ``h <- h + relaxation * (P(h) - h)``; 1 is plain alternating projection.
-        stretched_sectors: azimuth sectors of the 2-D matching of anisotropic Beckmann / GGX.
+        stretched_sectors: azimuth sectors of the 2-D matching of heavy-tailed anisotropic lobes (GGX;
+            light-tailed ones, Beckmann, use sliced optimal transport).
         empirical_sectors: azimuth runs of the matching to a target's own facets (measured
             targets) when ``phi_bins > 1``.
         theta_res_deg: resolution of the target's theta quantile table, in degrees.

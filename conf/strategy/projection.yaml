@@ -11,4 +11,4 @@ rtol: 0.001               # stop once the MSE improved by less than this (relati
 patience: 3               # ... this many iterations in a row
 correlation_length: 4.0   # of the Gaussian random starting surface, in cells: surface character
 relaxation: 1.0           # h <- h + relaxation * (P(h) - h)
-stretched_sectors: 16     # azimuth sectors of the 2-D matching for anisotropic Beckmann / GGX
+stretched_sectors: 16     # azimuth sectors of the 2-D matching for anisotropic GGX (Beckmann: sliced OT)
