@@ -282,6 +282,18 @@ class Annealer:
         return int(status), History(it_arr, cur, best, temp, rate.astype(np.float64))
 
 
+def annealing_spacing(target, dx, dy, theta_max, theta_edges, strategy: str) -> float:
+    """The grid spacing of an annealing run (:func:`~ndf2hf.geometry.resolve_spacing`), refusing
+    what the annealing moves do not support: non-square pixels and ``theta_max < 90``."""
+    dx, dy = resolve_spacing(target, dx, dy)
+    if dy != dx:
+        raise ValueError(f"{strategy}: annealing moves need square pixels (dy == dx), got dx={dx:g}, dy={dy:g}; "
+                         "use strategy projection or spectral")
+    if float(theta_max) != 90.0 and theta_edges is None:
+        raise ValueError(f"{strategy}: theta_max < 90 is supported by the projection and spectral strategies only")
+    return dx
+
+
 def anneal(
     target,
     *,
@@ -342,12 +354,7 @@ def anneal(
         :class:`~ndf2hf.result.SynthesisResult`; ``checkpoint`` holds the final
         :class:`AnnealState`, from which a later call can ``resume``.
     """
-    dx, dy = resolve_spacing(target, dx, dy)
-    if dy != dx:
-        raise ValueError(f"{strategy}: annealing moves need square pixels (dy == dx), got dx={dx:g}, dy={dy:g}; "
-                         "use strategy projection or spectral")
-    if float(theta_max) != 90.0 and theta_edges is None:
-        raise ValueError(f"{strategy}: theta_max < 90 is supported by the projection and spectral strategies only")
+    dx = annealing_spacing(target, dx, dy, theta_max, theta_edges, strategy)
     if isinstance(resolution, (int, np.integer)) and not isinstance(resolution, bool):
         shape = (int(resolution), int(resolution))
     else:

@@ -17,8 +17,8 @@ import time
 
 import numpy as np
 
-from .annealing import Annealer, kernel_seed, normalize_rng, resolve_target, run_annealer
-from .geometry import facet_slopes, resolve_spacing
+from .annealing import Annealer, annealing_spacing, kernel_seed, normalize_rng, resolve_target, run_annealer
+from .geometry import facet_slopes
 from .metrics import heldout_edges, mse, rel_error
 from .ndf import measure_ndf
 from .projection import fast_ndf, project
@@ -82,12 +82,7 @@ def hybrid(
         heldout_factor: held-out bins are this many times finer than the loss bins.
         Projection options (``rtol``, ``correlation_length``, ...) as for :func:`ndf2hf.projection.project`.
     """
-    dx, dy = resolve_spacing(target, dx, dy)
-    if dy != dx:
-        raise ValueError(f"{strategy}: annealing moves need square pixels (dy == dx), got dx={dx:g}, dy={dy:g}; "
-                         "use strategy projection or spectral")
-    if float(theta_max) != 90.0 and theta_edges is None:
-        raise ValueError(f"{strategy}: theta_max < 90 is supported by the projection and spectral strategies only")
+    dx = annealing_spacing(target, dx, dy, theta_max, theta_edges, strategy)  # the polish anneals
     rng = normalize_rng(rng)
     t_start = time.perf_counter()
     loss_ndf = resolve_target(target, theta_bins=theta_bins, phi_bins=phi_bins,
