@@ -82,8 +82,6 @@ def explore(cfg: DictConfig, *, command_overrides: list[str] | None = None) -> d
     import numpy as np
     import pandas as pd
 
-    from ndf2hf.surfaces import autocorrelation_length, height_rms
-
     from . import plotting, render, tracking
     from .jobs import run_params
     from .recorder import RunRecorder
@@ -147,7 +145,8 @@ def explore(cfg: DictConfig, *, command_overrides: list[str] | None = None) -> d
                 "correlation_length_option": job.strategy_options.get("correlation_length", math.nan),
                 "best_mse": m["best_mse"], "heldout_rel_error": m.get("heldout_rel_error", math.nan),
                 "wasserstein_theta_deg": m.get("wasserstein_theta_deg", math.nan),
-                "autocorrelation_length": autocorrelation_length(h, dx=job.dx), "height_rms": height_rms(h),
+                # the run's own analysis measured these (the surfaces are periodic)
+                "autocorrelation_length": m["autocorrelation_length"], "height_rms": m["height_rms"],
                 "g1_rmse_vs_smith": cur["g1_rmse"],
                 "g1_orientation_spread": orient["orientation_spread_rms"],
                 "brdf_rel_error": render.brdf_rel_error(br) if br is not None else math.nan,
@@ -238,8 +237,6 @@ def task(cfg: DictConfig) -> None:
 
 
 def check(cfg: DictConfig) -> None:
-    from hydra import compose  # noqa: F401 - _jobs composes every surface
-
     _jobs(cfg)
 
 
