@@ -96,7 +96,7 @@ def _free_form(cfg: DictConfig, key: str) -> bool:
     return False
 
 
-def _describe_compose_error(e: Exception, override_text: str, base: DictConfig | None) -> str:
+def _describe_compose_error(e: Exception, base: DictConfig | None) -> str:
     from hydra.errors import MissingConfigException
     from omegaconf.errors import ConfigAttributeError, ConfigKeyError, ValidationError
 
@@ -122,7 +122,6 @@ def _describe_compose_error(e: Exception, override_text: str, base: DictConfig |
 
 def _job_overrides(overrides: list[str], multirun: bool) -> list[list[str]]:
     """Every job's overrides: one job, or the basic sweeper's expansion of a ``-m`` sweep."""
-    from hydra._internal.core_plugins.basic_sweeper import BasicSweeper
     from hydra.core.override_parser.overrides_parser import OverridesParser
     from hydra.errors import HydraException
 
@@ -141,7 +140,19 @@ def _job_overrides(overrides: list[str], multirun: bool) -> list[list[str]]:
             raise UsageError(f"{sweeps[0]}: a sweep needs -m (python -m ... -m {sweeps[0]})")
         return [list(overrides)]
     if any(o.key_or_group.startswith("hydra.sweeper") or o.key_or_group == "hydra/sweeper" for o in parsed):
-        return [list(overrides)[:0]]  # another sweeper: its jobs are not ours to expand
+        return [[]]  # another sweeper chooses its jobs: check the config it starts from
+    return expand_sweep(parsed)
+
+
+def expand_sweep(overrides) -> list[list[str]]:
+    """The jobs of a basic-sweeper multirun: one override list per job (``overrides``: strings,
+    or already parsed overrides)."""
+    from hydra._internal.core_plugins.basic_sweeper import BasicSweeper
+    from hydra.core.override_parser.overrides_parser import OverridesParser
+
+    parsed = [o for o in overrides if not isinstance(o, str)]
+    if len(parsed) != len(overrides):
+        parsed = OverridesParser.create().parse_overrides(list(overrides))
     return [list(job) for batch in BasicSweeper.split_arguments(parsed, None) for job in batch]
 
 
@@ -170,7 +181,7 @@ def compose_checked(config_name: str, overrides: list[str]) -> DictConfig:
                            overrides=[o.input_line for o in parsed if _is_group(o.key_or_group)])
         except Exception:  # noqa: BLE001
             base = None
-        raise UsageError(_describe_compose_error(e, " ".join(overrides), base)) from None
+        raise UsageError(_describe_compose_error(e, base)) from None
     adds = [o for o in parsed if o.is_add() or o.is_force_add()]
     if adds:
         base = compose(config_name=config_name, overrides=[o.input_line for o in parsed if o not in adds])

@@ -592,13 +592,11 @@ def n_sweep_jobs(config: DictConfig) -> int | None:
     if "basic_sweeper" not in str(OmegaConf.select(config, "hydra.sweeper._target_") or ""):
         return None
     try:
-        from hydra._internal.core_plugins.basic_sweeper import BasicSweeper
-        from hydra.core.override_parser.overrides_parser import OverridesParser
+        from .cli import expand_sweep
 
         args = [f"{k}={v}" for k, v in (OmegaConf.select(config, "hydra.sweeper.params") or {}).items()]
         args += [str(o) for o in OmegaConf.to_container(config.hydra.overrides.task)]
-        parsed = OverridesParser.create().parse_overrides(args)
-        return sum(len(batch) for batch in BasicSweeper.split_arguments(parsed, None))
+        return len(expand_sweep(args))
     except Exception as e:  # noqa: BLE001 - counting is a courtesy; the sweep itself decides
         logger.debug("could not count the sweep's jobs: %s", e)
         return None
