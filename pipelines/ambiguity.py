@@ -249,6 +249,6 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    from pipelines.ambiguity import main as _main
+    from pipelines.entry import ambiguity as _entry
 
-    _main()
+    _entry()

@@ -96,10 +96,9 @@ def write_artifacts(out: Path, job, result, details: dict | None = None) -> dict
     job.target_ndf.to_csv(out / "target_ndf.csv")
     measured.to_csv(out / "measured_ndf.csv")
     png_lo, png_hi = save_heightfield_png(h, out / "heightfield.png")  # 0 and 65535 stand for these
-    plotting.save(plotting.plot_ndf(job.target_ndf, measured, mse=result.loss,
-                                    title=f"{job.strategy}: target beside measured NDF"), out / "ndf.png")
-    plotting.save(plotting.plot_heightfield_3d(h, reference=job.target_heightfield, dx=job.dx),
-                  out / "heightfield_3d.png")
+    plotting.write_ndf_png(out / "ndf.png", job.target_ndf, measured, mse=result.loss,
+                           title=f"{job.strategy}: target beside measured NDF")
+    plotting.write_heightfield_3d_png(out / "heightfield_3d.png", h, reference=job.target_heightfield, dx=job.dx)
     if job.target_heightfield is not None:
         np.save(out / "target_heightfield.npy", job.target_heightfield)
     hist = result.history

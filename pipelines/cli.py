@@ -252,3 +252,38 @@ def guard(config_name: str, prog: str, check: Callable[[DictConfig], object] | N
         sys.stderr.write(f"{prog}: error: {one_line(e)}\n")
         sys.stderr.flush()
         sys.exit(EXIT_USAGE)
+
+
+def run_and_exit(main: Callable[[], object]) -> None:
+    """Run a console entry point, then leave without Python's interpreter teardown.
+
+    With MLflow, SQLAlchemy, pandas and numba loaded, the teardown spends about 1 s freeing
+    objects that the operating system frees anyway, after everything has been recorded. Only the
+    teardown is skipped: non-daemon threads are joined (``threading._shutdown``, which also drains
+    thread pools), atexit handlers run (logging, MLflow, joblib's workers), the standard streams
+    are flushed, and the process exits with ``main``'s status. An exception other than
+    ``SystemExit`` takes the ordinary way out (traceback, teardown).
+    """
+    import atexit
+    import os
+    import threading
+
+    try:
+        main()
+        code = 0
+    except SystemExit as e:
+        if e.code is None or isinstance(e.code, int):
+            code = e.code or 0
+        else:
+            print(e.code, file=sys.stderr)
+            code = 1
+    shutdown = getattr(threading, "_shutdown", None)
+    if shutdown is not None:
+        shutdown()
+    atexit._run_exitfuncs()
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except (OSError, ValueError):
+            pass
+    os._exit(code)

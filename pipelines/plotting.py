@@ -22,6 +22,7 @@ from __future__ import annotations
 import io
 import math
 import os
+import threading
 import zlib
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
@@ -78,6 +79,60 @@ def to_png_bytes(fig: Figure, *, dpi: int = 110) -> bytes:
     return buf.getvalue()
 
 
+# --- the per-run figures: one figure kept per layout and redrawn ---------------------------------
+#: Figures kept by :func:`write_ndf_png` and :func:`write_heightfield_3d_png`, per layout. Building
+#: a figure (axes, ticks, their text) costs more than drawing new data into it, and a sweep draws
+#: the same two layouts for every job; a redrawn figure is pixel for pixel the fresh one.
+_KEPT: dict[tuple, object] = {}
+_KEPT_LOCK = threading.Lock()
+_MAX_KEPT = 16
+
+
+def _kept(key: tuple, build):
+    if key not in _KEPT:
+        if len(_KEPT) >= _MAX_KEPT:
+            _KEPT.clear()
+        _KEPT[key] = build(_new_agg_figure)
+    return _KEPT[key]
+
+
+def _new_agg_figure(**kw) -> Figure:
+    """A figure outside pyplot's registry (kept figures are never closed)."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+
+    fig = Figure(**kw)
+    FigureCanvasAgg(fig)
+    return fig
+
+
+def write_ndf_png(path: os.PathLike | str, target, measured, *, mse: float | None = None,
+                  title: str | None = None, caption: str | None = "auto", dpi: int = 110) -> None:
+    """:func:`plot_ndf` written to ``path``, redrawing a kept figure (1-D NDFs; 2-D ones are
+    built afresh)."""
+    if target.phi_bins > 1 or measured.phi_bins > 1:
+        save(plot_ndf(target, measured, mse=mse, title=title, caption=caption), path, dpi=dpi)
+        return
+    caption = _ndf_caption(target, caption)
+    with _KEPT_LOCK:
+        fig, ax, axr, _ = _kept(("ndf", caption, title is not None),
+                                lambda new: _ndf_layout(new, False, caption, title))
+        if title:
+            fig.suptitle(title, fontsize=10)
+        _ndf_data(ax, axr, target, measured, mse)
+        fig.savefig(os.fspath(path), format="png", dpi=dpi)
+
+
+def write_heightfield_3d_png(path: os.PathLike | str, h, *, reference=None, title: str = "output heightfield",
+                             reference_title: str = "target heightfield", dx: float = 1.0,
+                             exaggeration: float | None = None, unit: str = "", dpi: int = 110) -> None:
+    """:func:`plot_heightfield_3d` written to ``path``, redrawing a kept figure."""
+    n = 1 if reference is None else 2
+    with _KEPT_LOCK:
+        layout = _kept(("3d", n, unit), lambda new: _heightfield_3d_layout(new, n, unit))
+        _heightfield_3d_data(layout, h, reference, title, reference_title, dx, exaggeration)
+        layout.fig.savefig(os.fspath(path), format="png", dpi=dpi)
+
+
 # --- NDF ----------------------------------------------------------------------------------------
 def _is_heavy_tailed(target) -> bool:
     """More than 2 % of the target's area beyond 60 degrees."""
@@ -98,46 +153,9 @@ def plot_ndf(target, measured, *, mse: float | None = None, title: str | None = 
     the target is heavy-tailed (more than 2 % of its area beyond 60 degrees), ``None`` nothing.
     """
     two_d = target.phi_bins > 1 or measured.phi_bins > 1
-    if caption == "auto":
-        caption = GGX_CAPTION if _is_heavy_tailed(target) else None
-    # a fixed layout (one draw, no layout engine): this figure is drawn for every run
-    height = 7.6 if two_d else 4.4
-    fig = plt.figure(figsize=(7.0, height))
-    foot = (0.34 if caption else 0.0) / height  # room for the caption line
-    head = (0.42 if title else 0.12) / height
-    if two_d:
-        top = fig.add_gridspec(2, 1, height_ratios=[2.2, 1.0], hspace=0.0, left=0.135, right=0.97,
-                               top=1 - head, bottom=0.50)
-        bottom = fig.add_gridspec(1, 3, left=0.08, right=0.9, top=0.38, bottom=0.07 + foot, wspace=0.45)
-    else:
-        top = fig.add_gridspec(2, 1, height_ratios=[2.2, 1.0], hspace=0.0, left=0.135, right=0.97,
-                               top=1 - head, bottom=0.125 + foot)
-    ax = fig.add_subplot(top[0])
-    axr = fig.add_subplot(top[1], sharex=ax)
-    edges = np.asarray(target.theta_edges, dtype=np.float64)
-    t_pct = target.percent().sum(axis=1)
-    m_pct = measured.percent().sum(axis=1)
-    ax.bar(edges[:-1], t_pct, width=np.diff(edges), align="edge", color=TARGET_COLOR, alpha=0.45,
-           edgecolor=TARGET_COLOR, linewidth=0.6, label="target")
-    ax.stairs(m_pct, edges, color=MEASURED_COLOR, linewidth=1.8,
-              label="measured" + ("" if mse is None else f" (MSE {mse:.4g})"))
-    ax.set_ylim(0, 1.12 * max(t_pct.max(), m_pct.max(), 1e-9))
-    ax.set_ylabel("relative frequency (%)")
-    ax.legend(fontsize=8, frameon=False)
-    ax.grid(axis="y", alpha=0.3)
-    ax.tick_params(labelbottom=False)
-    res = m_pct - t_pct
-    axr.bar(edges[:-1], res, width=np.diff(edges), align="edge", color=np.where(res >= 0, MEASURED_COLOR, TARGET_COLOR),
-            edgecolor="black", linewidth=0.4)
-    axr.axhline(0, color="black", lw=0.6)
-    lim = max(float(np.abs(res).max()), 1e-6) * 1.15
-    axr.set_ylim(-lim, lim)
-    axr.yaxis.set_major_locator(matplotlib.ticker.MaxNLocator(nbins=4, symmetric=True, prune="upper"))
-    axr.set_ylabel("meas. - target\n(% points)", fontsize=8, labelpad=2)
-    axr.set_xlim(edges[0], edges[-1])
-    axr.set_xticks(edges if edges.size <= 19 else np.linspace(edges[0], edges[-1], 10))
-    axr.set_xlabel(r"$\theta_m$ (deg, angle of the facet normal with +z)")
-    axr.grid(axis="y", alpha=0.3)
+    caption = _ndf_caption(target, caption)
+    fig, ax, axr, bottom = _ndf_layout(plt.figure, two_d, caption, title)
+    _ndf_data(ax, axr, target, measured, mse)
     if two_d:
         vmax = max(target.percent().max(), measured.percent().max(), 1e-9)
         resid = measured.percent() - target.percent()
@@ -154,11 +172,70 @@ def plot_ndf(target, measured, *, mse: float | None = None, title: str | None = 
                 a.set_ylabel(r"$\theta_m$ (deg)")
             if k >= 1:
                 fig.colorbar(im, ax=a, fraction=0.08, pad=0.03)
+    return fig
+
+
+def _ndf_caption(target, caption):
+    return (GGX_CAPTION if _is_heavy_tailed(target) else None) if caption == "auto" else caption
+
+
+def _ndf_layout(new_figure, two_d: bool, caption: str | None, title: str | None):
+    """The figure, its overlay and residual axes (and the grid of the theta x phi maps, 2-D only)
+    with everything that does not depend on the data: a fixed layout (one draw, no layout
+    engine), since this figure is drawn for every run."""
+    height = 7.6 if two_d else 4.4
+    fig = new_figure(figsize=(7.0, height))
+    foot = (0.34 if caption else 0.0) / height  # room for the caption line
+    head = (0.42 if title else 0.12) / height
+    bottom = None
+    if two_d:
+        top = fig.add_gridspec(2, 1, height_ratios=[2.2, 1.0], hspace=0.0, left=0.135, right=0.97,
+                               top=1 - head, bottom=0.50)
+        bottom = fig.add_gridspec(1, 3, left=0.08, right=0.9, top=0.38, bottom=0.07 + foot, wspace=0.45)
+    else:
+        top = fig.add_gridspec(2, 1, height_ratios=[2.2, 1.0], hspace=0.0, left=0.135, right=0.97,
+                               top=1 - head, bottom=0.125 + foot)
+    ax = fig.add_subplot(top[0])
+    axr = fig.add_subplot(top[1], sharex=ax)
+    ax.set_ylabel("relative frequency (%)")
+    ax.grid(axis="y", alpha=0.3)
+    ax.tick_params(labelbottom=False)
+    axr.yaxis.set_major_locator(matplotlib.ticker.MaxNLocator(nbins=4, symmetric=True, prune="upper"))
+    axr.set_ylabel("meas. - target\n(% points)", fontsize=8, labelpad=2)
+    axr.set_xlabel(r"$\theta_m$ (deg, angle of the facet normal with +z)")
+    axr.grid(axis="y", alpha=0.3)
     if caption:
         fig.text(0.5, 0.08 / height, caption, ha="center", va="bottom", fontsize=7.5, style="italic", wrap=True)
     if title:
         fig.suptitle(title, fontsize=10)
-    return fig
+    return fig, ax, axr, bottom
+
+
+def _ndf_data(ax, axr, target, measured, mse) -> None:
+    """Draw the bars, the measured step and the residual into the axes of :func:`_ndf_layout`
+    (removing what an earlier call drew there)."""
+    for a in (ax, axr):
+        for container in list(a.containers):
+            container.remove()
+        for artist in [*a.patches, *a.lines]:
+            artist.remove()
+    edges = np.asarray(target.theta_edges, dtype=np.float64)
+    t_pct = target.percent().sum(axis=1)
+    m_pct = measured.percent().sum(axis=1)
+    ax.bar(edges[:-1], t_pct, width=np.diff(edges), align="edge", color=TARGET_COLOR, alpha=0.45,
+           edgecolor=TARGET_COLOR, linewidth=0.6, label="target")
+    ax.stairs(m_pct, edges, color=MEASURED_COLOR, linewidth=1.8,
+              label="measured" + ("" if mse is None else f" (MSE {mse:.4g})"))
+    ax.set_ylim(0, 1.12 * max(t_pct.max(), m_pct.max(), 1e-9))
+    ax.legend(fontsize=8, frameon=False)
+    res = m_pct - t_pct
+    axr.bar(edges[:-1], res, width=np.diff(edges), align="edge", color=np.where(res >= 0, MEASURED_COLOR, TARGET_COLOR),
+            edgecolor="black", linewidth=0.4)
+    axr.axhline(0, color="black", lw=0.6)
+    lim = max(float(np.abs(res).max()), 1e-6) * 1.15
+    axr.set_ylim(-lim, lim)
+    axr.set_xlim(edges[0], edges[-1])
+    axr.set_xticks(edges if edges.size <= 19 else np.linspace(edges[0], edges[-1], 10))
 
 
 def plot_heightfield(h, *, title: str = "heightfield", dx: float = 1.0, unit: str = "") -> Figure:
@@ -214,7 +291,23 @@ def shared_scale(fields: Sequence, *, dx: float = 1.0, exaggeration: float | Non
     return (lo, hi), ex
 
 
-def _surface(ax, h, title: str, dx: float, zlim, exaggeration: float, unit: str = "", zlabel: bool = True):
+def _surface_axes(ax, unit: str = "", zlabel: bool = True) -> None:
+    """What a 3-D panel shows whatever the surface: axis labels in ``unit``, ticks, the view."""
+    u = _unit(unit)
+    ax.set_xlabel(f"x ({u})", fontsize=8, labelpad=-2)
+    ax.set_ylabel(f"y ({u})", fontsize=8, labelpad=-2)
+    if zlabel:
+        ax.set_zlabel(f"height ({u})", fontsize=8, labelpad=-2)
+    ax.tick_params(labelsize=7, pad=0)
+    ax.zaxis.set_major_locator(matplotlib.ticker.MaxNLocator(3))
+    ax.view_init(elev=35, azim=-60)
+
+
+def _surface_data(ax, h, title: str, dx: float, zlim, exaggeration: float):
+    """Draw ``h`` (cropped to :data:`MAX_SURFACE_POINTS`) into a panel of :func:`_surface_axes`,
+    replacing what an earlier call drew there; return the colour mapping for the colour bar."""
+    for c in list(ax.collections):
+        c.remove()
     h, note = _crop(h)
     if note:
         title = f"{title}\n({note})"
@@ -225,18 +318,15 @@ def _surface(ax, h, title: str, dx: float, zlim, exaggeration: float, unit: str 
     edges = max(ny, nx) <= 32
     ax.plot_surface(X, Y, h, cmap=HEIGHT_CMAP, norm=norm, rstride=1, cstride=1, linewidth=0.2 if edges else 0.0,
                     edgecolor="k" if edges else None, antialiased=False, shade=False)
-    u = _unit(unit)
-    ax.set_xlabel(f"x ({u})", fontsize=8, labelpad=-2)
-    ax.set_ylabel(f"y ({u})", fontsize=8, labelpad=-2)
-    if zlabel:
-        ax.set_zlabel(f"height ({u})", fontsize=8, labelpad=-2)
-    ax.tick_params(labelsize=7, pad=0)
-    ax.zaxis.set_major_locator(matplotlib.ticker.MaxNLocator(3))
     ax.set_zlim(*zlim)
     ax.set_box_aspect((max(nx - 1, 1) * dx, max(ny - 1, 1) * dx, (zlim[1] - zlim[0]) * exaggeration))
     ax.set_title(title, fontsize=9)
-    ax.view_init(elev=35, azim=-60)
     return matplotlib.cm.ScalarMappable(norm=norm, cmap=HEIGHT_CMAP)
+
+
+def _surface(ax, h, title: str, dx: float, zlim, exaggeration: float, unit: str = "", zlabel: bool = True):
+    _surface_axes(ax, unit, zlabel)
+    return _surface_data(ax, h, title, dx, zlim, exaggeration)
 
 
 def _aspect_note(exaggeration: float) -> str:
@@ -250,20 +340,47 @@ def plot_heightfield_3d(h, *, reference=None, title: str = "output heightfield",
     under a fifth of the lateral size (then a stated vertical exaggeration of 2, 5, 10, ...);
     with ``reference``, the two side by side (reference first) on one colour and z scale, as the
     paper's figure 9. One colour bar; axes in the unit of ``dx``."""
+    layout = _heightfield_3d_layout(plt.figure, 1 if reference is None else 2, unit)
+    _heightfield_3d_data(layout, h, reference, title, reference_title, dx, exaggeration)
+    return layout.fig
+
+
+@dataclass
+class _Surfaces3D:
+    fig: Figure
+    axes: list
+    cax: object
+    unit: str
+    colorbar: object = None
+    note: object = None
+
+
+def _heightfield_3d_layout(new_figure, n_panels: int, unit: str) -> _Surfaces3D:
+    """The figure of :func:`plot_heightfield_3d` without its data: a fixed layout (one draw, no
+    layout engine), since this figure is drawn for every run."""
+    width = 4.2 * n_panels + 1.2
+    fig = new_figure(figsize=(width, 3.9))
+    right = 1.0 - 1.2 / width
+    fig.subplots_adjust(left=0.0, right=right, bottom=0.02, top=0.9, wspace=0.05)
+    axes = [fig.add_subplot(1, n_panels, i + 1, projection="3d") for i in range(n_panels)]
+    for i, ax in enumerate(axes):
+        _surface_axes(ax, unit, zlabel=i == 0)
+    cax = fig.add_axes((right + 0.45 / width, 0.2, 0.12 / width, 0.6))
+    return _Surfaces3D(fig, axes, cax, unit)
+
+
+def _heightfield_3d_data(layout: _Surfaces3D, h, reference, title, reference_title, dx, exaggeration) -> None:
     panels = [(reference, reference_title)] if reference is not None else []
     panels.append((h, title))
     zlim, ex = shared_scale([p for p, _ in panels], dx=dx, exaggeration=exaggeration)
-    # a fixed layout (one draw, no layout engine): this figure is drawn for every run
-    width = 4.2 * len(panels) + 1.2
-    fig = plt.figure(figsize=(width, 3.9))
-    right = 1.0 - 1.2 / width
-    fig.subplots_adjust(left=0.0, right=right, bottom=0.02, top=0.9, wspace=0.05)
-    for i, (a, t) in enumerate(panels):
-        sm = _surface(fig.add_subplot(1, len(panels), i + 1, projection="3d"), a, t, dx, zlim, ex, unit, zlabel=i == 0)
-    cax = fig.add_axes((right + 0.45 / width, 0.2, 0.12 / width, 0.6))
-    fig.colorbar(sm, cax=cax, label=f"height ({_unit(unit)})")
-    fig.text(0.01, 0.98, _aspect_note(ex), fontsize=8, va="top")
-    return fig
+    for ax, (a, t) in zip(layout.axes, panels):
+        sm = _surface_data(ax, a, t, dx, zlim, ex)
+    if layout.colorbar is None:
+        layout.colorbar = layout.fig.colorbar(sm, cax=layout.cax, label=f"height ({_unit(layout.unit)})")
+        layout.note = layout.fig.text(0.01, 0.98, "", fontsize=8, va="top")
+    else:
+        layout.colorbar.update_normal(sm)
+    layout.note.set_text(_aspect_note(ex))
 
 
 def plot_grid_3d(fields: Sequence[tuple[np.ndarray, str]], *, dx: float = 1.0, ncols: int = 3,

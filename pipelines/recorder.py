@@ -5,8 +5,7 @@ and every surface, ``tune`` for its study and trials, ``report``)::
 
     with RunRecorder.start(uri, experiment_id, run_name="...", tags={...}, params={...},
                            local_dir=out) as rec:
-        rec.log_metrics({...})
-        rec.log_curves(history)
+        rec.log(metrics={...}, tags={...}, history=history)   # one store transaction
         np.save(rec.local_dir / "heightfield.npy", h)   # written locally first
         rec.log_files()                                   # then recorded
 
@@ -70,9 +69,10 @@ class RunRecorder:
         """Create the run (RUNNING) with its tags and params. Files go to the run's own artifact
         folder when it is local and writable, else to ``local_dir`` (uploaded by :meth:`log_files`)."""
         c = client if client is not None else tracking.client(uri)
-        run_id = tracking.start_run(c, experiment_id, run_name=run_name, tags=tags, params=params, source=source)
+        info = tracking.create_run(c, experiment_id, run_name=run_name, tags=tags, params=params, source=source)
+        run_id = info.run_id
         local_dir = Path(local_dir)
-        art = _local_artifact_dir(c.get_run(run_id).info.artifact_uri)
+        art = _local_artifact_dir(info.artifact_uri)
         direct = False
         if art is not None:
             try:
@@ -147,8 +147,15 @@ class RunRecorder:
     def log_metrics(self, metrics: Mapping[str, float], *, step: int = 0) -> None:
         self._guard("logging metrics", tracking.log_metrics, self.client, self.run_id, metrics, step=step)
 
-    def log_curves(self, history, **kwargs) -> int:
-        return self._guard("logging curves", tracking.log_curves, self.client, self.run_id, history, **kwargs)
+    def log(self, *, metrics: Mapping[str, float] | None = None, tags: Mapping[str, Any] | None = None,
+            history=None, **curve_kwargs) -> None:
+        """Summary metrics (step 0), tags and the curves of ``history``
+        (:func:`tracking.curve_items` with ``curve_kwargs``) in as few store transactions as the
+        limits allow."""
+        items = tracking.curve_items(history, **curve_kwargs) if history is not None else []
+        items += tracking.metric_items(metrics or {})
+        self._guard("logging metrics and tags", tracking.log_items, self.client, self.run_id, metrics=items,
+                    tags=tracking.tag_items(tags or {}))
 
     def log_series(self, series: Mapping[str, Any], steps) -> int:
         return self._guard("logging curves", tracking.log_series, self.client, self.run_id, series, steps)

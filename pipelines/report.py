@@ -452,6 +452,6 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    from pipelines.report import main as _main
+    from pipelines.entry import report as _entry
 
-    _main()
+    _entry()

@@ -270,9 +270,8 @@ def solve_and_record(job: Job, rec, *, monitor=None, progress=None, details: dic
     metrics = analysis.summary_metrics(result)
     # files first, then the network: should the store fail now, local_dir holds the heightfield
     metrics.update(analysis.write_artifacts(rec.local_dir, job, result, details))
-    rec.log_curves(result.history, start_ms=start_ms, wall_time_s=result.wall_time_s, keys=curves)
-    rec.log_metrics(metrics)
-    rec.set_tags({"stop_status": result.status, "stop_message": result.message})
+    rec.log(metrics=metrics, tags={"stop_status": result.status, "stop_message": result.message},
+            history=result.history, start_ms=start_ms, wall_time_s=result.wall_time_s, keys=curves)
     if monitor is not None and result.checkpoint is not None and result.status not in ("converged", "max_iterations"):
         monitor.checkpoint(result.checkpoint.to_arrays(), result.n_iters)  # resumable
     rec.log_files()
@@ -377,6 +376,6 @@ def main() -> None:
 
 if __name__ == "__main__":
     # Run through the package module, so that the task function pickles by reference (joblib).
-    from pipelines.synthesize import main as _main
+    from pipelines.entry import synthesize as _entry
 
-    _main()
+    _entry()

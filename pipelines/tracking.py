@@ -30,7 +30,7 @@ import subprocess
 import sys
 import time
 from pathlib import Path
-from typing import Any, Iterable, Mapping
+from typing import Any, Iterable, Mapping, Sequence
 
 from hydra.experimental.callback import Callback
 from omegaconf import DictConfig, OmegaConf
@@ -318,15 +318,18 @@ def _base_tags(source: str) -> dict[str, str]:
 def start_run(c, experiment_id: str, *, run_name: str, tags: Mapping[str, str],
               params: Mapping[str, str] | None = None, source: str = "pipelines.synthesize") -> str:
     """Create a run (status RUNNING) with tags and params; return its id."""
+    return create_run(c, experiment_id, run_name=run_name, tags=tags, params=params, source=source).run_id
+
+
+def create_run(c, experiment_id: str, *, run_name: str, tags: Mapping[str, str],
+               params: Mapping[str, str] | None = None, source: str = "pipelines.synthesize"):
+    """:func:`start_run`, returning the run's ``RunInfo`` (its id and artifact URI)."""
     from mlflow.entities import Param
 
     all_tags = {**_base_tags(source), **{k: str(v) for k, v in tags.items()}}
     run = c.create_run(experiment_id, run_name=run_name, tags=all_tags)
-    run_id = run.info.run_id
-    items = [Param(k, v[:6000]) for k, v in (params or {}).items()]
-    for i in range(0, len(items), MAX_BATCH_PARAMS):
-        c.log_batch(run_id, params=items[i:i + MAX_BATCH_PARAMS])
-    return run_id
+    log_items(c, run.info.run_id, params=[Param(k, v[:6000]) for k, v in (params or {}).items()])
+    return run.info
 
 
 def first_line(e: BaseException) -> str:
@@ -338,21 +341,34 @@ def first_line(e: BaseException) -> str:
 def log_params(c, run_id: str, params: Mapping[str, str]) -> None:
     from mlflow.entities import Param
 
-    items = [Param(k, str(v)[:6000]) for k, v in params.items()]
-    for i in range(0, len(items), MAX_BATCH_PARAMS):
-        c.log_batch(run_id, params=items[i:i + MAX_BATCH_PARAMS])
+    log_items(c, run_id, params=[Param(k, str(v)[:6000]) for k, v in params.items()])
+
+
+def tag_items(tags: Mapping[str, Any]) -> list:
+    from mlflow.entities import RunTag
+
+    return [RunTag(k, str(v)[:8000]) for k, v in tags.items()]
 
 
 def set_tags(c, run_id: str, tags: Mapping[str, Any]) -> None:
-    from mlflow.entities import RunTag
-
-    items = [RunTag(k, str(v)[:8000]) for k, v in tags.items()]
-    for i in range(0, len(items), MAX_BATCH_PARAMS):
-        c.log_batch(run_id, tags=items[i:i + MAX_BATCH_PARAMS])
+    log_items(c, run_id, tags=tag_items(tags))
 
 
-def log_metrics(c, run_id: str, metrics: Mapping[str, float], *, step: int = 0) -> None:
-    """Summary metrics in one batch (non-numeric values are skipped)."""
+def log_items(c, run_id: str, *, metrics: Sequence = (), params: Sequence = (), tags: Sequence = ()) -> None:
+    """Send metrics, params and tags in as few ``log_batch`` calls as MLflow's limits allow (at
+    most 1000 metrics, 100 params and 100 tags, 1000 items in all, per call): each call is a
+    transaction on the store."""
+    metrics, params, tags = list(metrics), list(params), list(tags)
+    while metrics or params or tags:
+        p, params = params[:MAX_BATCH_PARAMS], params[MAX_BATCH_PARAMS:]
+        t, tags = tags[:MAX_BATCH_PARAMS], tags[MAX_BATCH_PARAMS:]
+        room = MAX_BATCH_METRICS - len(p) - len(t)
+        m, metrics = metrics[:room], metrics[room:]
+        c.log_batch(run_id, metrics=m, params=p, tags=t)
+
+
+def metric_items(metrics: Mapping[str, float], *, step: int = 0) -> list:
+    """Summary metrics as MLflow items (non-numeric values are skipped)."""
     from mlflow.entities import Metric
 
     ts = int(time.time() * 1000)
@@ -362,8 +378,12 @@ def log_metrics(c, run_id: str, metrics: Mapping[str, float], *, step: int = 0) 
             items.append(Metric(k, float(v), ts, int(step)))
         except (TypeError, ValueError):
             logger.debug("metric %s=%r is not a number; not logged", k, v)
-    for i in range(0, len(items), MAX_BATCH_METRICS):
-        c.log_batch(run_id, metrics=items[i:i + MAX_BATCH_METRICS])
+    return items
+
+
+def log_metrics(c, run_id: str, metrics: Mapping[str, float], *, step: int = 0) -> None:
+    """Summary metrics in one batch (non-numeric values are skipped)."""
+    log_items(c, run_id, metrics=metric_items(metrics, step=step))
 
 
 def thin_indices(steps, max_points: int = MAX_CURVE_POINTS):
@@ -382,21 +402,19 @@ def thin_indices(steps, max_points: int = MAX_CURVE_POINTS):
     return idx
 
 
-def log_curves(c, run_id: str, history, *, start_ms: int | None = None, wall_time_s: float | None = None,
-               max_points: int = MAX_CURVE_POINTS, keys=("mse", "temperature", "acceptance_rate")) -> int:
-    """Log the curves ``mse``, ``temperature`` and ``acceptance_rate`` of a
-    :class:`ndf2hf.result.History` against step = iteration, thinned to ``max_points`` records,
-    with ``log_batch`` (at most 1000 values a call).
+def curve_items(history, *, start_ms: int | None = None, wall_time_s: float | None = None,
+                max_points: int = MAX_CURVE_POINTS, keys=("mse", "temperature", "acceptance_rate")) -> list:
+    """The curves ``keys`` of a :class:`ndf2hf.result.History` as MLflow items against step =
+    iteration, thinned to ``max_points`` records.
 
     Timestamps spread the records linearly in iteration over ``[start_ms, start_ms + wall_time_s]``
-    (the records carry no time of their own). Returns the number of metric values logged.
-    """
+    (the records carry no time of their own)."""
     import numpy as np
     from mlflow.entities import Metric
 
     it = np.asarray(history.iteration, dtype=np.int64)
     if it.size == 0:
-        return 0
+        return []
     idx = thin_indices(it, max_points)
     start_ms = int(time.time() * 1000) if start_ms is None else int(start_ms)
     span = float(it[-1]) or 1.0
@@ -405,9 +423,7 @@ def log_curves(c, run_id: str, history, *, start_ms: int | None = None, wall_tim
     for key in keys:
         vals = np.asarray(getattr(history, key), dtype=np.float64)[idx]
         items.extend(Metric(key, float(v), int(t), int(s)) for v, t, s in zip(vals, ts, it[idx]))
-    for i in range(0, len(items), MAX_BATCH_METRICS):
-        c.log_batch(run_id, metrics=items[i:i + MAX_BATCH_METRICS])
-    return len(items)
+    return items
 
 
 def log_series(c, run_id: str, series: Mapping[str, Any], steps) -> int:
@@ -420,8 +436,7 @@ def log_series(c, run_id: str, series: Mapping[str, Any], steps) -> int:
     now = int(time.time() * 1000)
     items = [Metric(k, float(v), now, int(s)) for k, vals in series.items()
              for v, s in zip(np.asarray(vals, dtype=np.float64)[idx], steps[idx]) if np.isfinite(v)]
-    for i in range(0, len(items), MAX_BATCH_METRICS):
-        c.log_batch(run_id, metrics=items[i:i + MAX_BATCH_METRICS])
+    log_items(c, run_id, metrics=items)
     return len(items)
 
 

@@ -165,6 +165,6 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    from pipelines.tune import main as _main
+    from pipelines.entry import tune as _entry
 
-    _main()
+    _entry()

@@ -49,10 +49,14 @@ def test_a_projection_run_logs_no_annealing_options_or_curves(store, tmp_path):
 
 
 def test_recording_failure_keeps_the_heightfield_locally(store, tmp_path, monkeypatch, capsys):
-    def broken(*a, **k):
-        raise OSError("disk on fire")
+    real = tracking.log_items
 
-    monkeypatch.setattr(tracking, "log_metrics", broken)
+    def broken(c, run_id, *, metrics=(), **k):  # the store fails once the solve is done
+        if metrics:
+            raise OSError("disk on fire")
+        real(c, run_id, **k)
+
+    monkeypatch.setattr(tracking, "log_items", broken)
     with pytest.raises(SystemExit) as e:
         run_job(conf(store, "iterations=200"), JobContext(out_dir=tmp_path / "job"))
     assert e.value.code == 1

@@ -1,0 +1,31 @@
+"""The console scripts and ``python -m pipelines.<name>``: each runs its module's ``main`` through
+:func:`pipelines.cli.run_and_exit` (no second of interpreter teardown after the work is recorded).
+Tests call the modules' ``main`` functions directly."""
+
+from __future__ import annotations
+
+from .cli import run_and_exit
+
+
+def synthesize() -> None:
+    from pipelines.synthesize import main  # by the package name: joblib pickles the task by reference
+
+    run_and_exit(main)
+
+
+def report() -> None:
+    from pipelines.report import main
+
+    run_and_exit(main)
+
+
+def tune() -> None:
+    from pipelines.tune import main
+
+    run_and_exit(main)
+
+
+def ambiguity() -> None:
+    from pipelines.ambiguity import main
+
+    run_and_exit(main)
