@@ -10,6 +10,7 @@ defaults:
   - target: heightfield
   - _self_
   - experiment: null        # a preset from conf/experiment/, applied over this file
+  - override hydra/sweeper: cached   # Hydra's basic sweeper, composing jobs the short way (hydra_plugins/ndf2hf_sweeper/)
 
 resolution: 8               # points per side of the synthesised heightfield
 iterations: 1000            # moves

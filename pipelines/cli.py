@@ -199,6 +199,48 @@ def compose_checked(config_name: str, overrides: list[str]) -> DictConfig:
     return cfg
 
 
+class _JobComposer:
+    """:func:`compose_checked` for the jobs of a sweep, composing once per set of structural
+    overrides (config groups, ``+``/``~``, ``hydra.*``): a job's plain ``key=value`` overrides are
+    then applied to a copy of that composition exactly as Hydra applies them after composing
+    (``ConfigLoaderImpl._apply_overrides_to_config``). A sweep of 1000 seeds is one composition,
+    not 1000 (each about 0.1 s). Should the short way fail, the job is composed whole, so its
+    error reads as Hydra's own."""
+
+    def __init__(self, config_name: str):
+        from hydra.core.override_parser.overrides_parser import OverridesParser
+
+        self.config_name = config_name
+        self.parser = OverridesParser.create()
+        self.bases: dict[tuple[str, ...], DictConfig] = {}
+
+    def __call__(self, job: list[str]) -> DictConfig:
+        import copy
+
+        from hydra._internal.config_loader_impl import ConfigLoaderImpl
+
+        parsed = self.parser.parse_overrides(job)
+        values = [o for o in parsed if is_plain_value(o)]
+        key = tuple(o.input_line for o in parsed if not is_plain_value(o))
+        if key not in self.bases:
+            self.bases[key] = compose_checked(self.config_name, list(key))
+        cfg = copy.deepcopy(self.bases[key])
+        try:
+            ConfigLoaderImpl._apply_overrides_to_config(values, cfg)
+        except Exception:  # noqa: BLE001 - Hydra's words for it: compose the job whole
+            return compose_checked(self.config_name, job)
+        return cfg
+
+
+def is_plain_value(o) -> bool:
+    """A parsed override that sets one config value (``key=value``: no config group, ``hydra.*``,
+    ``+``/``++``/``~`` or sweep), which Hydra applies after composing: a composition without it
+    can be reused (:class:`_JobComposer`, the ``cached`` sweeper)."""
+    k = o.key_or_group
+    return (not (o.is_add() or o.is_force_add() or o.is_delete() or o.is_sweep_override())
+            and o.package is None and not o.is_hydra_override() and not k.startswith("hydra") and not _is_group(k))
+
+
 def _is_group(key: str) -> bool:
     return key.split("@", 1)[0].split("/", 1)[0] in _groups()
 
@@ -232,6 +274,7 @@ def guard(config_name: str, prog: str, check: Callable[[DictConfig], object] | N
         with initialize_config_dir(config_dir=str(CONF_DIR), version_base="1.3"):
             seen = set()
             varying = _varying(jobs)
+            compose_job = _JobComposer(config_name)
             for num, job in enumerate(jobs):
                 if tuple(job) in seen:
                     continue
@@ -239,7 +282,7 @@ def guard(config_name: str, prog: str, check: Callable[[DictConfig], object] | N
                 shown = " ".join(o for o in job if o.split("=", 1)[0] in varying) or "no overrides"
                 where = f"sweep job #{num} ({shown}): " if len(jobs) > 1 else ""
                 try:
-                    cfg = compose_checked(config_name, job)
+                    cfg = compose_job(job)
                     if check is not None:
                         check(cfg)
                 except (UsageError, ValueError) as e:
@@ -262,12 +305,16 @@ def run_and_exit(main: Callable[[], object]) -> None:
     teardown is skipped: non-daemon threads are joined (``threading._shutdown``, which also drains
     thread pools), atexit handlers run (logging, MLflow, joblib's workers), the standard streams
     are flushed, and the process exits with ``main``'s status. An exception other than
-    ``SystemExit`` takes the ordinary way out (traceback, teardown).
+    ``SystemExit`` takes the ordinary way out (traceback, teardown), and so does a run under a
+    profiler or a tracer (``python -m cProfile`` writes its file after ``main`` returns).
     """
     import atexit
     import os
     import threading
 
+    if sys.getprofile() is not None or sys.gettrace() is not None:
+        main()
+        return
     try:
         main()
         code = 0

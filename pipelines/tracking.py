@@ -604,7 +604,8 @@ class TrackingCallback(Callback):
 
 def n_sweep_jobs(config: DictConfig) -> int | None:
     """The number of jobs a basic-sweeper multirun launches (None for other sweepers)."""
-    if "basic_sweeper" not in str(OmegaConf.select(config, "hydra.sweeper._target_") or ""):
+    target = str(OmegaConf.select(config, "hydra.sweeper._target_") or "")
+    if "basic_sweeper" not in target and not target.endswith(".CachedBasicSweeper"):
         return None
     try:
         from .cli import expand_sweep

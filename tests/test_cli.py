@@ -125,3 +125,26 @@ def test_unwritable_artifact_folder_fails_before_the_run(store):
         _mutable(art)
     _one_line_exit_2(p, str(art), "not writable")
     assert len(store.runs()) == 1  # no second run started
+
+
+def test_sweep_jobs_composed_the_short_way_equal_whole_compositions():
+    """The guard composes once per set of structural overrides and applies each job's plain values
+    to a copy; every job's config equals Hydra's whole composition of it, and a bad value in one
+    job is still refused with Hydra's words."""
+    from hydra import initialize_config_dir
+    from omegaconf import OmegaConf
+
+    from pipelines import config as C
+    from pipelines.cli import UsageError, _JobComposer, compose_checked
+
+    jobs = [["experiment=paper_final", "seed=3"], ["experiment=paper_final", "seed=4", "step_size=0.3"],
+            ["strategy=projection", "target=ggx", "target.alpha=0.3", "resolution=32", "seed=1"],
+            ["seed=2", "schedule.t0=5", "ndf.theta_bins=12", "analysis.masking=false"]]
+    with initialize_config_dir(config_dir=str(C.CONF_DIR), version_base="1.3"):
+        composer = _JobComposer("config")
+        for job in jobs:
+            short = OmegaConf.to_container(composer(job), resolve=False)
+            assert short == OmegaConf.to_container(compose_checked("config", job), resolve=False), job
+        assert len(composer.bases) == 3  # paper_final's two jobs shared one composition
+        with pytest.raises(UsageError, match="itertions"):
+            composer(["experiment=paper_final", "itertions=5"])
