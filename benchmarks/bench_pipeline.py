@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import resource
 import statistics
 import subprocess
 import sys
@@ -36,10 +37,22 @@ PY = sys.executable
 ENV = {**os.environ, "MLFLOW_DISABLE_TELEMETRY": "true", "PYTHONPATH": str(ROOT)}
 
 
+#: CPU seconds (user + system) of the last command :func:`_run` ran, its children included.
+LAST_CPU = [0.0]
+
+
+def _children_cpu() -> float:
+    r = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return r.ru_utime + r.ru_stime
+
+
 def _run(args, cwd) -> float:
+    """Wall seconds of ``python ARGS`` (its CPU seconds in :data:`LAST_CPU`)."""
+    c0 = _children_cpu()
     t = time.perf_counter()
     p = subprocess.run([PY, *args], cwd=cwd, env=ENV, capture_output=True, text=True)
     dt = time.perf_counter() - t
+    LAST_CPU[0] = _children_cpu() - c0
     if p.returncode != 0:
         raise SystemExit(f"{' '.join(args)} failed ({p.returncode}):\n{p.stderr[-3000:]}")
     return dt
@@ -48,9 +61,22 @@ def _run(args, cwd) -> float:
 def synth(tmp: Path, *overrides: str, multirun: bool = False) -> float:
     uri = f"sqlite:///{tmp / 'store.db'}"
     args = ["-m", "pipelines.synthesize", *(["-m"] if multirun else []), *overrides,
-            f"mlflow.tracking_uri={uri}", f"hydra.run.dir={tmp / 'out'}", f"hydra.sweep.dir={tmp / 'multi'}",
+            f"mlflow.tracking_uri={uri}", f"hydra.run.dir={tmp / 'out'}", f"hydra.sweep.dir={tmp / 'multi' / str(time.time_ns())}",
             "progress=false"]
     return _run(args, tmp)
+
+
+def job_phase(tmp: Path, seeds) -> float:
+    """Seconds from the first job run's start to the last one's end (MLflow's own times) among
+    the runs of ``tmp``'s store with these seeds: the sweep without its process start-up."""
+    from mlflow import MlflowClient
+
+    c = MlflowClient(f"sqlite:///{tmp / 'store.db'}")
+    exp = c.get_experiment_by_name("ndf2hf").experiment_id
+    seeds = {str(s) for s in seeds}
+    runs = [r for r in c.search_runs([exp], max_results=5000)
+            if r.data.tags.get("ndf2hf.kind") == "synthesize" and r.data.params.get("seed") in seeds]
+    return (max(r.info.end_time for r in runs) - min(r.info.start_time for r in runs)) / 1e3
 
 
 def floor(tmp: Path, n: int) -> dict[str, float]:
@@ -114,12 +140,13 @@ def in_process_jobs(tmp: Path, n: int) -> float:
     with initialize_config_dir(config_dir=str(C.CONF_DIR), version_base="1.3"):
         cfg = compose("config", overrides=["experiment=paper_final", f"mlflow.tracking_uri={uri}", "progress=false"])
     conf = load_config(cfg)
-    times = []
+    times, cpu = [], []
     for i in range(n + 2):
-        t = time.perf_counter()
+        t, c0 = time.perf_counter(), time.process_time()
         run_job(conf, JobContext(out_dir=tmp / f"ip{i}"))
         times.append(time.perf_counter() - t)
-    return statistics.median(times[2:])
+        cpu.append(time.process_time() - c0)
+    return statistics.median(times[2:]), statistics.median(cpu[2:])
 
 
 def table(rows, head):
@@ -149,16 +176,19 @@ def main() -> None:
         s = tmp / "sweep"
         s.mkdir()
         synth(s, "experiment=paper_final")  # the store exists, the kernels are compiled
-        n1, n2 = (2, 6) if a.quick else (2, 12)
+        n1, n2 = (2, 12) if a.quick else (2, 32)
         t1 = synth(s, "experiment=paper_final", "seed=" + ",".join(map(str, range(100, 100 + n1))), multirun=True)
+        c1 = LAST_CPU[0]
         t2 = synth(s, "experiment=paper_final", "seed=" + ",".join(map(str, range(200, 200 + n2))), multirun=True)
-        steady = (t2 - t1) / (n2 - n1)
-        inproc = in_process_jobs(tmp, n)
+        c2 = LAST_CPU[0]
+        steady, steady_cpu = (t2 - t1) / (n2 - n1), (c2 - c1) / (n2 - n1)
+        inproc, inproc_cpu = in_process_jobs(tmp, n)
         floor_job = f["bare_run"] + 2 * f["figure"]
         print("## Steady cost of one more 8x8 sweep job (experiment=paper_final, every artifact)\n")
-        table([["sequential sweep, per job (Hydra included)", steady, floor_job, steady / floor_job],
-               ["run_job in-process, per job", inproc, floor_job, inproc / floor_job]],
-              ["what", "seconds", "floor (bare run + 2 figures)", "x floor"])
+        table([[f"sequential sweep, per job (Hydra included; {n2} minus {n1} jobs)", steady, steady_cpu, floor_job,
+                steady / floor_job],
+               ["run_job in-process, per job", inproc, inproc_cpu, floor_job, inproc / floor_job]],
+              ["what", "seconds", "CPU seconds", "floor (bare run + 2 figures)", "x floor"])
 
         single = min(synth(s, "experiment=paper_final", f"seed={k}") for k in (300, 301, 302))
         print("## One 8x8 run on an existing store (whole process)\n")
@@ -179,11 +209,14 @@ def main() -> None:
                 synth(p, *ov, "seed=0", "time_budget_s=0.1")  # the store exists, the kernels are compiled
                 ov = [*ov, budget]
                 serial = synth(p, *ov, seeds, multirun=True)
+                serial_jobs = job_phase(p, range(1000, 1000 + jobs))
                 seeds2 = "seed=" + ",".join(map(str, range(2000, 2000 + jobs)))
                 par = synth(p, *ov, seeds2, "hydra/launcher=parallel", multirun=True)
-                rows.append([label, serial, par, serial / par])
+                par_jobs = job_phase(p, range(2000, 2000 + jobs))
+                rows.append([label, serial, par, serial / par, serial_jobs, par_jobs, serial_jobs / par_jobs])
             print("## Parallel launcher (2 workers) against serial\n")
-            table(rows, ["jobs", "serial (s)", "parallel (s)", "speed-up"])
+            table(rows, ["jobs", "serial (s)", "parallel (s)", "speed-up, whole command",
+                         "serial, first job start to last job end (s)", "parallel, same (s)", "speed-up, jobs"])
 
         if not a.skip_large:
             from hydra import compose, initialize_config_dir

@@ -215,7 +215,7 @@ def analyse(out: Path, job, h, details: dict | None = None) -> dict[str, float]:
             if a.render == "on":
                 raise RuntimeError("analysis.render=on but Mitsuba 3 is not installed: pip install -e '.[render]'")
             _say_once("render", "Mitsuba 3 is not installed: rendered appearance skipped (pip install -e '.[render]')")
-        elif job.target.bsdf() is None:
+        elif job.target.bsdf() is None:  # Mitsuba is not imported for targets it cannot render
             _say_once("render-target", "rendered appearance needs a target with a Mitsuba BSDF (beckmann, ggx): skipped")
         else:
             pairs = render.render_pairs(h, job.target, dx=job.dx, boundary=c.boundary, spp=a.render_spp,

@@ -114,11 +114,11 @@ class MitsubaUnavailable(ImportError):
 
 
 def mitsuba_available() -> bool:
-    try:
-        import mitsuba  # noqa: F401
-    except ImportError:
-        return False
-    return True
+    """Whether Mitsuba 3 is installed, without importing it (about 1 s: it is imported when a
+    render is made)."""
+    import importlib.util
+
+    return importlib.util.find_spec("mitsuba") is not None
 
 
 def _mitsuba(variant: str):

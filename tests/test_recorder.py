@@ -126,3 +126,37 @@ def test_a_job_bins_its_target_once_per_binning_and_measures_the_result_once(sto
             JobContext(out_dir=tmp_path / "job"))
     assert len(calls) == len(set(calls)), calls  # no binning twice
     assert measures.count(10) <= 1, measures     # the loss bins (9 theta bins -> 10 edges): once
+
+
+def test_a_job_imports_mitsuba_only_when_it_renders(tmp_path):
+    """Importing Mitsuba costs about 1 s: a heightfield target (no BSDF) never imports it, a GGX
+    target does when Mitsuba is installed (analysis.render=auto)."""
+    import subprocess
+    import sys
+
+    from pipeline_support import ROOT
+
+    code = ("import sys\n"
+            "from hydra import compose, initialize_config_dir\n"
+            "from pipelines import config as C\n"
+            "from pipelines.jobs import load_config\n"
+            "from pipelines.synthesize import JobContext, run_job\n"
+            "with initialize_config_dir(config_dir=str(C.CONF_DIR), version_base='1.3'):\n"
+            f"    cfg = compose('config', overrides=sys.argv[1:] + ['mlflow.tracking_uri=sqlite:///{tmp_path}/s.db', 'progress=false'])\n"
+            f"run_job(load_config(cfg), JobContext(out_dir=__import__('pathlib').Path('{tmp_path}/job')))\n"
+            "print('mitsuba' in sys.modules)\n")
+
+    def imports_mitsuba(*overrides):
+        p = subprocess.run([sys.executable, "-c", code, *overrides], cwd=ROOT, capture_output=True, text=True)
+        assert p.returncode == 0, p.stderr[-2000:]
+        return p.stdout.strip().splitlines()[-1] == "True"
+
+    assert not imports_mitsuba("experiment=paper_final")
+    try:
+        import importlib.util
+
+        installed = importlib.util.find_spec("mitsuba") is not None
+    except ValueError:
+        installed = False
+    if installed:
+        assert imports_mitsuba("target=ggx", "resolution=8", "iterations=100", "analysis.masking=false")
