@@ -15,7 +15,7 @@ from __future__ import annotations
 
 from typing import Any
 
-from .annealing import anneal
+from .annealing import anneal, annealing_spacing
 from .hybrid import hybrid
 from .options import STRATEGY_ONLY, AnnealOptions, CommonOptions, HybridOptions, ProjectionOptions, option_names
 from .projection import project
@@ -83,6 +83,20 @@ def check_solver(strategy: str) -> str:
     if strategy not in SOLVERS:
         raise ValueError(f"unknown strategy {strategy!r}; choose one of {sorted(SOLVERS)}")
     return strategy
+
+
+def spacing(strategy: str, target, dx: float | None = None, dy: float | None = None, *,
+            theta_max: float = 90.0, theta_edges=None) -> tuple[float, float]:
+    """The grid spacing ``(dx, dy)`` a run of ``strategy`` uses
+    (:func:`~ndf2hf.geometry.resolve_spacing`), refusing with ``ValueError`` what the strategy
+    cannot do: a strategy that anneals (``basic``, ``theta``, ``phi``, ``hybrid``'s polish) needs
+    square pixels and ``theta_max`` 90 (:func:`~ndf2hf.annealing.annealing_spacing`)."""
+    from .geometry import resolve_spacing
+
+    if SOLVERS[check_solver(strategy)] in (anneal, hybrid):
+        d = annealing_spacing(target, dx, dy, theta_max, theta_edges, strategy)
+        return d, d
+    return resolve_spacing(target, dx, dy)
 
 
 def synthesize(target, *, strategy: str = "basic", **options) -> SynthesisResult:

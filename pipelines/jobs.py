@@ -215,12 +215,10 @@ def prepare(conf: SynthesizeConfig) -> Job:
         ndf2hf.solvers.check_solver(conf.strategy.name)
     except ValueError as e:
         raise ConfigError(f"strategy.name: {describe_error(e)}") from None
-    from ndf2hf.geometry import resolve_spacing
-
-    dx, dy = resolve_spacing(target, conf.dx, conf.dy)
-    if dy != dx and conf.strategy.name not in ("projection", "spectral"):
-        raise ConfigError(f"dy={dy:g} differs from dx={dx:g}: strategy {conf.strategy.name} needs square pixels "
-                          "(use strategy=projection or spectral, or set dy=dx)")
+    try:
+        dx, dy = ndf2hf.solvers.spacing(conf.strategy.name, target, conf.dx, conf.dy, theta_edges=theta_edges)
+    except ValueError as e:
+        raise ConfigError(f"dx, dy: {describe_error(e)}") from None
     conf = dataclasses.replace(conf, dx=dx, dy=dy)  # the run records the spacing it used
     h_target = getattr(target, "heightfield", None)
     return Job(dx=dx, dy=dy,
