@@ -368,9 +368,15 @@ def check_stores(cfgs) -> None:
 
 def main() -> None:
     """Console script ``ndf2hf-synthesize``: the command line checked (one line, exit 2), then Hydra."""
+    from . import warm_workers
     from .cli import guard
 
-    guard("config", PROG, check=check_job, store=check_stores)
+    warm_workers.start(sys.argv[1:])  # a parallel sweep's workers start importing now
+    try:
+        guard("config", PROG, check=check_job, store=check_stores)
+    except SystemExit:
+        warm_workers.cancel()
+        raise
     task()
 
 

@@ -80,3 +80,9 @@ class CachedBasicSweeper(BasicSweeper):
         hydra_context = HydraContext(config_loader=CachingConfigLoader.wrap(hydra_context.config_loader),
                                      callbacks=hydra_context.callbacks)
         super().setup(hydra_context=hydra_context, task_function=task_function, config=config)
+
+    def sweep(self, arguments: list[str]) -> Any:
+        from pipelines import warm_workers
+
+        warm_workers.wait()  # the parallel launcher's workers, warming since the process began
+        return super().sweep(arguments)
