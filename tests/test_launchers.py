@@ -195,3 +195,27 @@ def test_concurrent_writers_lose_nothing(store):
         assert mse == [(i, float(k * 1000 + i)) for i in range(N_POINTS)]
         assert aux == [(i, float(-i)) for i in range(N_POINTS)]
         assert r.data.metrics["mse"] == k * 1000 + N_POINTS - 1  # latest value = last step
+
+
+@pytest.mark.parametrize("overrides", [["hydra/launcher=parallel"], ["hydra/launcher=joblib"],
+                                       ["hydra/launcher=parallel", "hydra.launcher.n_jobs=3", "seed=1,2"],
+                                       ["hydra/launcher=joblib", "hydra.launcher.verbose=2"]])
+def test_warm_up_asks_joblib_for_the_launchers_own_workers(overrides):
+    """The warm-up's Parallel arguments are those Hydra's joblib launcher passes for the same
+    command line, so joblib reuses the warm workers."""
+    from hydra import compose, initialize_config_dir
+    from hydra_plugins.hydra_joblib_launcher._core import process_joblib_cfg
+    from omegaconf import OmegaConf
+
+    from pipelines import config as C
+    from pipelines.warm_workers import joblib_arguments
+
+    plain = [o for o in overrides if "," not in o]
+    with initialize_config_dir(config_dir=str(C.CONF_DIR), version_base="1.3"):
+        cfg = compose("config", overrides=plain, return_hydra_config=True)
+    want = OmegaConf.to_container(cfg.hydra.launcher)
+    want.pop("_target_")
+    want["backend"] = "loky"
+    process_joblib_cfg(want)
+    assert joblib_arguments(overrides) == want
+    assert joblib_arguments(["seed=1,2"]) is None  # the basic launcher: nothing to warm
