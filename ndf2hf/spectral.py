@@ -12,6 +12,14 @@ alternation ends with the NDF step; after the last, ``polish_steps`` plain NDF p
 (the projection keeps the rank order, hence the texture, of its start). The result is the iterate
 with the lowest NDF loss.
 
+**Measurements stored in coarse height steps** (:mod:`ndf2hf.lattice`): when the target's edge
+differences lie on a height lattice of quantum ``q`` and its RMS edge difference is at most
+``lattice_max_levels`` quanta (a periodic output only), the best iterate is put on the same lattice
+(shifted by the removed plane's slope) and single heights are moved by one quantum while that
+brings the tile's facet count per lattice slope pair closer to the measurement's
+(``lattice_sweeps`` greedy sweeps). The measured NDF of such a file is a sum of spikes that no
+smooth surface follows at fine bins; on the lattice the tile has the same spikes.
+
 The target spectrum of a measured (or heightfield) target at its own spacing, at least as large as
 the output: its 2-D periodogram at exactly the output grid's wavenumbers (tiles of the output
 shape, averaged: Welch's method), plain at the lowest wavenumbers (which set the autocorrelation
@@ -43,6 +51,7 @@ from .projection import edge_targets, fast_ndf, integrate, make_matcher
 from .threads import max_threads
 from .result import CallbackState, History, SynthesisResult
 from .statistics import psd_log_rmse, radial_psd
+from .lattice import MAX_TABLE, heights as lattice_heights, lattice_match, lattice_of, quantise
 
 logger = logging.getLogger(__name__)
 
@@ -68,6 +77,9 @@ class SpectralOptions:
         plain_rings: ``|k|`` (grid index units) up to which a measurement's plain periodogram is
             used, blended into the Hann-windowed one up to twice that (see :func:`target_psd`).
         theta_res_deg, phi_sectors_fine, stretched_sectors: as for the projection solver.
+        lattice_max_levels: put a periodic output on the target's height lattice (module docstring)
+            when the target's RMS edge difference is at most this many height quanta; 0: never.
+        lattice_sweeps: at most this many greedy one-quantum sweeps on the lattice.
     """
 
     alternations: int = 40
@@ -83,12 +95,14 @@ class SpectralOptions:
     theta_res_deg: float = 0.05
     phi_sectors_fine: int = 72
     stretched_sectors: int = 16
+    lattice_max_levels: float = 32.0
+    lattice_sweeps: int = 50
 
     def __post_init__(self):
         for name in ("alternations", "polish_steps", "ndf_steps", "patience", "empirical_sectors", "psd_rings",
-                     "phi_sectors_fine", "stretched_sectors"):
+                     "phi_sectors_fine", "stretched_sectors", "lattice_sweeps"):
             v = getattr(self, name)
-            lo = 0 if name in ("alternations", "polish_steps") else 1
+            lo = 0 if name in ("alternations", "polish_steps", "lattice_sweeps") else 1
             if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < lo:
                 raise ValueError(f"{name} must be an integer >= {lo}, got {v!r}")
         for name in ("correlation_length", "theta_res_deg", "plain_rings"):
@@ -96,6 +110,9 @@ class SpectralOptions:
             if isinstance(v, bool) or not isinstance(v, (int, float, np.number)) or not (
                     math.isfinite(v) and v > 0):
                 raise ValueError(f"{name} must be a positive number, got {v!r}")
+        v = self.lattice_max_levels
+        if isinstance(v, bool) or not isinstance(v, (int, float, np.number)) or not (math.isfinite(v) and v >= 0):
+            raise ValueError(f"lattice_max_levels must be a number >= 0, got {v!r}")
         if not (isinstance(self.rtol, (int, float)) and not isinstance(self.rtol, bool) and 0 <= self.rtol < 1):
             raise ValueError(f"rtol must be in [0, 1), got {self.rtol!r}")
         if self.hurst is not None and (isinstance(self.hurst, bool) or not isinstance(
@@ -217,6 +234,27 @@ def _impose_psd(h: np.ndarray, amp: np.ndarray, q2: np.ndarray, rng: np.random.G
     return scipy.fft.ifft2(target, workers=max_threads()).real
 
 
+def _lattice_for(target, opts: SpectralOptions, boundary: str, dx: float, dy: float):
+    """The target's height lattice when the output should be put on it (module docstring: a periodic
+    output at the target's own spacing), else None."""
+    if opts.lattice_max_levels <= 0 or boundary != "periodic" or getattr(target, "heightfield", None) is None:
+        return None
+    if not (np.isclose(float(target.dx), dx, rtol=1e-9)
+            and np.isclose(float(getattr(target, "dy", target.dx)), dy, rtol=1e-9)):
+        return None
+    lat = lattice_of(target)
+    if lat is None:
+        return None
+    if lat.rms_levels > opts.lattice_max_levels:
+        logger.info("target heights on a lattice of %d levels per RMS edge difference (> lattice_max_levels %g): "
+                    "smooth output", round(lat.rms_levels), opts.lattice_max_levels)
+        return None
+    if lat.counts is None:
+        logger.info("target's lattice slope table would have more than %d pairs: smooth output", MAX_TABLE)
+        return None
+    return lat
+
+
 def _psd_error_or_nan(*args, **kwargs) -> float:
     try:
         return psd_log_rmse(*args, **kwargs)
@@ -251,6 +289,8 @@ def spectral(
     theta_res_deg: float = _D.theta_res_deg,
     phi_sectors_fine: int = _D.phi_sectors_fine,
     stretched_sectors: int = _D.stretched_sectors,
+    lattice_max_levels: float = _D.lattice_max_levels,
+    lattice_sweeps: int = _D.lattice_sweeps,
     tolerance: float = _C.tolerance,
     time_budget_s: float | None = _C.time_budget_s,
     record_points: int = _C.record_points,
@@ -268,22 +308,25 @@ def spectral(
             measured target's, a heightfield target's ``dx``), else 1; ``dy`` None otherwise: ``dx``.
         theta_bins, phi_bins, theta_max, theta_edges, phi_edges: the loss binning.
         alternations, correlation_length, hurst, ndf_steps, rtol, patience, empirical_sectors,
-            psd_rings, plain_rings, theta_res_deg, phi_sectors_fine, stretched_sectors: see
-            :class:`SpectralOptions`.
+            psd_rings, plain_rings, theta_res_deg, phi_sectors_fine, stretched_sectors,
+            lattice_max_levels, lattice_sweeps: see :class:`SpectralOptions`.
         tolerance: stop once the NDF loss (``mse``) is at most this.
         time_budget_s, record_points, rng, callback: as for the other solvers (``callback`` gets a
             :class:`~ndf2hf.result.CallbackState` after every alternation; True stops).
 
     Returns:
         :class:`~ndf2hf.result.SynthesisResult`; ``info`` holds ``matching``, ``psd_source``, ``dx``,
-        ``dy`` and ``psd_log_rmse`` (of the result against the target's heightfield, when it has one).
+        ``dy``, ``psd_log_rmse`` (of the result against the target's heightfield, when it has one)
+        and, when the output was put on the target's height lattice, ``lattice_quantum`` and
+        ``lattice_moves``.
     """
     opts = SpectralOptions(alternations=alternations, correlation_length=correlation_length, hurst=hurst,
                            ndf_steps=ndf_steps, rtol=rtol, patience=patience,
                            empirical_sectors=empirical_sectors, psd_rings=psd_rings, plain_rings=plain_rings,
                            polish_steps=polish_steps,
                            theta_res_deg=theta_res_deg, phi_sectors_fine=phi_sectors_fine,
-                           stretched_sectors=stretched_sectors)
+                           stretched_sectors=stretched_sectors, lattice_max_levels=lattice_max_levels,
+                           lattice_sweeps=lattice_sweeps)
     boundary = check_boundary(boundary)
     dx, dy = resolve_spacing(target, dx, dy)
     rng = normalize_rng(rng)
@@ -322,6 +365,7 @@ def spectral(
     def loss_of(h):
         return mse(fast_ndf(h, loss_ndf.theta_edges, loss_ndf.phi_edges, boundary, dx, dy), loss_ndf)
 
+    lattice_info = {}
     t_start = time.perf_counter()
     h = ndf_step(h)
     loss = loss_of(h)
@@ -366,6 +410,19 @@ def spectral(
             its.append(k + j + 1)
             losses.append(loss)
             bests.append(best)
+        lat = _lattice_for(target, opts, boundary, dx, dy) if status not in ("callback", "time_budget") else None
+        if lat is not None:
+            kq, _ = quantise(best_h, lat)
+            kq, moves = lattice_match(kq, lat, sweeps=opts.lattice_sweeps, rng=rng, min_count=0.0,
+                                      sectors=1 if loss_ndf.phi_bins == 1 else opts.phi_sectors_fine,
+                                      dx=dx, dy=dy)
+            best_h = lattice_heights(kq, lat)
+            best = loss_of(best_h)
+            its.append(its[-1] + 1)
+            losses.append(best)
+            bests.append(best)
+            lattice_info = {"lattice_quantum": lat.q, "lattice_moves": moves}
+            message += f"; on the target's height lattice (quantum {lat.q:.6g}, {moves} moves)"
     except KeyboardInterrupt:
         status, message = "interrupted", f"interrupted after {k} alternations"
     wall = time.perf_counter() - t_start
@@ -374,7 +431,7 @@ def spectral(
     sel = np.unique(np.concatenate([np.arange(0, n, step), [n - 1]]))
     hist = History(np.asarray(its)[sel], np.asarray(losses)[sel], np.asarray(bests)[sel],
                    np.zeros(sel.size), np.ones(sel.size))
-    info = {"matching": mode, "psd_source": psd_source, "dx": dx, "dy": dy}
+    info = {"matching": mode, "psd_source": psd_source, "dx": dx, "dy": dy, **lattice_info}
     h_t = getattr(target, "heightfield", None)
     if h_t is not None:
         info["psd_log_rmse"] = _psd_error_or_nan(
