@@ -12,6 +12,16 @@ alternation ends with the NDF step; after the last, ``polish_steps`` plain NDF p
 (the projection keeps the rank order, hence the texture, of its start). The result is the iterate
 with the lowest NDF loss.
 
+**The autocorrelation length** (``acl_rings``): the lowest wavenumbers of a tile (``|k| <
+acl_rings`` in grid units, below the band where a measurement's windowed PSD is resolved and where
+:func:`ndf2hf.statistics.psd_log_rmse` compares) are the least determined part of the target
+spectrum, and they set the autocorrelation length. Their power is scaled by one factor, found by
+bisection within ``[1 / acl_max_scale, acl_max_scale]``, so that the imposed spectrum's periodic
+autocorrelation length equals the target's (zero-padded, missing-point aware for a measurement),
+or comes as close as that range allows. A tile cannot hold any correlation length: all power at
+``|k| = 1`` gives at most about 0.28 of the tile side, and well before that the spectrum is no
+longer the target's.
+
 **Measurements stored in coarse height steps** (:mod:`ndf2hf.lattice`): when the target's edge
 differences lie on a height lattice of quantum ``q`` and its RMS edge difference is at most
 ``lattice_max_levels`` quanta (a periodic output only), the best iterate is put on the same lattice
@@ -50,7 +60,7 @@ from .options import CommonOptions
 from .projection import edge_targets, fast_ndf, integrate, make_matcher
 from .threads import max_threads
 from .result import CallbackState, History, SynthesisResult
-from .statistics import psd_log_rmse, radial_psd
+from .statistics import autocorrelation_length, psd_log_rmse, radial_psd
 from .lattice import MAX_TABLE, heights as lattice_heights, lattice_match, lattice_of, quantise
 
 logger = logging.getLogger(__name__)
@@ -77,6 +87,9 @@ class SpectralOptions:
         plain_rings: ``|k|`` (grid index units) up to which a measurement's plain periodogram is
             used, blended into the Hann-windowed one up to twice that (see :func:`target_psd`).
         theta_res_deg, phi_sectors_fine, stretched_sectors: as for the projection solver.
+        acl_rings: ``|k|`` (grid index units) below which the target spectrum's power is scaled to
+            give the target's autocorrelation length (module docstring); 0: the spectrum as estimated.
+        acl_max_scale: the largest factor (either way) that power may be scaled by.
         lattice_max_levels: put a periodic output on the target's height lattice (module docstring)
             when the target's RMS edge difference is at most this many height quanta; 0: never.
         lattice_sweeps: at most this many greedy one-quantum sweeps on the lattice.
@@ -95,6 +108,8 @@ class SpectralOptions:
     theta_res_deg: float = 0.05
     phi_sectors_fine: int = 72
     stretched_sectors: int = 16
+    acl_rings: float = 3.0
+    acl_max_scale: float = 10.0
     lattice_max_levels: float = 32.0
     lattice_sweeps: int = 50
 
@@ -105,14 +120,18 @@ class SpectralOptions:
             lo = 0 if name in ("alternations", "polish_steps", "lattice_sweeps") else 1
             if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < lo:
                 raise ValueError(f"{name} must be an integer >= {lo}, got {v!r}")
+        if isinstance(self.acl_max_scale, bool) or not isinstance(self.acl_max_scale, (int, float, np.number)) or not (
+                math.isfinite(self.acl_max_scale) and self.acl_max_scale >= 1):
+            raise ValueError(f"acl_max_scale must be a number >= 1, got {self.acl_max_scale!r}")
         for name in ("correlation_length", "theta_res_deg", "plain_rings"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, float, np.number)) or not (
                     math.isfinite(v) and v > 0):
                 raise ValueError(f"{name} must be a positive number, got {v!r}")
-        v = self.lattice_max_levels
-        if isinstance(v, bool) or not isinstance(v, (int, float, np.number)) or not (math.isfinite(v) and v >= 0):
-            raise ValueError(f"lattice_max_levels must be a number >= 0, got {v!r}")
+        for name in ("lattice_max_levels", "acl_rings"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, float, np.number)) or not (math.isfinite(v) and v >= 0):
+                raise ValueError(f"{name} must be a number >= 0, got {v!r}")
         if not (isinstance(self.rtol, (int, float)) and not isinstance(self.rtol, bool) and 0 <= self.rtol < 1):
             raise ValueError(f"rtol must be in [0, 1), got {self.rtol!r}")
         if self.hurst is not None and (isinstance(self.hurst, bool) or not isinstance(
@@ -216,6 +235,54 @@ def _psd_measured(h_t: np.ndarray, shape, plain_rings: float) -> np.ndarray:
     return (1.0 - t) * raw + t * hann
 
 
+def spectrum_acl(psd: np.ndarray, dx: float, dy: float) -> float:
+    """The periodic autocorrelation length of any tile whose ``|FFT|^2`` is ``psd`` (FFT order,
+    symmetric): that of the zero-phase field ``ifft2(sqrt(psd))``."""
+    h = scipy.fft.ifft2(np.sqrt(psd), workers=max_threads()).real
+    return autocorrelation_length(h, dx=dx, dy=dy, periodic=True)
+
+
+def fit_low_power(psd: np.ndarray, target, *, dx: float, dy: float, acl_rings: float,
+                  max_scale: float = _D.acl_max_scale, steps: int = 40) -> tuple[np.ndarray, dict]:
+    """``psd`` with its power at ``0 < |k| < acl_rings`` (grid index units) scaled by the factor
+    (bisection over ``log10`` within ``[1 / max_scale, max_scale]``) that makes :func:`spectrum_acl` the target's
+    autocorrelation length; the factor that gets closest when none reaches it. Returns
+    ``(psd, info)``, info ``acl_scale`` and ``acl_target`` (length unit of ``dx``)."""
+    h_t = target.heightfield
+    periodic = getattr(target, "boundary", "open") == "periodic" and not np.isnan(h_t).any()
+    lt = autocorrelation_length(h_t, dx=float(target.dx), dy=float(getattr(target, "dy", target.dx)),
+                                periodic=periodic)
+    ny, nx = psd.shape
+    k = np.hypot(np.fft.fftfreq(ny)[:, None] * ny, np.fft.fftfreq(nx)[None, :] * nx)
+    low = (k > 0) & (k < acl_rings)
+    if not (math.isfinite(lt) and low.any()):
+        return psd, {}
+
+    def scaled(s):
+        return np.where(low, psd * 10.0 ** s, psd)
+
+    def acl(s):
+        v = spectrum_acl(scaled(s), dx, dy)
+        return v if math.isfinite(v) else math.inf  # never below 1/e: longer than the tile holds
+
+    hi = math.log10(float(max_scale))
+    lo = -hi
+    if acl(hi) < lt:
+        s = hi
+    elif acl(lo) > lt:
+        s = lo
+    else:
+        for _ in range(int(steps)):
+            mid = 0.5 * (lo + hi)
+            if acl(mid) < lt:
+                lo = mid
+            else:
+                hi = mid
+        s = 0.5 * (lo + hi)
+    logger.debug("low-wavenumber power x %.4g for the autocorrelation length %.6g", 10.0 ** s, lt)
+    return scaled(s), {"acl_scale": float(10.0 ** s), "acl_target": float(lt)}
+
+
 def _grad_power(H: np.ndarray, q2: np.ndarray) -> float:
     return float(np.sum(q2 * np.abs(H) ** 2))
 
@@ -289,6 +356,8 @@ def spectral(
     theta_res_deg: float = _D.theta_res_deg,
     phi_sectors_fine: int = _D.phi_sectors_fine,
     stretched_sectors: int = _D.stretched_sectors,
+    acl_rings: float = _D.acl_rings,
+    acl_max_scale: float = _D.acl_max_scale,
     lattice_max_levels: float = _D.lattice_max_levels,
     lattice_sweeps: int = _D.lattice_sweeps,
     tolerance: float = _C.tolerance,
@@ -309,7 +378,7 @@ def spectral(
         theta_bins, phi_bins, theta_max, theta_edges, phi_edges: the loss binning.
         alternations, correlation_length, hurst, ndf_steps, rtol, patience, empirical_sectors,
             psd_rings, plain_rings, theta_res_deg, phi_sectors_fine, stretched_sectors,
-            lattice_max_levels, lattice_sweeps: see :class:`SpectralOptions`.
+            acl_rings, acl_max_scale, lattice_max_levels, lattice_sweeps: see :class:`SpectralOptions`.
         tolerance: stop once the NDF loss (``mse``) is at most this.
         time_budget_s, record_points, rng, callback: as for the other solvers (``callback`` gets a
             :class:`~ndf2hf.result.CallbackState` after every alternation; True stops).
@@ -325,7 +394,8 @@ def spectral(
                            empirical_sectors=empirical_sectors, psd_rings=psd_rings, plain_rings=plain_rings,
                            polish_steps=polish_steps,
                            theta_res_deg=theta_res_deg, phi_sectors_fine=phi_sectors_fine,
-                           stretched_sectors=stretched_sectors, lattice_max_levels=lattice_max_levels,
+                           stretched_sectors=stretched_sectors, acl_rings=acl_rings, acl_max_scale=acl_max_scale,
+                           lattice_max_levels=lattice_max_levels,
                            lattice_sweeps=lattice_sweeps)
     boundary = check_boundary(boundary)
     dx, dy = resolve_spacing(target, dx, dy)
@@ -346,6 +416,10 @@ def spectral(
                                empirical_sectors=opts.empirical_sectors)
     psd, psd_source = target_psd(target, shape, dx=dx, dy=dy, correlation_length=opts.correlation_length,
                                  hurst=opts.hurst, psd_rings=opts.psd_rings, plain_rings=opts.plain_rings)
+    acl_info = {}
+    if psd_source == "measured" and opts.acl_rings > 0:
+        psd, acl_info = fit_low_power(psd, target, dx=dx, dy=dy, acl_rings=opts.acl_rings,
+                                      max_scale=opts.acl_max_scale)
     amp = np.sqrt(psd)
     q2 = _wavenumbers(shape, dx, dy) ** 2
     if x0 is None:
@@ -431,7 +505,7 @@ def spectral(
     sel = np.unique(np.concatenate([np.arange(0, n, step), [n - 1]]))
     hist = History(np.asarray(its)[sel], np.asarray(losses)[sel], np.asarray(bests)[sel],
                    np.zeros(sel.size), np.ones(sel.size))
-    info = {"matching": mode, "psd_source": psd_source, "dx": dx, "dy": dy, **lattice_info}
+    info = {"matching": mode, "psd_source": psd_source, "dx": dx, "dy": dy, **acl_info, **lattice_info}
     h_t = getattr(target, "heightfield", None)
     if h_t is not None:
         info["psd_log_rmse"] = _psd_error_or_nan(
