@@ -8,7 +8,8 @@ with theta_max the ``--quantile`` of the measured facets' theta_m (rounded up to
 periodic ``--resolution`` square tile at the measurement's spacing, ``projection`` (iterations
 without a stall stop) and ``spectral`` (same number of alternations). Columns: held-out relative
 NDF error at 4x finer bins (ndf2hf.metrics.evaluate), psd_log_rmse (radially averaged PSD, log10,
-over the common band), autocorrelation length of the tile (periodic) against the measurement's
+over the common band; the measurement Hann-windowed as the logged metric, and Tukey-windowed, which
+weighs the measurement evenly, as its NDF does), autocorrelation length of the tile (periodic) against the measurement's
 (zero-padded, missing-point aware) as a relative error, and the solver's own seconds. Sequential,
 one process.
 """
@@ -39,26 +40,36 @@ def run(target, strategy, n, iterations, te, pe):
     h = r.heightfield
     ev = evaluate(h, target, theta_edges=te, phi_edges=pe, boundary="periodic", dx=target.dx, dy=target.dy)
     psd = psd_log_rmse(h, target.heightfield, target.dx, target.dy, periodic=True, target_periodic=False)
+    psd_t = psd_log_rmse(h, target.heightfield, target.dx, target.dy, periodic=True, target_periodic=False,
+                         window="tukey")
     la = autocorrelation_length(h, dx=target.dx, dy=target.dy, periodic=True)
     lt = autocorrelation_length(target.heightfield, dx=target.dx, dy=target.dy, periodic=False)
-    return ev["heldout_rel_error"], psd, la / lt - 1.0, r.wall_time_s
+    return ev["heldout_rel_error"], psd, psd_t, la / lt - 1.0, r.wall_time_s
+
+
+def _default_dir() -> Path:
+    """``$NDF2HF_TOPOGRAPHY_DIR``, else ``../shared/data/topography`` beside the checkout (as the tests)."""
+    env = os.environ.get("NDF2HF_TOPOGRAPHY_DIR")
+    return Path(env) if env else Path(__file__).resolve().parents[2] / "shared" / "data" / "topography"
 
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--dir", default=str(Path(__file__).resolve().parents[2] / "shared" / "data" / "topography"))
+    ap.add_argument("--dir", default=str(_default_dir()))
     ap.add_argument("--resolution", type=int, default=256)
     ap.add_argument("--iterations", type=int, default=60)
     ap.add_argument("--quantile", type=float, default=0.99)
     ap.add_argument("--phi-bins", type=int, default=1)
+    ap.add_argument("--files", nargs="*", default=FILES, help="which of the shared files (default: all four)")
     ap.add_argument("--native", action="store_true",
                     help="synthesize at each measurement's own size (ny, nx) instead of --resolution")
     a = ap.parse_args(argv)
     print(f"resolution {'native' if a.native else a.resolution} periodic, {a.iterations} iterations, 9 x {a.phi_bins} bins over "
           f"[0, theta_max], theta_max = {a.quantile} quantile of the measured theta_m\n")
-    print("| file | size (nx x ny) -> tile | pixel | theta_max | strategy | NDF held-out | PSD log-RMSE | ACF length error | seconds |")
-    print("|---|---|---|---|---|---|---|---|---|")
-    for name in FILES:
+    print("| file | size (nx x ny) -> tile | pixel | theta_max | strategy | NDF held-out | PSD log-RMSE | "
+          "PSD log-RMSE (Tukey) | ACF length error | seconds |")
+    print("|---|---|---|---|---|---|---|---|---|---|")
+    for name in a.files:
         path = os.path.join(a.dir, name)
         if not os.path.exists(path):
             continue
@@ -67,10 +78,10 @@ def main(argv=None):
         te, pe = uniform_edges(9, a.phi_bins, theta_max=tmax)
         for strategy in ("projection", "spectral"):
             res = t.shape if a.native else a.resolution
-            held, psd, acf, sec = run(t, strategy, res, a.iterations, te, pe)
+            held, psd, psd_t, acf, sec = run(t, strategy, res, a.iterations, te, pe)
             out = f"{res[1]} x {res[0]}" if a.native else f"{res} x {res}"
             print(f"| {name} | {t.shape[1]} x {t.shape[0]} -> {out} | {t.dx:.4g} {t.unit} | {tmax:g} | {strategy} | "
-                  f"{held:.2e} | {psd:.3f} | {acf:+.1%} | {sec:.1f} |", flush=True)
+                  f"{held:.2e} | {psd:.3f} | {psd_t:.3f} | {acf:+.1%} | {sec:.1f} |", flush=True)
 
 
 if __name__ == "__main__":

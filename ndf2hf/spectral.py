@@ -60,7 +60,7 @@ from .options import CommonOptions
 from .projection import edge_targets, fast_ndf, integrate, make_matcher
 from .threads import max_threads
 from .result import CallbackState, History, SynthesisResult
-from .statistics import autocorrelation_length, psd_log_rmse, radial_psd
+from .statistics import autocorrelation_length, detrend, psd_log_rmse, radial_psd
 from .lattice import MAX_TABLE, heights as lattice_heights, lattice_match, lattice_of, quantise
 
 logger = logging.getLogger(__name__)
@@ -194,7 +194,7 @@ def target_psd(target, shape, *, dx: float, dy: float, correlation_length: float
     return c, "model"
 
 
-def _psd_tiles(h_t: np.ndarray, shape, hann: bool = False) -> np.ndarray:
+def _psd_tiles(h_t: np.ndarray, shape, hann: bool = False, detrend_tiles: bool = True) -> np.ndarray:
     """The target's periodogram at exactly the output grid's wavenumbers: ``|FFT|^2`` of its tiles
     of the output shape (half-overlapping, each mean-removed, missing points at the mean), averaged
     (Welch's method without a window; one tile when the shapes agree). Shape ``shape``, FFT order,
@@ -211,7 +211,10 @@ def _psd_tiles(h_t: np.ndarray, shape, hann: bool = False) -> np.ndarray:
         for x0 in xs:
             tile = h_t[y0:y0 + ny, x0:x0 + nx]
             ok = np.isfinite(tile)
-            a = np.where(ok, tile - tile[ok].mean(), 0.0)
+            if detrend_tiles and ok.sum() >= 3:
+                a = np.where(ok, detrend(tile, "plane"), 0.0)
+            else:
+                a = np.where(ok, tile - tile[ok].mean(), 0.0)
             if window is not None:
                 a = a * window
             acc += np.abs(scipy.fft.fft2(a, workers=max_threads())) ** 2

@@ -23,6 +23,7 @@ from .geometry import check_dx, check_dy, check_heightfield
 
 __all__ = [
     "DETRENDS",
+    "PSD_WINDOWS",
     "acf_2d",
     "areal_parameters",
     "autocorrelation_length",
@@ -66,6 +67,22 @@ def detrend(h, mode: str = "plane") -> np.ndarray:
 
 
 # --- power spectral density ---------------------------------------------------------------------
+#: Windows of a non-periodic surface's PSD (:func:`psd_2d`): ``hann`` (2-D Hann) and ``tukey`` (2-D
+#: Tukey, cosine tapers over ``TUKEY_ALPHA / 2`` of each side, flat between).
+PSD_WINDOWS = ("hann", "tukey")
+TUKEY_ALPHA = 0.25
+
+
+def _window_1d(n: int, window: str) -> np.ndarray:
+    if window == "hann":
+        return np.hanning(n + 2)[1:-1]
+    if window == "tukey":
+        from scipy.signal.windows import tukey
+
+        return tukey(n, TUKEY_ALPHA)
+    raise ValueError(f"window must be one of {list(PSD_WINDOWS)}, got {window!r}")
+
+
 def _prepare(h, dx, dy, periodic: bool):
     """Mean-removed heights with missing points set to 0, the valid mask, spacings."""
     a = check_heightfield(h, allow_missing=True)
@@ -78,14 +95,16 @@ def _prepare(h, dx, dy, periodic: bool):
     return a, valid, dx, dy
 
 
-def psd_2d(h, *, dx: float = 1.0, dy: float | None = None, periodic: bool = True):
+def psd_2d(h, *, dx: float = 1.0, dy: float | None = None, periodic: bool = True, window: str = "hann"):
     """2-D power spectral density ``C(q_y, q_x)`` (units: length^4), shape ``(ny, nx)``, in
     :func:`numpy.fft.fftfreq` order, with wavevectors ``q = 2 pi fftfreq(n, d)`` (radians per unit).
 
     ``C = dx dy / (nx ny) |FFT(h)|^2`` for a periodic surface (so its sum times
     ``(2 pi)^2 / (Lx Ly)`` is the height variance). A non-periodic one (a measurement) is multiplied by a
-    2-D Hann window first, and the result divided by the window's mean square over the valid points;
-    missing points count as the mean height.
+    2-D ``window`` (:data:`PSD_WINDOWS`) first, and the result divided by the window's mean square over
+    the valid points; missing points count as the mean height. The Hann window weighs the centre of
+    the surface: on a measurement whose roughness varies across it, its PSD level is the centre's,
+    not the whole surface's (which the NDF and Sdq average); the Tukey window weighs nearly evenly.
 
     Returns ``(C, qy, qx)`` with ``qy`` shape ``(ny,)`` and ``qx`` shape ``(nx,)``.
     """
@@ -94,21 +113,22 @@ def psd_2d(h, *, dx: float = 1.0, dy: float | None = None, periodic: bool = True
     if periodic:
         w2 = 1.0
     else:
-        w = np.outer(np.hanning(ny + 2)[1:-1], np.hanning(nx + 2)[1:-1])
+        w = np.outer(_window_1d(ny, window), _window_1d(nx, window))
         a = a * w
         w2 = float(np.mean((w * valid) ** 2))
     c = dx * dy / (nx * ny) * np.abs(np.fft.fft2(a)) ** 2 / w2
     return c, 2.0 * np.pi * np.fft.fftfreq(ny, dy), 2.0 * np.pi * np.fft.fftfreq(nx, dx)
 
 
-def radial_psd(h, *, dx: float = 1.0, dy: float | None = None, periodic: bool = True, q_edges=None):
+def radial_psd(h, *, dx: float = 1.0, dy: float | None = None, periodic: bool = True, q_edges=None,
+               window: str = "hann"):
     """Radially averaged PSD: the mean of :func:`psd_2d` over rings of ``|q|``.
 
     ``q_edges`` (radians per unit, increasing) default to 40 log-spaced rings from the lowest
     non-zero ``|q|`` on the axes to the smaller Nyquist ``pi / max(dx, dy)``. Returns
     ``(q_centres, C)``, each shape ``(len(q_edges) - 1,)``; rings without a wavevector are NaN.
     """
-    c, qy, qx = psd_2d(h, dx=dx, dy=dy, periodic=periodic)
+    c, qy, qx = psd_2d(h, dx=dx, dy=dy, periodic=periodic, window=window)
     q = np.hypot(qy[:, None], qx[None, :]).ravel()
     if q_edges is None:
         q_edges = default_q_edges(c.shape, check_dx(dx), check_dy(dy, dx))
@@ -132,13 +152,13 @@ def default_q_edges(shape, dx: float, dy: float, n: int = 40) -> np.ndarray:
 
 def psd_log_rmse(h, target_h, dx: float = 1.0, dy: float | None = None, *, periodic: bool = True,
                  target_dx: float | None = None, target_dy: float | None = None,
-                 target_periodic: bool = False, n_rings: int = 30) -> float:
+                 target_periodic: bool = False, n_rings: int = 30, window: str = "hann") -> float:
     """RMS over rings of ``log10(C_h / C_target)``, the radially averaged PSDs
     (:func:`radial_psd`), over the band both resolve: from the larger of the two lowest wavenumbers
     to the smaller of the two Nyquists, in ``n_rings`` log-spaced rings (those empty in either are
     skipped); when either surface is non-periodic (windowed) the band starts at 3 times the lowest
     wavenumber, above the window's main lobe. ``target_dx``/``target_dy`` default to ``dx``/``dy``. 0.1 means the PSDs differ by a
-    factor of about 1.26 (RMS).
+    factor of about 1.26 (RMS). ``window``: of a non-periodic surface (:func:`psd_2d`).
     """
     dx = check_dx(dx)
     dy = check_dy(dy, dx)
@@ -153,8 +173,8 @@ def psd_log_rmse(h, target_h, dx: float = 1.0, dy: float | None = None, *, perio
     if not q_hi > q_lo:
         raise ValueError("psd_log_rmse: the two surfaces resolve no common band of wavenumbers")
     edges = np.geomspace(q_lo, q_hi, int(n_rings) + 1)
-    _, a = radial_psd(h, dx=dx, dy=dy, periodic=periodic, q_edges=edges)
-    _, b = radial_psd(target_h, dx=tdx, dy=tdy, periodic=target_periodic, q_edges=edges)
+    _, a = radial_psd(h, dx=dx, dy=dy, periodic=periodic, q_edges=edges, window=window)
+    _, b = radial_psd(target_h, dx=tdx, dy=tdy, periodic=target_periodic, q_edges=edges, window=window)
     ok = np.isfinite(a) & np.isfinite(b) & (a > 0) & (b > 0)
     if not ok.any():
         return math.nan
