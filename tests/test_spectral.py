@@ -25,7 +25,8 @@ def test_options_have_one_default_each_and_are_checked():
     with pytest.raises(AttributeError):
         o.alternations = 3  # frozen
     for bad in ({"alternations": -1}, {"hurst": 1.5}, {"correlation_length": 0}, {"ndf_steps": 0},
-                {"rtol": 2}, {"patience": True}):
+                {"rtol": 2}, {"patience": True}, {"acl_rings": -1}, {"acl_max_scale": 0.5},
+                {"lattice_max_levels": float("nan")}, {"lattice_sweeps": 1.5}):
         with pytest.raises(ValueError, match=next(iter(bad))):
             SpectralOptions(**bad)
     with pytest.raises(ValueError, match="hurst"):
@@ -72,7 +73,34 @@ def test_measured_target_ndf_psd_and_acf_together():
     assert (r.info["dx"], r.info["dy"]) == (t.dx, t.dy)  # the measurement's spacing by default
     ev = evaluate(r.heightfield, t, theta_edges=te, phi_edges=pe, boundary="periodic", dx=t.dx, dy=t.dy)
     assert ev["heldout_rel_error"] <= 1e-4
-    assert r.info["psd_log_rmse"] <= 0.12  # goal 0.1; 0.11 reached here
+    assert r.info["psd_log_rmse"] <= 0.12  # goal 0.1; 0.109 reached here (Hann-windowed measurement)
+    # the same tile against the evenly weighted (Tukey-windowed) measurement PSD: within the goal
+    assert S.psd_log_rmse(r.heightfield, t.heightfield, t.dx, t.dy, target_periodic=False, window="tukey") <= 0.1
     la = S.autocorrelation_length(r.heightfield, dx=t.dx, dy=t.dy, periodic=True)
     lt = S.autocorrelation_length(t.heightfield, dx=t.dx, dy=t.dy, periodic=False)
+    assert abs(la / lt - 1) <= 0.05
+    assert r.info["acl_target"] == pytest.approx(lt)
+
+
+@pytest.mark.skipif(not os.path.exists(os.path.join(DATA, "top-1.top")), reason="shared data missing")
+def test_low_wavenumber_power_gives_the_measured_autocorrelation_length():
+    """top-1: a periodic tile with the measurement's own periodogram has a 27 % shorter (circular)
+    autocorrelation length than the measurement's zero-padded one; scaling the power below |k| = 3
+    fixes it, and the whole solve keeps it along with the NDF."""
+    from ndf2hf.spectral import fit_low_power, spectrum_acl
+
+    t = MeasuredTarget.from_file(os.path.join(DATA, "top-1.top"))
+    lt = S.autocorrelation_length(t.heightfield, dx=t.dx, dy=t.dy, periodic=False)
+    c, _ = target_psd(t, (256, 256), dx=t.dx, dy=t.dy)
+    assert spectrum_acl(c, t.dx, t.dy) < 0.8 * lt
+    fitted, info = fit_low_power(c, t, dx=t.dx, dy=t.dy, acl_rings=3.0, max_scale=10.0)
+    assert 1.0 < info["acl_scale"] < 10.0 and spectrum_acl(fitted, t.dx, t.dy) == pytest.approx(lt, rel=1e-3)
+    k = np.hypot(*np.meshgrid(np.fft.fftfreq(256) * 256, np.fft.fftfreq(256) * 256, indexing="ij"))
+    np.testing.assert_array_equal(fitted[k >= 3], c[k >= 3])  # the band psd_log_rmse compares is kept
+    te, pe = uniform_edges(9, 1, theta_max=t.theta_quantile(0.99))
+    r = spectral(t, resolution=256, theta_edges=te, phi_edges=pe, alternations=40, rng=1, boundary="periodic")
+    la = S.autocorrelation_length(r.heightfield, dx=t.dx, dy=t.dy, periodic=True)
     assert abs(la / lt - 1) <= 0.10
+    ev = evaluate(r.heightfield, t, theta_edges=te, phi_edges=pe, boundary="periodic", dx=t.dx, dy=t.dy)
+    assert ev["heldout_rel_error"] <= 1e-4  # on the file's height lattice (smooth output: 9e-4)
+    assert "lattice_quantum" in r.info

@@ -71,6 +71,21 @@ def test_psd_log_rmse_properties():
         S.psd_log_rmse(h, h, 1.0, target_dx=1000.0, target_periodic=True)
 
 
+def test_psd_windows_agree_on_a_stationary_surface_and_differ_on_a_patchy_one():
+    h = surfaces.gaussian_heightfield(128, rng=9, correlation_length=3)
+    args = dict(target_periodic=False)
+    # a stationary surface: both windows estimate the same PSD (within the estimator's scatter)
+    assert S.psd_log_rmse(h, h, 1.0, window="tukey", **args) < 0.15
+    assert S.psd_log_rmse(h, h, 1.0, window="hann", **args) < 0.15
+    # rough in the middle, smooth around it: Hann sees the middle, Tukey the whole surface
+    y, x = np.mgrid[0:128, 0:128]
+    patchy = h * np.where(np.hypot(x - 64, y - 64) < 32, 2.0, 0.5)
+    even = h * np.sqrt(np.mean(np.where(np.hypot(x - 64, y - 64) < 32, 4.0, 0.25)))  # the same mean square
+    assert S.psd_log_rmse(even, patchy, 1.0, window="tukey", **args) < S.psd_log_rmse(even, patchy, 1.0, **args)
+    with pytest.raises(ValueError, match="window"):
+        S.psd_2d(h, periodic=False, window="kaiser")
+
+
 def test_areal_parameters_against_definitions_and_surfacetopography():
     h = surfaces.gaussian_heightfield((48, 64), rng=7, alpha=0.4, correlation_length=5)
     dx, dy = 0.5, 0.25
