@@ -46,6 +46,8 @@ def hybrid(
     phi_sectors_fine: int = _H.phi_sectors_fine,
     stretched_sectors: int = _H.stretched_sectors,
     empirical_sectors: int = _H.empirical_sectors,
+    lattice_max_levels: float = _H.lattice_max_levels,
+    lattice_sweeps: int = _H.lattice_sweeps,
     polish_strategy: str = _H.polish_strategy,
     polish_step: float | None = _H.polish_step,
     polish_schedule: Schedule | str | None = _H.polish_schedule,
@@ -95,7 +97,8 @@ def hybrid(
                    rng=rng, callback=callback, time_budget_s=time_budget_s, record_points=record_points,
                    rtol=rtol, patience=patience, correlation_length=correlation_length,
                    relaxation=relaxation, theta_res_deg=theta_res_deg, phi_sectors_fine=phi_sectors_fine,
-                   stretched_sectors=stretched_sectors, empirical_sectors=empirical_sectors)
+                   stretched_sectors=stretched_sectors, empirical_sectors=empirical_sectors,
+                   lattice_max_levels=lattice_max_levels, lattice_sweeps=lattice_sweeps)
     h0 = proj.heightfield
     fte, fpe = heldout_edges(loss_ndf.theta_edges, loss_ndf.phi_edges, heldout_factor)
     held_target = target.ndf(fte, fpe) if hasattr(target, "ndf") else None

@@ -34,7 +34,7 @@ from .geometry import facet_slopes
 
 logger = logging.getLogger(__name__)
 
-__all__ = ["Lattice", "heights", "lattice_counts", "lattice_loss", "lattice_match", "lattice_of", "lattice_sweep",
+__all__ = ["Lattice", "heights", "lattice_for", "snap_to_lattice", "lattice_counts", "lattice_loss", "lattice_match", "lattice_of", "lattice_sweep",
            "lattice_sweep_reference", "class_ends", "deviation", "pair_classes", "quantise", "tile_offsets"]
 
 #: A value is on the lattice when it is within this fraction of a quantum of a lattice point.
@@ -387,3 +387,36 @@ def lattice_match(k: np.ndarray, lat: Lattice, *, sweeps: int, rng: np.random.Ge
         if moves == 0:
             break
     return k, total
+
+
+def lattice_for(target, *, max_levels: float, boundary: str, dx: float, dy: float) -> Lattice | None:
+    """The target's height lattice when a solver's output should be put on it: ``max_levels`` > 0,
+    a periodic output at the target's own spacing, the target's heights on a lattice whose RMS edge
+    difference is at most ``max_levels`` quanta, and a slope-pair table of at most ``MAX_TABLE``
+    pairs. Else None (the reason logged)."""
+    if max_levels <= 0 or boundary != "periodic" or getattr(target, "heightfield", None) is None:
+        return None
+    if not (np.isclose(float(target.dx), dx, rtol=1e-9)
+            and np.isclose(float(getattr(target, "dy", target.dx)), dy, rtol=1e-9)):
+        return None
+    lat = lattice_of(target)
+    if lat is None:
+        return None
+    if lat.rms_levels > max_levels:
+        logger.info("target heights on a lattice of %d levels per RMS edge difference (> %g): smooth output",
+                    round(lat.rms_levels), max_levels)
+        return None
+    if lat.counts is None:
+        logger.info("target's lattice slope table would have more than %d pairs: smooth output", MAX_TABLE)
+        return None
+    return lat
+
+
+def snap_to_lattice(h: np.ndarray, lat: Lattice, *, sweeps: int, rng: np.random.Generator, sectors: int,
+                    dx: float, dy: float) -> tuple[np.ndarray, dict]:
+    """``h`` put on the lattice (:func:`quantise`) and matched (:func:`lattice_match`, classes per
+    slope pair within ``sectors`` azimuth sectors). Returns ``(heights, info)``, info
+    ``lattice_quantum`` and ``lattice_moves``."""
+    k, _ = quantise(h, lat)
+    k, moves = lattice_match(k, lat, sweeps=sweeps, rng=rng, min_count=0.0, sectors=sectors, dx=dx, dy=dy)
+    return heights(k, lat), {"lattice_quantum": lat.q, "lattice_moves": moves}

@@ -152,6 +152,10 @@ class ProjectionOptions:
             targets) when ``phi_bins > 1``.
         theta_res_deg: resolution of the target's theta quantile table, in degrees.
         phi_sectors_fine: azimuth sectors of the quantile table of other 2-D targets.
+        lattice_max_levels: put a periodic output on a measured target's height lattice
+            (:mod:`ndf2hf.lattice`) when the target's RMS edge difference is at most this many height
+            quanta (heights stored in coarse steps); 0: never.
+        lattice_sweeps: at most this many greedy one-quantum sweeps on the lattice.
     """
 
     projection_iters: int = 100
@@ -163,9 +167,13 @@ class ProjectionOptions:
     theta_res_deg: float = 0.05
     phi_sectors_fine: int = 72
     empirical_sectors: int = 64
+    lattice_max_levels: float = 32.0
+    lattice_sweeps: int = 50
 
     def __post_init__(self):
         check_int("projection_iters", self.projection_iters, lo=0)
+        check_float("lattice_max_levels", self.lattice_max_levels, lo=0)
+        check_int("lattice_sweeps", self.lattice_sweeps, lo=0)
         check_float("rtol", self.rtol, lo=0)
         check_int("patience", self.patience, lo=1)
         check_float("correlation_length", self.correlation_length, lo=0, lo_open=True,

@@ -36,6 +36,9 @@ binned table: by rank, facets get the target facets' weighted azimuth quantiles 
 ``empirical_sectors`` azimuth runs of equal rank, their ``tan(theta_m)`` quantiles
 (:func:`rank_match_empirical`), interpolated between the target's facets. A surface that already has
 the target's facets is left as it is.
+
+A measured target whose heights are stored in coarse steps (``lattice_max_levels``) gets a periodic
+output on its own height lattice (:mod:`ndf2hf.lattice`): its NDF is a sum of spikes there.
 """
 
 from __future__ import annotations
@@ -58,6 +61,7 @@ from .options import CommonOptions, ProjectionOptions
 from .threads import max_threads
 from .result import CallbackState, History, SynthesisResult
 from .sliced_kernels import slice_step
+from .lattice import lattice_for, snap_to_lattice
 from .surfaces import gaussian_heightfield
 
 logger = logging.getLogger(__name__)
@@ -532,6 +536,8 @@ def project(
     phi_sectors_fine: int = _P.phi_sectors_fine,
     stretched_sectors: int = _P.stretched_sectors,
     empirical_sectors: int = _P.empirical_sectors,
+    lattice_max_levels: float = _P.lattice_max_levels,
+    lattice_sweeps: int = _P.lattice_sweeps,
     boundary: str = _C.boundary,
     dx: float | None = _C.dx,
     dy: float | None = _C.dy,
@@ -559,6 +565,9 @@ def project(
         empirical_sectors: azimuth runs of :func:`rank_match_empirical`, used when the target has
             its own facets (``target.facet_sample()``, a measured target) and ``phi_bins > 1``;
             with one phi bin the matching is by theta only (facets keep their azimuths).
+        lattice_max_levels, lattice_sweeps: a periodic output at a measured target's spacing is put
+            on the target's height lattice when its RMS edge difference is at most
+            ``lattice_max_levels`` quanta (:func:`ndf2hf.lattice.snap_to_lattice`; 0: never).
         dx, dy: output spacing along x and y. ``dx`` None: the target's own ``dx`` and (``dy`` None)
             ``dy`` for a target with its own facets (a measured one), else 1; ``dy`` None otherwise: ``dx``.
         theta_max: the uniform theta bins (``theta_bins``) cover [0, theta_max] degrees; steeper
@@ -598,6 +607,7 @@ def project(
     mode, match = make_matcher(target, loss_ndf, theta_res_deg=theta_res_deg, phi_sectors_fine=phi_sectors_fine,
                                stretched_sectors=stretched_sectors, empirical_sectors=empirical_sectors)
 
+    lattice_info = {}
     t_start = time.perf_counter()
     loss = _measure_loss(h, loss_ndf, boundary, dx, dy)
     initial = loss
@@ -637,6 +647,17 @@ def project(
             if time_budget_s is not None and elapsed >= time_budget_s:
                 status, message = "time_budget", f"time budget {time_budget_s:g} s used after {k} iterations"
                 break
+        lat = (lattice_for(target, max_levels=lattice_max_levels, boundary=boundary, dx=dx, dy=dy)
+               if status not in ("callback", "time_budget") else None)
+        if lat is not None:
+            best_h, lattice_info = snap_to_lattice(
+                best_h, lat, sweeps=lattice_sweeps, rng=rng, dx=dx, dy=dy,
+                sectors=1 if loss_ndf.phi_bins == 1 else phi_sectors_fine)
+            best = _measure_loss(best_h, loss_ndf, boundary, dx, dy)
+            its.append(its[-1] + 1)
+            losses.append(best)
+            bests.append(best)
+            message += f"; on the target's height lattice (quantum {lat.q:.6g}, {lattice_info['lattice_moves']} moves)"
     except KeyboardInterrupt:
         status, message = "interrupted", f"interrupted after {k} projection iterations"
     wall = time.perf_counter() - t_start
@@ -651,7 +672,7 @@ def project(
                              boundary=boundary, dx=dx, dy=dy), loss_ndf),
         n_iters=k, n_accepted=k, history=hist, message=message, success=status != "interrupted",
         status=status, wall_time_s=wall, strategy=strategy,
-        info={"matching": mode, "dx": dx, "dy": dy},
+        info={"matching": mode, "dx": dx, "dy": dy, **lattice_info},
     )
 
 

@@ -61,7 +61,7 @@ from .projection import edge_targets, fast_ndf, integrate, make_matcher
 from .threads import max_threads
 from .result import CallbackState, History, SynthesisResult
 from .statistics import autocorrelation_length, detrend, psd_log_rmse, radial_psd
-from .lattice import MAX_TABLE, heights as lattice_heights, lattice_match, lattice_of, quantise
+from .lattice import lattice_for, snap_to_lattice
 
 logger = logging.getLogger(__name__)
 
@@ -304,27 +304,6 @@ def _impose_psd(h: np.ndarray, amp: np.ndarray, q2: np.ndarray, rng: np.random.G
     return scipy.fft.ifft2(target, workers=max_threads()).real
 
 
-def _lattice_for(target, opts: SpectralOptions, boundary: str, dx: float, dy: float):
-    """The target's height lattice when the output should be put on it (module docstring: a periodic
-    output at the target's own spacing), else None."""
-    if opts.lattice_max_levels <= 0 or boundary != "periodic" or getattr(target, "heightfield", None) is None:
-        return None
-    if not (np.isclose(float(target.dx), dx, rtol=1e-9)
-            and np.isclose(float(getattr(target, "dy", target.dx)), dy, rtol=1e-9)):
-        return None
-    lat = lattice_of(target)
-    if lat is None:
-        return None
-    if lat.rms_levels > opts.lattice_max_levels:
-        logger.info("target heights on a lattice of %d levels per RMS edge difference (> lattice_max_levels %g): "
-                    "smooth output", round(lat.rms_levels), opts.lattice_max_levels)
-        return None
-    if lat.counts is None:
-        logger.info("target's lattice slope table would have more than %d pairs: smooth output", MAX_TABLE)
-        return None
-    return lat
-
-
 def _psd_error_or_nan(*args, **kwargs) -> float:
     try:
         return psd_log_rmse(*args, **kwargs)
@@ -487,19 +466,17 @@ def spectral(
             its.append(k + j + 1)
             losses.append(loss)
             bests.append(best)
-        lat = _lattice_for(target, opts, boundary, dx, dy) if status not in ("callback", "time_budget") else None
+        lat = (lattice_for(target, max_levels=opts.lattice_max_levels, boundary=boundary, dx=dx, dy=dy)
+               if status not in ("callback", "time_budget") else None)
         if lat is not None:
-            kq, _ = quantise(best_h, lat)
-            kq, moves = lattice_match(kq, lat, sweeps=opts.lattice_sweeps, rng=rng, min_count=0.0,
-                                      sectors=1 if loss_ndf.phi_bins == 1 else opts.phi_sectors_fine,
-                                      dx=dx, dy=dy)
-            best_h = lattice_heights(kq, lat)
+            best_h, lattice_info = snap_to_lattice(
+                best_h, lat, sweeps=opts.lattice_sweeps, rng=rng, dx=dx, dy=dy,
+                sectors=1 if loss_ndf.phi_bins == 1 else opts.phi_sectors_fine)
             best = loss_of(best_h)
             its.append(its[-1] + 1)
             losses.append(best)
             bests.append(best)
-            lattice_info = {"lattice_quantum": lat.q, "lattice_moves": moves}
-            message += f"; on the target's height lattice (quantum {lat.q:.6g}, {moves} moves)"
+            message += f"; on the target's height lattice (quantum {lat.q:.6g}, {lattice_info['lattice_moves']} moves)"
     except KeyboardInterrupt:
         status, message = "interrupted", f"interrupted after {k} alternations"
     wall = time.perf_counter() - t_start

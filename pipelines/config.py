@@ -122,6 +122,8 @@ class ProjectionStrategyConf(StrategyConf):
     theta_res_deg: float = ProjectionOptions.theta_res_deg
     phi_sectors_fine: int = ProjectionOptions.phi_sectors_fine
     empirical_sectors: int = ProjectionOptions.empirical_sectors
+    lattice_max_levels: float = ProjectionOptions.lattice_max_levels
+    lattice_sweeps: int = ProjectionOptions.lattice_sweeps
 
 
 @dataclass

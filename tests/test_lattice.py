@@ -112,3 +112,26 @@ def test_spectral_puts_a_coarsely_quantised_measurement_on_its_lattice():
     assert "lattice_quantum" not in smooth.info
     ev_s = evaluate(smooth.heightfield, t, theta_edges=te, phi_edges=pe, boundary="periodic", dx=t.dx, dy=t.dy)
     assert ev_s["heldout_rel_error"] > 100 * ev["heldout_rel_error"]
+
+
+@pytest.mark.skipif(not os.path.exists(os.path.join(DATA, "di-3.di")), reason="shared data missing")
+def test_projection_on_the_lattice_matches_the_measured_facets_at_finer_bins():
+    """Issue 12, item 2: projection at 256^2 periodic, held-out (4x finer bins) <= 1e-5 on di-3
+    (1.55e-5 smooth); plu-1's spiky NDF (0.22 smooth) comes down by more than 1000x."""
+    from ndf2hf.projection import project
+
+    for name, bound in (("di-3.di", 1e-5), ("plu-1.plu", None)):
+        t = MeasuredTarget.from_file(os.path.join(DATA, name))
+        te, pe = uniform_edges(9, 1, theta_max=t.theta_quantile(0.99))
+        kw = dict(resolution=256, boundary="periodic", theta_edges=te, phi_edges=pe, projection_iters=60, rtol=0,
+                  patience=61, rng=0)
+        r = project(t, **kw)
+        assert r.info["lattice_moves"] > 0
+        ev = evaluate(r.heightfield, t, theta_edges=te, phi_edges=pe, boundary="periodic", dx=t.dx, dy=t.dy)
+        if bound is not None:
+            assert ev["heldout_rel_error"] <= bound
+        else:
+            smooth = project(t, lattice_max_levels=0, **kw)
+            ev_s = evaluate(smooth.heightfield, t, theta_edges=te, phi_edges=pe, boundary="periodic", dx=t.dx,
+                            dy=t.dy)
+            assert ev_s["heldout_rel_error"] > 1000 * ev["heldout_rel_error"]
