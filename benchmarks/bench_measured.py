@@ -24,8 +24,10 @@ import time
 from ndf2hf.metrics import evaluate
 from ndf2hf.ndf import uniform_edges
 from ndf2hf.projection import project
-from ndf2hf.spectral import spectral
-from ndf2hf.statistics import autocorrelation_length, psd_log_rmse
+import numpy as np
+
+from ndf2hf.spectral import spectral, spectrum_acl, target_psd
+from ndf2hf.statistics import autocorrelation_length, detrend, psd_log_rmse
 from ndf2hf.targets import MeasuredTarget
 
 FILES = ["di-3.di", "top-1.top", "sur-2.sur", "plu-1.plu"]
@@ -47,6 +49,32 @@ def run(target, strategy, n, iterations, te, pe):
     return ev["heldout_rel_error"], psd, psd_t, la / lt - 1.0, r.wall_time_s
 
 
+def limits(target, n: int) -> str:
+    """What an ``n x n`` periodic tile at the measurement's spacing can hold: the longest
+    autocorrelation length of any such tile (all power at ``|k| = 1``), that of a tile with exactly
+    the solver's (unscaled) target spectrum, and that of the measurement's own ``n x n`` crops
+    (plane removed, zero-padded; half-overlapping, crops with missing points skipped), each as a
+    relative error against the measurement's autocorrelation length."""
+    lt = autocorrelation_length(target.heightfield, dx=target.dx, dy=target.dy, periodic=False)
+    y, x = np.mgrid[0:n, 0:n]
+    longest = autocorrelation_length(np.cos(2 * np.pi * x / n) + np.cos(2 * np.pi * y / n + 0.3), dx=target.dx,
+                                     dy=target.dy, periodic=True)
+    c, _ = target_psd(target, (n, n), dx=target.dx, dy=target.dy)
+    own = spectrum_acl(c, target.dx, target.dy)
+    ny, nx = target.shape
+    crops = []
+    for y0 in range(0, ny - n + 1, max(1, n // 2)):
+        for x0 in range(0, nx - n + 1, max(1, n // 2)):
+            tile = target.heightfield[y0:y0 + n, x0:x0 + n]
+            if not np.isnan(tile).any():
+                crops.append(autocorrelation_length(detrend(tile, "plane"), dx=target.dx, dy=target.dy,
+                                                    periodic=False) / lt - 1.0)
+    crop = (f"{np.median(crops):+.0%} ({min(crops):+.0%}..{max(crops):+.0%}, {len(crops)})" if crops and
+            (ny, nx) != (n, n) else "(the file itself)")
+    return (f"{lt / target.dx:.1f} | {longest / target.dx:.1f} ({longest / lt - 1:+.0%}) | "
+            f"{own / lt - 1:+.1%} | {crop}")
+
+
 def _default_dir() -> Path:
     """``$NDF2HF_TOPOGRAPHY_DIR``, else ``../shared/data/topography`` beside the checkout (as the tests)."""
     env = os.environ.get("NDF2HF_TOPOGRAPHY_DIR")
@@ -61,9 +89,22 @@ def main(argv=None):
     ap.add_argument("--quantile", type=float, default=0.99)
     ap.add_argument("--phi-bins", type=int, default=1)
     ap.add_argument("--files", nargs="*", default=FILES, help="which of the shared files (default: all four)")
+    ap.add_argument("--limits", action="store_true",
+                    help="print what a --resolution tile can hold (autocorrelation lengths) instead of solving")
     ap.add_argument("--native", action="store_true",
                     help="synthesize at each measurement's own size (ny, nx) instead of --resolution")
     a = ap.parse_args(argv)
+    if a.limits:
+        n = a.resolution
+        print(f"autocorrelation length that a periodic {n} x {n} tile at the measurement's spacing can hold\n")
+        print("| file | measurement ACL (cells) | longest in any tile (cells, error) | tile with the target spectrum "
+              "(unscaled) | the measurement's own crops: median (range, n) |")
+        print("|---|---|---|---|---|")
+        for name in a.files:
+            path = os.path.join(a.dir, name)
+            if os.path.exists(path):
+                print(f"| {name} | {limits(MeasuredTarget.from_file(path), n)} |", flush=True)
+        return
     print(f"resolution {'native' if a.native else a.resolution} periodic, {a.iterations} iterations, 9 x {a.phi_bins} bins over "
           f"[0, theta_max], theta_max = {a.quantile} quantile of the measured theta_m\n")
     print("| file | size (nx x ny) -> tile | pixel | theta_max | strategy | NDF held-out | PSD log-RMSE | "

@@ -15,10 +15,12 @@ with the lowest NDF loss.
 **The autocorrelation length** (``acl_rings``): the lowest wavenumbers of a tile (``|k| <
 acl_rings`` in grid units, below the band where a measurement's windowed PSD is resolved and where
 :func:`ndf2hf.statistics.psd_log_rmse` compares) are the least determined part of the target
-spectrum, and they set the autocorrelation length. Their power is scaled by one factor, found by
-bisection within ``[1 / acl_max_scale, acl_max_scale]``, so that the imposed spectrum's periodic
-autocorrelation length equals the target's (zero-padded, missing-point aware for a measurement),
-or comes as close as that range allows. A tile cannot hold any correlation length: all power at
+spectrum, and they set the autocorrelation length. Their power is raised by one factor, found by
+bisection within ``[1, acl_max_scale]``, so that the imposed spectrum's periodic autocorrelation
+length equals the target's (zero-padded, missing-point aware for a measurement), or comes as close
+as that range allows. Only raised: a tile's circular autocorrelation falls faster than a
+measurement's zero-padded one (the bias this corrects), and the NDF steps shorten it further (sur-2
+at its own size: a spectrum 50 % too long gives a tile 6 % short; lowered to the target's, 92 % short). A tile cannot hold any correlation length: all power at
 ``|k| = 1`` gives at most about 0.28 of the tile side, and well before that the spectrum is no
 longer the target's.
 
@@ -89,7 +91,7 @@ class SpectralOptions:
         theta_res_deg, phi_sectors_fine, stretched_sectors: as for the projection solver.
         acl_rings: ``|k|`` (grid index units) below which the target spectrum's power is scaled to
             give the target's autocorrelation length (module docstring); 0: the spectrum as estimated.
-        acl_max_scale: the largest factor (either way) that power may be scaled by.
+        acl_max_scale: the largest factor that power may be raised by.
         lattice_max_levels: put a periodic output on the target's height lattice (module docstring)
             when the target's RMS edge difference is at most this many height quanta; 0: never.
         lattice_sweeps: at most this many greedy one-quantum sweeps on the lattice.
@@ -248,7 +250,7 @@ def spectrum_acl(psd: np.ndarray, dx: float, dy: float) -> float:
 def fit_low_power(psd: np.ndarray, target, *, dx: float, dy: float, acl_rings: float,
                   max_scale: float = _D.acl_max_scale, steps: int = 40) -> tuple[np.ndarray, dict]:
     """``psd`` with its power at ``0 < |k| < acl_rings`` (grid index units) scaled by the factor
-    (bisection over ``log10`` within ``[1 / max_scale, max_scale]``) that makes :func:`spectrum_acl` the target's
+    (bisection over ``log10`` within ``[1, max_scale]``) that makes :func:`spectrum_acl` the target's
     autocorrelation length; the factor that gets closest when none reaches it. Returns
     ``(psd, info)``, info ``acl_scale`` and ``acl_target`` (length unit of ``dx``)."""
     h_t = target.heightfield
@@ -269,7 +271,7 @@ def fit_low_power(psd: np.ndarray, target, *, dx: float, dy: float, acl_rings: f
         return v if math.isfinite(v) else math.inf  # never below 1/e: longer than the tile holds
 
     hi = math.log10(float(max_scale))
-    lo = -hi
+    lo = 0.0  # only ever raised: see the module docstring
     if acl(hi) < lt:
         s = hi
     elif acl(lo) > lt:
