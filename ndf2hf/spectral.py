@@ -105,13 +105,13 @@ class SpectralOptions:
     patience: int = 8
     empirical_sectors: int = 64
     psd_rings: int = 60
-    plain_rings: float = 3.0
+    plain_rings: float = 2.0
     polish_steps: int = 20
     theta_res_deg: float = 0.05
     phi_sectors_fine: int = 72
     stretched_sectors: int = 16
     acl_rings: float = 3.0
-    acl_max_scale: float = 10.0
+    acl_max_scale: float = 20.0
     lattice_max_levels: float = 32.0
     lattice_sweeps: int = 50
 

@@ -73,7 +73,7 @@ def test_measured_target_ndf_psd_and_acf_together():
     assert (r.info["dx"], r.info["dy"]) == (t.dx, t.dy)  # the measurement's spacing by default
     ev = evaluate(r.heightfield, t, theta_edges=te, phi_edges=pe, boundary="periodic", dx=t.dx, dy=t.dy)
     assert ev["heldout_rel_error"] <= 1e-4
-    assert r.info["psd_log_rmse"] <= 0.12  # goal 0.1; 0.109 reached here (Hann-windowed measurement)
+    assert r.info["psd_log_rmse"] <= 0.1  # the goal (Hann-windowed measurement, the logged metric)
     # the same tile against the evenly weighted (Tukey-windowed) measurement PSD: within the goal
     assert S.psd_log_rmse(r.heightfield, t.heightfield, t.dx, t.dy, target_periodic=False, window="tukey") <= 0.1
     la = S.autocorrelation_length(r.heightfield, dx=t.dx, dy=t.dy, periodic=True)
