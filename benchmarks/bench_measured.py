@@ -8,8 +8,8 @@ with theta_max the ``--quantile`` of the measured facets' theta_m (rounded up to
 periodic ``--resolution`` square tile at the measurement's spacing, ``projection`` (iterations
 without a stall stop) and ``spectral`` (same number of alternations). Columns: held-out relative
 NDF error at 4x finer bins (ndf2hf.metrics.evaluate), psd_log_rmse (radially averaged PSD, log10,
-over the common band; the measurement Hann-windowed as the logged metric, and Tukey-windowed, which
-weighs the measurement evenly, as its NDF does), autocorrelation length of the tile (periodic) against the measurement's
+over the common band; the measurement Tukey-windowed as the logged metric, which weighs it evenly as
+its NDF does, and Hann-windowed as it was logged before), autocorrelation length of the tile (periodic) against the measurement's
 (zero-padded, missing-point aware) as a relative error, and the solver's own seconds. Sequential,
 one process.
 """
@@ -41,9 +41,9 @@ def run(target, strategy, n, iterations, te, pe):
         r = spectral(target, alternations=iterations, **kw)
     h = r.heightfield
     ev = evaluate(h, target, theta_edges=te, phi_edges=pe, boundary="periodic", dx=target.dx, dy=target.dy)
-    psd = psd_log_rmse(h, target.heightfield, target.dx, target.dy, periodic=True, target_periodic=False)
-    psd_t = psd_log_rmse(h, target.heightfield, target.dx, target.dy, periodic=True, target_periodic=False,
-                         window="tukey")
+    psd_t = psd_log_rmse(h, target.heightfield, target.dx, target.dy, periodic=True, target_periodic=False)
+    psd = psd_log_rmse(h, target.heightfield, target.dx, target.dy, periodic=True, target_periodic=False,
+                       window="hann")
     la = autocorrelation_length(h, dx=target.dx, dy=target.dy, periodic=True)
     lt = autocorrelation_length(target.heightfield, dx=target.dx, dy=target.dy, periodic=False)
     return ev["heldout_rel_error"], psd, psd_t, la / lt - 1.0, r.wall_time_s
@@ -107,8 +107,8 @@ def main(argv=None):
         return
     print(f"resolution {'native' if a.native else a.resolution} periodic, {a.iterations} iterations, 9 x {a.phi_bins} bins over "
           f"[0, theta_max], theta_max = {a.quantile} quantile of the measured theta_m\n")
-    print("| file | size (nx x ny) -> tile | pixel | theta_max | strategy | NDF held-out | PSD log-RMSE | "
-          "PSD log-RMSE (Tukey) | ACF length error | seconds |")
+    print("| file | size (nx x ny) -> tile | pixel | theta_max | strategy | NDF held-out | PSD log-RMSE (Hann) | "
+          "PSD log-RMSE (Tukey, logged) | ACF length error | seconds |")
     print("|---|---|---|---|---|---|---|---|---|---|")
     for name in a.files:
         path = os.path.join(a.dir, name)

@@ -152,13 +152,17 @@ def default_q_edges(shape, dx: float, dy: float, n: int = 40) -> np.ndarray:
 
 def psd_log_rmse(h, target_h, dx: float = 1.0, dy: float | None = None, *, periodic: bool = True,
                  target_dx: float | None = None, target_dy: float | None = None,
-                 target_periodic: bool = False, n_rings: int = 30, window: str = "hann") -> float:
+                 target_periodic: bool = False, n_rings: int = 30, window: str = "tukey") -> float:
     """RMS over rings of ``log10(C_h / C_target)``, the radially averaged PSDs
     (:func:`radial_psd`), over the band both resolve: from the larger of the two lowest wavenumbers
     to the smaller of the two Nyquists, in ``n_rings`` log-spaced rings (those empty in either are
     skipped); when either surface is non-periodic (windowed) the band starts at 3 times the lowest
     wavenumber, above the window's main lobe. ``target_dx``/``target_dy`` default to ``dx``/``dy``. 0.1 means the PSDs differ by a
-    factor of about 1.26 (RMS). ``window``: of a non-periodic surface (:func:`psd_2d`).
+    factor of about 1.26 (RMS). ``window``: of a non-periodic surface (:func:`psd_2d`); ``tukey``
+    by default, which weighs a measurement evenly except near its edges, as its NDF does (every
+    facet counts once); a Hann window weighs its middle, which on a patchy measurement (top-1's
+    middle has 1.8x the mean-square slope of the whole file) offsets every ring by the same
+    factor that no tile carrying the whole file's slopes can match.
     """
     dx = check_dx(dx)
     dy = check_dy(dy, dx)

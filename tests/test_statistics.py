@@ -81,7 +81,8 @@ def test_psd_windows_agree_on_a_stationary_surface_and_differ_on_a_patchy_one():
     y, x = np.mgrid[0:128, 0:128]
     patchy = h * np.where(np.hypot(x - 64, y - 64) < 32, 2.0, 0.5)
     even = h * np.sqrt(np.mean(np.where(np.hypot(x - 64, y - 64) < 32, 4.0, 0.25)))  # the same mean square
-    assert S.psd_log_rmse(even, patchy, 1.0, window="tukey", **args) < S.psd_log_rmse(even, patchy, 1.0, **args)
+    assert S.psd_log_rmse(even, patchy, 1.0, **args) < S.psd_log_rmse(even, patchy, 1.0, window="hann", **args)
+    assert S.psd_log_rmse(even, patchy, 1.0, **args) == S.psd_log_rmse(even, patchy, 1.0, window="tukey", **args)
     with pytest.raises(ValueError, match="window"):
         S.psd_2d(h, periodic=False, window="kaiser")
 
