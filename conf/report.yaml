@@ -15,6 +15,9 @@ report:
   sweep_id: null            # only the runs of this sweep (tag sweep_id)
   threshold: 1.0            # MSE level for the time-to-threshold column
   max_curves: 200           # at most this many curves in the overlaid plots (best runs first)
+  # report.verify=N re-runs N runs and compares them bit for bit; report.render=auto|on|off (and
+  # report.render_pixels, report.render_spp, report.render_max) renders the best surfaces shown at
+  # report time with Mitsuba 3: their defaults and checks are in pipelines/config.py (ReportOptions).
 
 hydra:
   job:

@@ -28,6 +28,8 @@ from ndf2hf.options import (MAX_RESOLUTION, AnnealOptions, CommonOptions, Hybrid
                             check_choice, check_float, check_int)
 from ndf2hf.schedules import Geometric, Linear, Schedule
 
+from .render import REPORT_PIXELS, REPORT_SPP
+
 #: The folder holding ``conf/``: the default MLflow store is ``sqlite:///<PROJECT_ROOT>/mlflow.db``.
 PROJECT_ROOT = Path(__file__).resolve().parent.parent
 CONF_DIR = PROJECT_ROOT / "conf"
@@ -434,7 +436,11 @@ class ReportOptions:
     ...) ANDed with the selection of synthesis runs; ``sweep_id``: only that sweep's runs;
     ``threshold``: the MSE level for the "reached" column; ``max_curves``: at most this many mse
     curves are read for the figures; ``verify``: re-run this many sampled runs from their recorded
-    commands and compare their heightfields bit for bit (``verify.csv``)."""
+    commands and compare their heightfields bit for bit (``verify.csv``); ``render``: renders made
+    at report time (Mitsuba 3, :mod:`pipelines.render`) of the best surfaces the report shows,
+    ``auto`` (if Mitsuba is installed; else one logged line and no renders), ``on`` (required) or
+    ``off``, ``render_pixels`` per side, ``render_spp`` samples per pixel, at most ``render_max``
+    surfaces in all (the best of each set first)."""
 
     out: str = "report"
     filter: str = ""
@@ -442,6 +448,10 @@ class ReportOptions:
     threshold: float = 1.0
     max_curves: int = 200
     verify: int = 0
+    render: str = "auto"
+    render_pixels: int = REPORT_PIXELS
+    render_spp: int = REPORT_SPP
+    render_max: int = 4
 
     def __post_init__(self):
         if not isinstance(self.out, str) or not self.out.strip():
@@ -449,6 +459,10 @@ class ReportOptions:
         _check_float("report.threshold", self.threshold, positive=True, what=" (an MSE level)")
         _check_int("report.max_curves", self.max_curves, lo=1)
         _check_int("report.verify", self.verify, lo=0, what=" (runs to re-run and compare)")
+        _check_choice("report.render", self.render, ["auto", "on", "off"])
+        _check_int("report.render_pixels", self.render_pixels, lo=REPORT_PIXELS, hi=2048)
+        _check_int("report.render_spp", self.render_spp, lo=1, hi=4096)
+        _check_int("report.render_max", self.render_max, lo=0, what=" (surfaces rendered)")
 
 
 @dataclass

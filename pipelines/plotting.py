@@ -503,6 +503,29 @@ def plot_appearance(data: dict) -> Figure:
     return fig
 
 
+def plot_renders(rows: Sequence[tuple[str, Sequence[np.ndarray]]], columns: Sequence[str], *, vmax: float,
+                 title: str = "") -> Figure:
+    """Renders on one grey scale (0 to ``vmax``): one row per surface (``(label, images)``, one
+    image per column), one column per light / view pair (``columns``), pixels shown unsmoothed
+    and each panel at least as large as the image."""
+    nrows, ncols = len(rows), len(columns)
+    side = max(2.2, max(img.shape[0] for _, imgs in rows for img in imgs) / 100.0)  # inches at 110 dpi
+    fig, axes = plt.subplots(nrows, ncols, figsize=(side * ncols + 0.6, side * nrows + 0.6), squeeze=False,
+                             layout="constrained")
+    for i, (label, imgs) in enumerate(rows):
+        for j, img in enumerate(imgs):
+            ax = axes[i, j]
+            ax.imshow(img, cmap="gray", vmin=0.0, vmax=vmax, origin="upper", interpolation="nearest")
+            ax.set_xticks([])
+            ax.set_yticks([])
+            ax.set_title(f"{label}\nmean {float(np.mean(img)):.3g}", fontsize=8)
+            if i == nrows - 1:
+                ax.set_xlabel(columns[j], fontsize=7)
+    if title:
+        fig.suptitle(title, fontsize=10)
+    return fig
+
+
 # --- measured surfaces --------------------------------------------------------------------------
 #: Length units in metres, for the heights' colour bar (:func:`height_unit`).
 LENGTH_UNITS = {"m": 1.0, "mm": 1e-3, "um": 1e-6, "µm": 1e-6, "nm": 1e-9, "pm": 1e-12}

@@ -66,6 +66,10 @@ __all__ = [
     "DEFAULT_VARIANT",
     "FIGURE_DIRECTIONS",
     "MitsubaUnavailable",
+    "NOISE_FREE",
+    "REPORT_DIRECTIONS",
+    "REPORT_PIXELS",
+    "REPORT_SPP",
     "RenderPair",
     "SMOOTH_CONDUCTOR",
     "appearance_figure_data",
@@ -73,11 +77,16 @@ __all__ = [
     "brdf_rel_error",
     "brdf_table",
     "direction",
+    "display_max",
     "mitsuba_available",
+    "pixel_noise",
     "render_heightfield",
     "render_pairs",
     "reference_bsdf",
+    "reference_spp",
     "render_reference",
+    "render_reference_views",
+    "render_views",
 ]
 
 DEFAULT_VARIANT = "scalar_rgb"
@@ -579,8 +588,7 @@ def appearance_figure_data(h=None, target=None, *, pairs=None, select=FIGURE_DIR
     if select is not None:
         pairs = [pairs[i] for i in select if -len(pairs) <= i < len(pairs)] or pairs
     imgs = [p.heightfield for p in pairs] + [p.reference for p in pairs]
-    vmax = max(float(np.percentile(np.concatenate([i.ravel() for i in imgs]), 99.0)),
-               max(p.reference_mean for p in pairs), 1e-12)
+    vmax = display_max(imgs, floor=max(p.reference_mean for p in pairs))
     return {
         "heightfield": [p.heightfield for p in pairs],
         "reference": [p.reference for p in pairs],
@@ -590,3 +598,66 @@ def appearance_figure_data(h=None, target=None, *, pairs=None, select=FIGURE_DIR
         "rel_diff": [p.rel_diff for p in pairs],
         "vmax": vmax,
     }
+
+
+# --- report-time renders --------------------------------------------------------------------------
+#: Renders made by the report (:mod:`pipelines.report_figures`) for the few surfaces it shows, at
+#: least this many pixels per side (the per-run ``appearance.png`` stays at :data:`DEFAULT_PIXELS`).
+REPORT_PIXELS = 128
+#: Samples per pixel of the report's heightfield renders: with it a 256^2 surface at 128 px has
+#: a :func:`pixel_noise` of about 0.4 % (0.6 % at 512^2, 1.2 % at 1024^2, where a pixel sees 8 x 8
+#: cells), 16 spp about 3.5 % (tests/test_report_renders.py measures both sides of NOISE_FREE).
+REPORT_SPP = 256
+#: The pairs the report renders: the 30-degree mirror configuration and the off-specular one.
+REPORT_DIRECTIONS = (DEFAULT_DIRECTIONS[1], DEFAULT_DIRECTIONS[4])
+#: The :func:`pixel_noise` below which a render counts as noise-free to the eye: 1 % of the display
+#: range (about 2.5 of 255 grey levels).
+NOISE_FREE = 0.01
+
+
+def display_max(images, floor: float = 0.0) -> float:
+    """The display maximum of images shown on one grey scale: the 99th percentile of all their
+    pixels (a few glints may saturate), at least ``floor``."""
+    values = np.concatenate([np.asarray(i, dtype=np.float64).ravel() for i in images])
+    return max(float(np.percentile(values, 99.0)), float(floor), 1e-12)
+
+
+def pixel_noise(a, b, vmax: float | None = None) -> float:
+    """The sampling noise of a render, from two renders ``a``, ``b`` of one scene with independent
+    seeds: the RMS over the pixels of ``(a - b) / sqrt(2)`` (an estimate of one render's per-pixel
+    standard deviation), relative to ``vmax`` (default :func:`display_max` of both)."""
+    a, b = np.asarray(a, dtype=np.float64), np.asarray(b, dtype=np.float64)
+    vmax = display_max([a, b]) if vmax is None else float(vmax)
+    return float(np.sqrt(np.mean((a - b) ** 2) / 2.0)) / vmax
+
+
+def reference_spp(spp: int) -> int:
+    """Samples per pixel for a flat reference beside heightfield renders at ``spp``: a quarter (at
+    least 1). The plane has no facet edges, only the BRDF's sampling noise: at a quarter of
+    :data:`REPORT_SPP` its :func:`pixel_noise` is about 0.4 % of its mean radiance."""
+    return max(1, int(spp) // 4)
+
+
+def render_views(h, *, dx: float = 1.0, boundary: str = "open", directions=REPORT_DIRECTIONS,
+                 spp: int = REPORT_SPP, pixels: int = REPORT_PIXELS, tiles: int = DEFAULT_TILES,
+                 light_size_deg: float = DEFAULT_LIGHT_SIZE, max_depth: int = 2, seed: int = 0,
+                 variant: str = DEFAULT_VARIANT) -> list[np.ndarray]:
+    """:func:`render_heightfield` for every ``(light_dir, view_dir)`` of ``directions``, the scene
+    built once and re-aimed; one ``(pixels, pixels)`` image per pair."""
+    pairs = _check_directions(directions)
+    scene = _heightfield_scene(h, dx=dx, boundary=boundary, tiles=tiles, bsdf=None, variant=variant, spp=spp,
+                               pixels=pixels, light_size_deg=light_size_deg, max_depth=max_depth, seed=seed)
+    return [scene.render(light, view) for light, view in pairs]
+
+
+def render_reference_views(target, *, directions=REPORT_DIRECTIONS, spp: int = REPORT_SPP,
+                           pixels: int = REPORT_PIXELS, tiles: int = DEFAULT_TILES,
+                           light_size_deg: float = DEFAULT_LIGHT_SIZE, max_depth: int = 2, seed: int = 0,
+                           variant: str = DEFAULT_VARIANT) -> list[np.ndarray]:
+    """:func:`render_reference` for every pair of ``directions`` (one scene, re-aimed)."""
+    pairs = _check_directions(directions)
+    if getattr(target, "name", None) != "heightfield":
+        reference_bsdf(target)  # fails before any rendering, naming the kinds that work
+    scene = _reference_scene(target, bsdf=None, tiles=tiles, variant=variant, spp=spp, pixels=pixels,
+                             light_size_deg=light_size_deg, max_depth=max_depth, seed=seed)
+    return [scene.render(light, view) for light, view in pairs]

@@ -9,7 +9,10 @@ earlier reports are skipped), optionally narrowed by ``report.sweep_id`` and an 
 - ``DIR/report.md``: the same content within :data:`MD_MAX_LINES` lines whatever the number of runs
   (figures as PNG files in ``DIR``); it lists every run up to :data:`MD_MAX_RUNS` runs, beyond that
   it points to ``runs.csv``;
-- ``DIR/runs.csv`` and ``DIR/summary.csv`` (the contract's columns);
+- ``DIR/runs.csv`` and ``DIR/summary.csv`` (the contract's columns, then the bootstrap interval);
+- with ``report.render`` (``auto``: when Mitsuba 3 is installed), renders made at report time of the
+  few best surfaces shown (``report.render_max``, ``report.render_pixels``, ``report.render_spp``),
+  as a figure per set and one PNG per render;
 - with runs on measured targets, ``DIR/measured.csv`` and a section comparing each shown
   measurement with its synthesized tile (:mod:`pipelines.report_measured`);
 - with ``report.verify=N``, ``DIR/verify.csv`` (:mod:`pipelines.report_verify`), the verdict at the
@@ -341,17 +344,47 @@ def load_runs(uri: str, experiment: str, flt: str):
     return runs
 
 
-def build_report(uri: str, experiment: str, out: Path, *, user_filter: str = "", sweep_id: str | None = None,
-                 threshold: float = 1.0, max_curves: int = 200, verify: int = 0, per_level: int = 20,
-                 figure_sets: int = 8, bootstrap: int = 2000) -> tuple[list[Path], list]:
-    """Select the runs, write every output into ``out``; return the written files and the runs.
+def render_enabled(mode: str) -> bool:
+    """Whether the report renders (``report.render``): ``off`` never; ``auto`` when Mitsuba 3 can be
+    imported (else one logged line); ``on`` always.
 
     Raises:
-        ReportError: no such experiment, an invalid filter, or no runs selected.
+        ReportError: ``on`` without Mitsuba.
+    """
+    from .render import mitsuba_available
+
+    if mode == "off":
+        return False
+    if mitsuba_available():
+        return True
+    if mode == "on":
+        raise ReportError("report.render=on but Mitsuba 3 is not installed: pip install -e '.[render]'")
+    logger.info("report.render=auto: Mitsuba 3 is not installed, so the report has no renders "
+                "(pip install -e '.[render]', or report.render=off to say so)")
+    return False
+
+
+_OPTS = _config.ReportOptions
+
+
+def build_report(uri: str, experiment: str, out: Path, *, user_filter: str = "", sweep_id: str | None = None,
+                 threshold: float = 1.0, max_curves: int = 200, verify: int = 0, per_level: int = 20,
+                 figure_sets: int = 8, bootstrap: int = 2000, render_mode: str = _OPTS.render,
+                 render_pixels: int = _OPTS.render_pixels, render_spp: int = _OPTS.render_spp,
+                 render_max: int = _OPTS.render_max) -> tuple[list[Path], list]:
+    """Select the runs, write every output into ``out``; return the written files and the runs.
+
+    ``render_mode`` (``report.render``: ``auto``/``on``/``off``), ``render_pixels``, ``render_spp``, ``render_max``: the
+    renders made at report time (:class:`pipelines.config.ReportOptions`).
+
+    Raises:
+        ReportError: no such experiment, an invalid filter, no runs selected, or ``render_mode="on"``
+        without Mitsuba.
     """
     from . import report_figures, report_measured, report_paper, report_verify, tracking
 
     t0 = time.perf_counter()
+    rendering = render_enabled(render_mode)
     flt = selection_filter(user_filter, sweep_id)
     runs = load_runs(uri, experiment, flt)
     sets = group_sets(runs, bootstrap=bootstrap)
@@ -365,11 +398,25 @@ def build_report(uri: str, experiment: str, out: Path, *, user_filter: str = "",
     client = tracking.client(uri)
     figures: dict[str, list] = {}
     curve_budget = max_curves
+    shown = sets[:figure_sets]
+    allot = report_figures.render_allotment([min(len(s.strategies), 6) for s in shown],
+                                            render_max if rendering else 0)
+    settings = report_figures.RenderSettings(pixels=render_pixels, spp=render_spp)
     with tempfile.TemporaryDirectory() as tmp:
-        for i, s in enumerate(sets[:figure_sets]):
-            per = max(1, min(per_level, curve_budget // max(1, len(sets[:figure_sets]) - i)))
-            figs = report_figures.set_figures(s, uri, client, Path(tmp), f"{i + 1:02d}", per_level=per,
-                                              threshold=threshold)
+        for i, s in enumerate(shown):
+            per = max(1, min(per_level, curve_budget // max(1, len(shown) - i)))
+            try:
+                figs = report_figures.set_figures(s, uri, client, Path(tmp), f"{i + 1:02d}", per_level=per,
+                                                  threshold=threshold, render_surfaces=allot[i],
+                                                  render_settings=settings)
+            except Exception as e:  # noqa: BLE001 - a failed render (auto) costs the renders, not the report
+                if render_mode == "on" or not allot[i]:
+                    raise
+                logger.warning("renders of set %s failed (%s): the report goes on without renders", s.name,
+                               describe_error(e))
+                allot = [0] * len(allot)
+                figs = report_figures.set_figures(s, uri, client, Path(tmp), f"{i + 1:02d}", per_level=per,
+                                                  threshold=threshold)
             curve_budget -= per
             figures[s.name] = figs
         ambiguity = ambiguity_sections(uri, experiment, Path(tmp)) if not sweep_id else []
@@ -406,8 +453,9 @@ def build_report(uri: str, experiment: str, out: Path, *, user_filter: str = "",
         files.append(out / a["name"])
     for figs in figures.values():
         for f in figs:
-            (out / f.name).write_bytes(f.png)
-            files.append(out / f.name)
+            for name, data in [(f.name, f.png), *f.files]:
+                (out / name).write_bytes(data)
+                files.append(out / name)
     (out / "report.html").write_text(html_text, encoding="utf-8")
     (out / "report.md").write_text(md_text, encoding="utf-8")
     logger.info("report on %d runs in %d sets: %.1f s", len(runs), len(sets), time.perf_counter() - t0)
@@ -430,14 +478,18 @@ def task(cfg: DictConfig) -> None:
     try:
         files, runs = build_report(uri, conf.mlflow.experiment, out, user_filter=r.filter, sweep_id=r.sweep_id,
                                    threshold=r.threshold, max_curves=r.max_curves,
-                                   verify=int(getattr(r, "verify", 0) or 0))
+                                   verify=int(getattr(r, "verify", 0) or 0), render_mode=r.render,
+                                   render_pixels=r.render_pixels, render_spp=r.render_spp,
+                                   render_max=r.render_max)
     except ReportError as e:
         sys.stderr.write(f"{PROG}: error: {e}\n")
         sys.exit(1)
     run_id = tracking.log_report(
         uri, conf.mlflow.experiment, files,
         params={"filter": r.filter or "", "sweep_id": str(r.sweep_id), "threshold": str(r.threshold),
-                "n_runs": str(len(runs)), "verify": str(getattr(r, "verify", 0))},
+                "n_runs": str(len(runs)), "verify": str(getattr(r, "verify", 0)), "render": r.render,
+                "render_pixels": str(r.render_pixels), "render_spp": str(r.render_spp),
+                "render_max": str(r.render_max)},
         tags={"report_out": str(out), **({"sweep_id": r.sweep_id} if r.sweep_id else {})},
     )
     logger.info("report on %d runs: %s (MLflow run %s)", len(runs), out / "report.html", run_id)

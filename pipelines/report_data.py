@@ -45,8 +45,11 @@ METRICS = ("best_mse", "heldout_rel_error", "heldout_mse", "initial_mse", "best_
            "wasserstein_theta_deg", "wall_time_s", "iterations_done", "iterations_per_s")
 #: Metrics summarised per level (summary.csv).
 SUMMARY_METRICS = ("best_mse", "heldout_rel_error")
-SUMMARY_COLUMNS = ["set", "factor", "level", "n", "best_mse_median", "best_mse_q1", "best_mse_q3",
-                   "heldout_rel_error_median", "heldout_rel_error_q1", "heldout_rel_error_q3"]
+#: summary.csv: the contract's columns, in its order, then (after them, so scripts that read the
+#: contract's columns by position still can) the 95 % bootstrap interval of each median.
+CONTRACT_SUMMARY_COLUMNS = ["set", "factor", "level", "n", "best_mse_median", "best_mse_q1", "best_mse_q3",
+                            "heldout_rel_error_median", "heldout_rel_error_q1", "heldout_rel_error_q3"]
+SUMMARY_COLUMNS = CONTRACT_SUMMARY_COLUMNS + [f"{m}_ci_{e}" for m in SUMMARY_METRICS for e in ("lo", "hi")]
 BOOTSTRAP = 2000
 #: Curves of the annealing strategies are against moves; projection's against its own iterations.
 AXES = {"projection": "projection iteration", "hybrid": "hybrid step (projection iterations, then moves)"}
@@ -350,7 +353,8 @@ def summary_rows(sets: Sequence[RunSet]) -> list[list]:
         for fac, levels in [(f.name, f.levels) for f in s.tables] + [("config", s.configs)]:
             for lv in levels:
                 b, h = lv.stats["best_mse"], lv.stats["heldout_rel_error"]
-                rows.append([s.name, fac, lv.value, b.n, b.median, b.q1, b.q3, h.median, h.q1, h.q3])
+                rows.append([s.name, fac, lv.value, b.n, b.median, b.q1, b.q3, h.median, h.q1, h.q3,
+                             b.ci_lo, b.ci_hi, h.ci_lo, h.ci_hi])
     return rows
 
 

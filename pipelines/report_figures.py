@@ -1,6 +1,7 @@
 """The report's figures, per comparable set: median best-MSE curves with interquartile bands per
 level (annealing moves and projection iterations on separate axes), the best heightfield per
-strategy on one colour and z scale, and the NDF of the set's best run.
+strategy on one colour and z scale, the NDF of the set's best run, and renders made at report time
+(Mitsuba 3) of the few best surfaces the report shows.
 
 Curves are read for the runs shown only: at most ``per_level`` runs per level (an even,
 deterministic pick over the level's runs sorted by run id), from the ``mse`` metric history.
@@ -9,7 +10,7 @@ deterministic pick over the level's runs sorted by run id), from the ``mse`` met
 from __future__ import annotations
 
 import logging
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -28,6 +29,8 @@ class Figure:
     title: str
     png: bytes
     caption: str = ""
+    #: Further files written beside it, ``(name, bytes)`` (not embedded).
+    files: list = field(default_factory=list)
 
 
 def _pick(runs, k: int):
@@ -126,29 +129,148 @@ def _best(runs):
     return min(finite, key=lambda r: (r.metric("best_mse"), r.run_id)) if finite else None
 
 
-def heightfields_figure(s: RunSet, uri: str, tmp: Path, tag: str, max_panels: int = 6):
+@dataclass
+class Surface:
+    """A surface the report shows: the best run of a strategy in a set and its heightfield."""
+
+    strategy: str
+    run: object
+    h: np.ndarray
+
+
+def best_surfaces(s: RunSet, uri: str, tmp: Path, max_panels: int = 6) -> list[Surface]:
+    """The best run's heightfield (lowest best_mse) of each strategy of the set (at most
+    ``max_panels`` strategies, in name order); a run whose ``heightfield.npy`` cannot be read is
+    left out with a warning."""
     from . import tracking
 
-    fields = []
-    ids = []
+    out = []
     for strat in s.strategies[:max_panels]:
         r = _best([r for r in s.runs if r.strategy == strat])
         if r is None:
             continue
         try:
             p = tracking.download_artifact(uri, r.run_id, "heightfield.npy", tmp / r.run_id)
-            fields.append((np.load(p, allow_pickle=False), f"{strat}: run {r.run_id[:8]}\nbest MSE {r.metric('best_mse'):.4g}"))
-            ids.append(r.run_id)
+            out.append(Surface(strat, r, np.load(p, allow_pickle=False)))
         except Exception as e:  # noqa: BLE001 - a missing artifact leaves a gap, not a failed report
             logger.warning("no heightfield.npy for run %s: %s", r.run_id, e)
-    if not fields:
+    return out
+
+
+def _dx(s: RunSet) -> float:
+    return float(dict(s.key).get("dx", "1.0"))
+
+
+def heightfields_figure(s: RunSet, surfaces: list[Surface], tag: str):
+    if not surfaces:
         return None
-    dx = float(dict(s.key).get("dx", "1.0"))
+    fields = [(v.h, f"{v.strategy}: run {v.run.run_id[:8]}\nbest MSE {v.run.metric('best_mse'):.4g}") for v in surfaces]
     unit = s.runs[0].tags.get("unit", "")
-    fig = plotting.plot_grid_3d(fields, dx=dx, ncols=min(3, len(fields)), shared=True, unit=unit)
+    fig = plotting.plot_grid_3d(fields, dx=_dx(s), ncols=min(3, len(fields)), shared=True, unit=unit)
     return Figure(f"heightfields_{tag}.png", "Best heightfield per strategy", plotting.to_png_bytes(fig),
                   "Green is low, red is high (as the seed paper's figures 7 and 9); one colour and z scale for all "
-                  "panels; lengths in the unit of dx. Runs: " + ", ".join(ids) + ".")
+                  "panels; lengths in the unit of dx. Runs: " + ", ".join(v.run.run_id for v in surfaces) + ".")
+
+
+# --- renders at report time ---------------------------------------------------------------------
+@dataclass(frozen=True)
+class RenderSettings:
+    """What the report renders with (``report.render_*``): image side and samples per pixel."""
+
+    pixels: int
+    spp: int
+
+
+def render_allotment(counts: list[int], budget: int) -> list[int]:
+    """How many surfaces to render per set: ``budget`` dealt round-robin over the sets (in report
+    order) so that each set's best surface comes before any set's second; ``counts`` are the
+    surfaces each set shows."""
+    out = [0] * len(counts)
+    while budget > 0 and any(o < c for o, c in zip(out, counts)):
+        for i, c in enumerate(counts):
+            if budget > 0 and out[i] < c:
+                out[i] += 1
+                budget -= 1
+    return out
+
+
+def _param_value(v: str):
+    if v in ("None", "null", ""):
+        return None
+    if v in ("True", "False"):
+        return v == "True"
+    for conv in (int, float):
+        try:
+            return conv(v)
+        except ValueError:
+            pass
+    return v
+
+
+def set_target(s: RunSet):
+    """The set's target, rebuilt from its ``target.*`` params (:func:`ndf2hf.targets.make_target`);
+    a heightfield target without its own boundary or dx takes the set's. Raises ``ValueError`` or
+    ``OSError`` when it cannot be rebuilt (e.g. its file is gone)."""
+    from ndf2hf.targets import make_target
+
+    d = dict(s.key)
+    kind = d.get("target.name", "?")
+    params = {k[len("target."):]: _param_value(v) for k, v in d.items() if k.startswith("target.") and k != "target.name"}
+    if kind == "heightfield":
+        params["boundary"] = params.get("boundary") or d.get("boundary")
+        params["dx"] = params.get("dx") or _dx(s)
+    return make_target(kind, **params)
+
+
+def _render_png(img: np.ndarray, vmax: float) -> bytes:
+    import io
+
+    import matplotlib.image
+
+    buf = io.BytesIO()
+    matplotlib.image.imsave(buf, img, cmap="gray", vmin=0.0, vmax=vmax, format="png")
+    return buf.getvalue()
+
+
+def renders_figure(s: RunSet, surfaces: list[Surface], tag: str, settings: RenderSettings):
+    """Renders of ``surfaces`` (Mitsuba, :func:`pipelines.render.render_views`) beside the target's
+    BRDF (:func:`pipelines.render.render_reference_views`, when the target has one), one row per
+    surface, one column per pair of :data:`pipelines.render.REPORT_DIRECTIONS`, one grey scale.
+    Each render is also written as its own PNG (``render_<tag>_<row>_<col>.png``, exactly
+    ``pixels`` x ``pixels``: :attr:`Figure.files`)."""
+    from . import render
+    from .analysis import render_tiles
+
+    if not surfaces:
+        return None
+    directions = render.REPORT_DIRECTIONS
+    rows = []
+    for v in surfaces:
+        imgs = render.render_views(v.h, dx=_dx(s), boundary=dict(s.key).get("boundary", "open"),
+                                   directions=directions, spp=settings.spp, pixels=settings.pixels,
+                                   tiles=render_tiles(v.h))
+        rows.append((f"{v.strategy} (run {v.run.run_id[:8]})", imgs))
+    ref_note = ""
+    try:
+        target = set_target(s)
+        ref = render.render_reference_views(target, directions=directions, spp=render.reference_spp(settings.spp),
+                                            pixels=settings.pixels)
+        rows.insert(0, ("target BRDF" if target.name != "heightfield" else "target heightfield", ref))
+    except (ValueError, OSError) as e:
+        ref_note = f" No reference: {e}."
+        logger.info("renders of set %s without a reference: %s", s.name, e)
+    vmax = render.display_max([img for _, imgs in rows for img in imgs])
+    columns = [f"light ({lt:g}, {lp:g}) view ({vt:g}, {vp:g})" for (lt, lp), (vt, vp) in directions]
+    fig = plotting.plot_renders(rows, columns, vmax=vmax, title="rendered at report time (Mitsuba 3)\nheightfield "
+                                "mesh (smooth conductor) and the target's BRDF")
+    files = [(f"render_{tag}_{i}_{j}.png", _render_png(img, vmax)) for i, (_, imgs) in enumerate(rows)
+             for j, img in enumerate(imgs)]
+    return Figure(f"renders_{tag}.png", "Rendered appearance of the best surfaces", plotting.to_png_bytes(fig),
+                  f"Mitsuba 3 at report time, {settings.pixels} x {settings.pixels} px, {settings.spp} samples per "
+                  f"pixel ({render.reference_spp(settings.spp)} for the flat reference), a disk light of "
+                  f"{render.DEFAULT_LIGHT_SIZE:g} degrees, single scattering; one grey scale (0 to the 99th "
+                  f"percentile). Runs: {', '.join(v.run.run_id for v in surfaces)}.{ref_note} "
+                  f"Each render alone: {files[0][0]} ... {files[-1][0]}.", files=files)
 
 
 def ndf_figure(s: RunSet, uri: str, tmp: Path, tag: str):
@@ -172,7 +294,14 @@ def ndf_figure(s: RunSet, uri: str, tmp: Path, tag: str):
                   f"Run {r.run_id}: target (filled) and measured (outline), residual below.")
 
 
-def set_figures(s: RunSet, uri: str, client, tmp: Path, tag: str, *, per_level: int, threshold: float):
+def set_figures(s: RunSet, uri: str, client, tmp: Path, tag: str, *, per_level: int, threshold: float,
+                render_surfaces: int = 0, render_settings: RenderSettings | None = None):
+    """The set's figures; with ``render_surfaces`` > 0, renders of that many of its best surfaces
+    (best best_mse first) as well."""
+    surfaces = best_surfaces(s, uri, tmp)
     figs = [curves_figure(s, client, per_level=per_level, threshold=threshold, tag=tag),
-            heightfields_figure(s, uri, tmp, tag), ndf_figure(s, uri, tmp, tag)]
+            heightfields_figure(s, surfaces, tag), ndf_figure(s, uri, tmp, tag)]
+    if render_surfaces > 0 and render_settings is not None:
+        shown = sorted(surfaces, key=lambda v: (v.run.metric("best_mse"), v.run.run_id))[:render_surfaces]
+        figs.append(renders_figure(s, shown, tag, render_settings))
     return [f for f in figs if f is not None]
