@@ -25,12 +25,16 @@ def _read(path: Path) -> list[dict]:
         return list(csv.DictReader(f))
 
 
+BOOTSTRAP = 200
+
+
 @pytest.fixture(scope="module")
 def mixed(tmp_path_factory):
     root = tmp_path_factory.mktemp("mixed")
     uri = report_store.make_store(root, seeds=2)
     out = root / "report"
-    files, runs = report.build_report(uri, report_store.EXPERIMENT, out, bootstrap=200)
+    # renders: tests/test_report_renders.py
+    files, runs = report.build_report(uri, report_store.EXPERIMENT, out, bootstrap=BOOTSTRAP, render_mode="off")
     return {"uri": uri, "out": out, "runs": runs, "files": files,
             "runs_csv": _read(out / "runs.csv"), "summary_csv": _read(out / "summary.csv")}
 
@@ -40,7 +44,12 @@ def test_outputs_exist_with_contract_columns(mixed):
     for name in ("report.html", "report.md", "runs.csv", "summary.csv"):
         assert (out / name).is_file()
     with (out / "summary.csv").open() as f:
-        assert next(csv.reader(f)) == report_data.SUMMARY_COLUMNS
+        header = next(csv.reader(f))
+    assert header == report_data.SUMMARY_COLUMNS
+    # the contract's columns first, in its order; the bootstrap interval after them
+    assert header[:10] == ["set", "factor", "level", "n", "best_mse_median", "best_mse_q1", "best_mse_q3",
+                           "heldout_rel_error_median", "heldout_rel_error_q1", "heldout_rel_error_q3"]
+    assert header[10:] == ["best_mse_ci_lo", "best_mse_ci_hi", "heldout_rel_error_ci_lo", "heldout_rel_error_ci_hi"]
     with (out / "runs.csv").open() as f:
         header = next(csv.reader(f))
     assert header[:5] == ["run_id", "set", "strategy", "target", "resolution"] and header[-1] == "command"
@@ -84,6 +93,37 @@ def test_summary_equals_a_recomputation(mixed):
     factors = {s["factor"] for s in summary}
     assert {"strategy", "step_size", "strategy.projection_iters", "config"} <= factors
     assert not factors & {"seed", "schedule.t0", "iterations", "target.alpha", "resolution"}
+
+
+def _bootstrap_median_interval(x: np.ndarray, resamples: int, seed: int = 0) -> tuple[float, float]:
+    """The 95 % percentile-bootstrap interval of the median, written out here on its own."""
+    if x.size == 1:
+        return float(x[0]), float(x[0])
+    rng = np.random.default_rng(seed)
+    idx = rng.integers(0, x.size, size=(resamples, x.size))
+    meds = np.median(x[idx], axis=1)
+    return float(np.percentile(meds, 2.5)), float(np.percentile(meds, 97.5))
+
+
+def test_summary_interval_equals_a_recomputation(mixed):
+    rows = mixed["runs_csv"]
+    checked = 0
+    for s in mixed["summary_csv"]:
+        if s["factor"] == "config":
+            continue
+        col = s["factor"]
+        # a level's runs in the set's order: strategy, then best_mse, then run id (the resampling's
+        # seed is fixed, so the order of the values is part of the result)
+        level = sorted((r for r in rows if r["set"] == s["set"] and r[col] == s["level"]),
+                       key=lambda r: (r["strategy"], float(r["best_mse"]), r["run_id"]))
+        for metric in ("best_mse", "heldout_rel_error"):
+            x = np.array([float(r[metric]) for r in level])
+            lo, hi = _bootstrap_median_interval(x, BOOTSTRAP)
+            assert float(s[f"{metric}_ci_lo"]) == pytest.approx(lo, rel=1e-12)
+            assert float(s[f"{metric}_ci_hi"]) == pytest.approx(hi, rel=1e-12)
+            assert float(s[f"{metric}_ci_lo"]) <= float(s[f"{metric}_median"]) <= float(s[f"{metric}_ci_hi"])
+            checked += float(s[f"{metric}_ci_lo"]) < float(s[f"{metric}_ci_hi"])  # a real interval
+    assert checked > 10
 
 
 def test_config_rows_differ_only_by_seed(mixed):
