@@ -39,6 +39,8 @@ SWEEP = ("strategy=basic,projection", "seed=0,1", "iterations=300", "analysis.ma
 #: The runs table's name cells and its expand button (MLflow 3.18's run name cell renderer).
 NAME_LINKS = '[col-id="attributes.`Run Name`"] a'
 EXPAND = "button[data-component-id*='runnamecellrenderer']"
+ASSISTANT_CLOSE = "button[data-component-id='mlflow.assistant.chat_panel.close']"
+NAME_RESIZE = '.ag-header-cell[col-id="attributes.`Run Name`"] .ag-header-cell-resize'
 
 pytestmark = pytest.mark.slow
 
@@ -69,6 +71,14 @@ def dashboard(tmp_path, monkeypatch):
     finally:
         stop(proc)
     assert proc.poll() is not None
+
+
+def _tidy_table(page) -> None:
+    """For the screenshots only: close the assistant panel, fit the name column to the names."""
+    if page.locator(ASSISTANT_CLOSE).count():
+        page.locator(ASSISTANT_CLOSE).first.click()
+    if page.locator(NAME_RESIZE).count():
+        page.locator(NAME_RESIZE).first.dblclick()
 
 
 def _lines(page) -> set[str]:
@@ -107,6 +117,7 @@ def test_real_sweep_in_the_runs_table_run_pages_and_compare_view(dashboard):
                 page.get_by_text(n, exact=True).first.wait_for()
             shown = page.locator(NAME_LINKS).all_inner_texts()
             assert shown[0] == parent.info.run_name and set(shown[1:]) == names
+            _tidy_table(page)
             page.screenshot(path=str(screens / "runs_table_sweep_expanded.png"), full_page=True)
             # sorted by best_mse: the jobs in the order of their best_mse, the parent (whose
             # aggregate is sweep_best_mse) apart at the end, not among them
@@ -121,6 +132,7 @@ def test_real_sweep_in_the_runs_table_run_pages_and_compare_view(dashboard):
             best = {r.info.run_name: r.data.metrics["best_mse"] for r in jobs}
             assert set(shown[:4]) == names and shown[4] == parent.info.run_name, shown
             assert [best[n] for n in shown[:4]] == sorted(best.values()), shown
+            _tidy_table(page)
             page.screenshot(path=str(screens / "runs_table_sorted_by_best_mse.png"), full_page=True)
             # the parent's page: its aggregates under their own names, no best_mse
             page.goto(f"{url}/#/experiments/{exp_id}/runs/{parent.info.run_id}")
