@@ -195,30 +195,36 @@ def render_allotment(counts: list[int], budget: int) -> list[int]:
 
 
 def _param_value(v: str):
-    if v in ("None", "null", ""):
+    """A logged param back as the config value it was (``None``, numbers, booleans, ``{}``)."""
+    import yaml
+
+    if v == "None":
         return None
-    if v in ("True", "False"):
-        return v == "True"
-    for conv in (int, float):
-        try:
-            return conv(v)
-        except ValueError:
-            pass
-    return v
+    try:
+        return yaml.safe_load(v)
+    except yaml.YAMLError:
+        return v
 
 
 def set_target(s: RunSet):
-    """The set's target, rebuilt from its ``target.*`` params (:func:`ndf2hf.targets.make_target`);
-    a heightfield target without its own boundary or dx takes the set's. Raises ``ValueError`` or
-    ``OSError`` when it cannot be rebuilt (e.g. its file is gone)."""
+    """The set's target, rebuilt from its logged ``target.*``, ``boundary`` and ``dx`` params
+    through the target's config schema and :func:`pipelines.jobs.target_params` (what a run
+    does). Raises ``ValueError``, ``TypeError`` or ``OSError`` when it cannot be (e.g. its file is
+    gone)."""
+    from types import SimpleNamespace
+
     from ndf2hf.targets import make_target
+
+    from .config import TARGET_SCHEMAS
+    from .jobs import target_params
 
     d = dict(s.key)
     kind = d.get("target.name", "?")
-    params = {k[len("target."):]: _param_value(v) for k, v in d.items() if k.startswith("target.") and k != "target.name"}
-    if kind == "heightfield":
-        params["boundary"] = params.get("boundary") or d.get("boundary")
-        params["dx"] = params.get("dx") or _dx(s)
+    if kind not in TARGET_SCHEMAS:
+        raise ValueError(f"unknown target {kind!r}")
+    fields = {k[len("target."):]: _param_value(v) for k, v in d.items() if k.startswith("target.")}
+    conf = SimpleNamespace(target=TARGET_SCHEMAS[kind](**fields), boundary=d.get("boundary", "open"), dx=_dx(s))
+    kind, params, _ = target_params(conf)  # its ConfigError is a ValueError
     return make_target(kind, **params)
 
 
@@ -256,7 +262,7 @@ def renders_figure(s: RunSet, surfaces: list[Surface], tag: str, settings: Rende
         ref = render.render_reference_views(target, directions=directions, spp=render.reference_spp(settings.spp),
                                             pixels=settings.pixels)
         rows.insert(0, ("target BRDF" if target.name != "heightfield" else "target heightfield", ref))
-    except (ValueError, OSError) as e:
+    except (ValueError, TypeError, OSError) as e:
         ref_note = f" No reference: {e}."
         logger.info("renders of set %s without a reference: %s", s.name, e)
     vmax = render.display_max([img for _, imgs in rows for img in imgs])

@@ -157,3 +157,17 @@ def test_set_target_rebuilds_the_target_and_its_bsdf(store):
     (s,) = group_sets(runs, bootstrap=0)
     t = report_figures.set_target(s)
     assert t.bsdf()["distribution"] == "ggx" and t.bsdf()["alpha_u"] == t.bsdf()["alpha_v"] == 0.3
+
+
+def test_set_target_rebuilds_a_generated_heightfield_target():
+    from ndf2hf.surfaces import uniform_heightfield
+    from pipelines.report_data import RunSet
+
+    key = tuple(sorted({"target.name": "heightfield", "target.path": "None", "target.height_scale": "1.0",
+                        "target.generator": "uniform", "target.generator_resolution": "8",
+                        "target.generator_seed": "2024", "target.amplitude": "1.0", "target.generator_options": "{}",
+                        "target.boundary": "None", "target.dx": "None", "resolution": "8", "boundary": "open",
+                        "dx": "1.0", "ndf.theta_bins": "9", "ndf.phi_bins": "1"}.items()))
+    t = report_figures.set_target(RunSet("s", "", key, [], [], {}))
+    assert t.name == "heightfield" and t.boundary == "open" and t.bsdf() is None  # rendered as a mesh
+    assert np.array_equal(t.heightfield, uniform_heightfield(8, rng=2024))
