@@ -87,6 +87,7 @@ __all__ = [
     "render_reference",
     "render_reference_views",
     "render_views",
+    "surface_spp",
 ]
 
 DEFAULT_VARIANT = "scalar_rgb"
@@ -604,7 +605,8 @@ def appearance_figure_data(h=None, target=None, *, pairs=None, select=FIGURE_DIR
 #: Renders made by the report (:mod:`pipelines.report_figures`) for the few surfaces it shows, at
 #: least this many pixels per side (the per-run ``appearance.png`` stays at :data:`DEFAULT_PIXELS`).
 REPORT_PIXELS = 128
-#: Samples per pixel of the report's heightfield renders: with it a 256^2 surface at 128 px has
+#: Samples per pixel of the report's renders of fine heightfields (:func:`surface_spp` takes a
+#: quarter for coarse ones, :func:`reference_spp` for the flat reference): with it a 256^2 surface at 128 px has
 #: a :func:`pixel_noise` of about 0.4 % (0.6 % at 512^2, 1.2 % at 1024^2, where a pixel sees 8 x 8
 #: cells), 16 spp about 3.5 % (tests/test_report_renders.py measures both sides of NOISE_FREE).
 REPORT_SPP = 256
@@ -629,6 +631,15 @@ def pixel_noise(a, b, vmax: float | None = None) -> float:
     a, b = np.asarray(a, dtype=np.float64), np.asarray(b, dtype=np.float64)
     vmax = display_max([a, b]) if vmax is None else float(vmax)
     return float(np.sqrt(np.mean((a - b) ** 2) / 2.0)) / vmax
+
+
+def surface_spp(shape, pixels: int, spp: int) -> int:
+    """Samples per pixel for a heightfield of ``shape`` rendered at ``pixels`` per side, given
+    ``spp`` for fine surfaces: a quarter of it (at least 1) when a pixel sees at most half a cell
+    per side, so few facet edges (at 128 px and 64 spp, :func:`pixel_noise` is about 0.3 % for 8^2
+    and 0.7 % for 64^2 surfaces, against 1.4 % for 256^2)."""
+    cells = max(int(n) for n in shape)
+    return max(1, int(spp) // 4) if 2 * cells <= int(pixels) else int(spp)
 
 
 def reference_spp(spp: int) -> int:

@@ -402,13 +402,14 @@ def build_report(uri: str, experiment: str, out: Path, *, user_filter: str = "",
     allot = report_figures.render_allotment([min(len(s.strategies), 6) for s in shown],
                                             render_max if rendering else 0)
     settings = report_figures.RenderSettings(pixels=render_pixels, spp=render_spp)
+    references: dict = {}  # reference renders per target, shared by its sets
     with tempfile.TemporaryDirectory() as tmp:
         for i, s in enumerate(shown):
             per = max(1, min(per_level, curve_budget // max(1, len(shown) - i)))
             try:
                 figs = report_figures.set_figures(s, uri, client, Path(tmp), f"{i + 1:02d}", per_level=per,
                                                   threshold=threshold, render_surfaces=allot[i],
-                                                  render_settings=settings)
+                                                  render_settings=settings, references=references)
             except Exception as e:  # noqa: BLE001 - a failed render (auto) costs the renders, not the report
                 if render_mode == "on" or not allot[i]:
                     raise

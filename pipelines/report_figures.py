@@ -238,30 +238,37 @@ def _render_png(img: np.ndarray, vmax: float) -> bytes:
     return buf.getvalue()
 
 
-def renders_figure(s: RunSet, surfaces: list[Surface], tag: str, settings: RenderSettings):
+def renders_figure(s: RunSet, surfaces: list[Surface], tag: str, settings: RenderSettings,
+                   references: dict | None = None):
     """Renders of ``surfaces`` (Mitsuba, :func:`pipelines.render.render_views`) beside the target's
     BRDF (:func:`pipelines.render.render_reference_views`, when the target has one), one row per
     surface, one column per pair of :data:`pipelines.render.REPORT_DIRECTIONS`, one grey scale.
     Each render is also written as its own PNG (``render_<tag>_<row>_<col>.png``, exactly
-    ``pixels`` x ``pixels``: :attr:`Figure.files`)."""
+    ``pixels`` x ``pixels``: :attr:`Figure.files`). ``references`` caches the reference renders
+    per target across sets (sets of one target at several resolutions share it)."""
     from . import render
     from .analysis import render_tiles
 
     if not surfaces:
         return None
     directions = render.REPORT_DIRECTIONS
-    rows = []
+    references = {} if references is None else references
+    d = dict(s.key)
+    rows, spps = [], []
     for v in surfaces:
-        imgs = render.render_views(v.h, dx=_dx(s), boundary=dict(s.key).get("boundary", "open"),
-                                   directions=directions, spp=settings.spp, pixels=settings.pixels,
-                                   tiles=render_tiles(v.h))
+        spps.append(render.surface_spp(v.h.shape, settings.pixels, settings.spp))
+        imgs = render.render_views(v.h, dx=_dx(s), boundary=d.get("boundary", "open"), directions=directions,
+                                   spp=spps[-1], pixels=settings.pixels, tiles=render_tiles(v.h))
         rows.append((f"{v.strategy} (run {v.run.run_id[:8]})", imgs))
     ref_note = ""
+    key = (tuple((k, v) for k, v in s.key if k.startswith("target.")), d.get("boundary"), d.get("dx"), settings)
     try:
-        target = set_target(s)
-        ref = render.render_reference_views(target, directions=directions, spp=render.reference_spp(settings.spp),
-                                            pixels=settings.pixels)
-        rows.insert(0, ("target BRDF" if target.name != "heightfield" else "target heightfield", ref))
+        if key not in references:
+            target = set_target(s)
+            references[key] = ("target BRDF" if target.name != "heightfield" else "target heightfield",
+                               render.render_reference_views(target, directions=directions, pixels=settings.pixels,
+                                                             spp=render.reference_spp(settings.spp)))
+        rows.insert(0, references[key])
     except (ValueError, TypeError, OSError) as e:
         ref_note = f" No reference: {e}."
         logger.info("renders of set %s without a reference: %s", s.name, e)
@@ -272,8 +279,10 @@ def renders_figure(s: RunSet, surfaces: list[Surface], tag: str, settings: Rende
     files = [(f"render_{tag}_{i}_{j}.png", _render_png(img, vmax)) for i, (_, imgs) in enumerate(rows)
              for j, img in enumerate(imgs)]
     return Figure(f"renders_{tag}.png", "Rendered appearance of the best surfaces", plotting.to_png_bytes(fig),
-                  f"Mitsuba 3 at report time, {settings.pixels} x {settings.pixels} px, {settings.spp} samples per "
-                  f"pixel ({render.reference_spp(settings.spp)} for the flat reference), a disk light of "
+                  f"Mitsuba 3 at report time, {settings.pixels} x {settings.pixels} px, "
+                  f"{'/'.join(str(n) for n in spps)} samples per pixel for the surfaces (a quarter of "
+                  f"{settings.spp} where a pixel sees at most half a cell) and {render.reference_spp(settings.spp)} for "
+                  f"the flat reference, a disk light of "
                   f"{render.DEFAULT_LIGHT_SIZE:g} degrees, single scattering; one grey scale (0 to the 99th "
                   f"percentile). Runs: {', '.join(v.run.run_id for v in surfaces)}.{ref_note} "
                   f"Each render alone: {files[0][0]} ... {files[-1][0]}.", files=files)
@@ -301,7 +310,8 @@ def ndf_figure(s: RunSet, uri: str, tmp: Path, tag: str):
 
 
 def set_figures(s: RunSet, uri: str, client, tmp: Path, tag: str, *, per_level: int, threshold: float,
-                render_surfaces: int = 0, render_settings: RenderSettings | None = None):
+                render_surfaces: int = 0, render_settings: RenderSettings | None = None,
+                references: dict | None = None):
     """The set's figures; with ``render_surfaces`` > 0, renders of that many of its best surfaces
     (best best_mse first) as well."""
     surfaces = best_surfaces(s, uri, tmp)
@@ -309,5 +319,5 @@ def set_figures(s: RunSet, uri: str, client, tmp: Path, tag: str, *, per_level: 
             heightfields_figure(s, surfaces, tag), ndf_figure(s, uri, tmp, tag)]
     if render_surfaces > 0 and render_settings is not None:
         shown = sorted(surfaces, key=lambda v: (v.run.metric("best_mse"), v.run.run_id))[:render_surfaces]
-        figs.append(renders_figure(s, shown, tag, render_settings))
+        figs.append(renders_figure(s, shown, tag, render_settings, references))
     return [f for f in figs if f is not None]

@@ -115,7 +115,7 @@ def test_figures_are_embedded(measured):
 def test_no_section_without_measured_runs(tmp_path):
     uri = report_store.make_store(tmp_path, report_store.designs(1)[:3])
     out = tmp_path / "r"
-    files, _ = report.build_report(uri, report_store.EXPERIMENT, out, bootstrap=0)
+    files, _ = report.build_report(uri, report_store.EXPERIMENT, out, bootstrap=0, render_mode="off")
     assert not (out / "measured.csv").exists() and out / "measured.csv" not in files
     assert not list(out.glob("measured_*.png"))
     for name in ("report.html", "report.md"):
@@ -161,7 +161,7 @@ def test_many_sets_and_measured_runs_keep_report_md_short(measured, tmp_path):
     pairs = [(f"/data/file{i}.di", s) for i in range(3) for s in ("projection", "spectral")]
     _fake_measured_runs(uri, src, pairs)
     out = tmp_path / "r"
-    report.build_report(uri, report_store.EXPERIMENT, out, bootstrap=0)
+    report.build_report(uri, report_store.EXPERIMENT, out, bootstrap=0, render_mode="off")
     md = (out / "report.md").read_text(encoding="utf-8")
     assert len(md.splitlines()) <= report.MD_MAX_LINES
     assert SECTION in md and "(truncated" not in md

@@ -75,7 +75,10 @@ def test_report_renders_the_best_surfaces_at_report_time(store, mi, tmp_path):
             best[r.strategy] = r
     caption = html.split("Rendered appearance of the best surfaces", 2)[2].split("</figcaption>")[0]
     assert all(r.run_id in caption for r in best.values())
-    assert "256 samples per pixel" in caption and f"{R.REPORT_PIXELS} x {R.REPORT_PIXELS} px" in caption
+    # 16x16 surfaces: a pixel sees an eighth of a cell, so a quarter of the 256 spp
+    assert R.surface_spp((16, 16), R.REPORT_PIXELS, R.REPORT_SPP) == 64
+    assert "64/64 samples per pixel for the surfaces" in caption
+    assert f"{R.REPORT_PIXELS} x {R.REPORT_PIXELS} px" in caption
 
 
 def test_render_max_bounds_the_renders(store, mi, tmp_path):
@@ -100,13 +103,12 @@ def test_without_mitsuba_the_report_is_written_with_one_line(store, tmp_path, mo
         report.build_report(store.uri, EXPERIMENT, tmp_path / "on", bootstrap=50, render_mode="on")
 
 
-@pytest.fixture(scope="module")
-def surface():
-    """A 256x256 projection surface for GGX 0.3: 2 x 2 cells per pixel at 128 px, many facet edges."""
+def _surface(n):
+    """A projection surface for GGX 0.3, ``n`` x ``n``."""
     import ndf2hf
     from ndf2hf.targets import GGXTarget
 
-    return ndf2hf.synthesize(GGXTarget(0.3), strategy="projection", resolution=256, boundary="periodic",
+    return ndf2hf.synthesize(GGXTarget(0.3), strategy="projection", resolution=n, boundary="periodic",
                              rng=0).heightfield
 
 
@@ -116,11 +118,16 @@ def _noise(h, spp):
     return [R.pixel_noise(x, y) for x, y in zip(a, b)]
 
 
-def test_report_renders_are_noise_free_and_cheap_ones_are_not(mi, surface):
+@pytest.mark.parametrize("n", [64, 256])  # half a cell per pixel (a quarter of the spp), 2 x 2 cells
+def test_report_renders_are_noise_free_and_cheap_ones_are_not(mi, n):
+    h = _surface(n)
+    spp = R.surface_spp(h.shape, R.REPORT_PIXELS, R.REPORT_SPP)
+    assert spp == (R.REPORT_SPP // 4 if n == 64 else R.REPORT_SPP)
     # at the report's samples per pixel every view stays below 1 % of the display range ...
-    assert max(_noise(surface, R.REPORT_SPP)) < R.NOISE_FREE
-    # ... which the per-run appearance's 16 spp does not: the measure sees noise
-    assert min(_noise(surface, 16)) > R.NOISE_FREE
+    assert max(_noise(h, spp)) < R.NOISE_FREE
+    # ... which the per-run appearance's 16 spp does not at 2 x 2 cells per pixel: the measure sees noise
+    if n == 256:
+        assert min(_noise(h, 16)) > R.NOISE_FREE
 
 
 def test_reference_renders_are_noise_free(mi):
