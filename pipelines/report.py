@@ -399,7 +399,7 @@ def build_report(uri: str, experiment: str, out: Path, *, user_filter: str = "",
     figures: dict[str, list] = {}
     curve_budget = max_curves
     shown = sets[:figure_sets]
-    allot = report_figures.render_allotment([min(len(s.strategies), 6) for s in shown],
+    allot = report_figures.render_allotment([len(report_figures.shown_strategies(s)) for s in shown],
                                             render_max if rendering else 0)
     settings = report_figures.RenderSettings(pixels=render_pixels, spp=render_spp)
     references: dict = {}  # reference renders per target, shared by its sets

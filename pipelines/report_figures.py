@@ -138,14 +138,22 @@ class Surface:
     h: np.ndarray
 
 
-def best_surfaces(s: RunSet, uri: str, tmp: Path, max_panels: int = 6) -> list[Surface]:
-    """The best run's heightfield (lowest best_mse) of each strategy of the set (at most
-    ``max_panels`` strategies, in name order); a run whose ``heightfield.npy`` cannot be read is
-    left out with a warning."""
+#: Surfaces shown per set: the best of at most this many strategies.
+MAX_SURFACES = 6
+
+
+def shown_strategies(s: RunSet) -> list[str]:
+    """The strategies whose best surface the set's figures show."""
+    return s.strategies[:MAX_SURFACES]
+
+
+def best_surfaces(s: RunSet, uri: str, tmp: Path) -> list[Surface]:
+    """The best run's heightfield (lowest best_mse) of each of :func:`shown_strategies`; a run
+    whose ``heightfield.npy`` cannot be read is left out with a warning."""
     from . import tracking
 
     out = []
-    for strat in s.strategies[:max_panels]:
+    for strat in shown_strategies(s):
         r = _best([r for r in s.runs if r.strategy == strat])
         if r is None:
             continue
