@@ -38,7 +38,8 @@ def test_ambiguity_explorer_compares_surfaces_with_the_same_ndf(store):
     assert m["max_g1_orientation_spread"] > 0 and m["max_g1_by_orientation_rmse_between"] > 0
     assert "## Between surfaces" in p.stdout and all(k.info.run_id in p.stdout for k in kids)
     # the report pipeline includes the exploration
-    r = store.run("pipelines.report", f"mlflow.tracking_uri={store.uri}", f"report.out={store.tmp / 'rep'}")
+    r = store.run("pipelines.report", f"mlflow.tracking_uri={store.uri}", f"report.out={store.tmp / 'rep'}",
+                  "report.render=off")  # renders: tests/test_report_renders.py
     assert r.returncode == 0, r.stderr
     md = (store.tmp / "rep" / "report.md").read_text()
     assert f"(run {par.info.run_id})" in md and "g1_rmse_between" in md

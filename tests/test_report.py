@@ -224,7 +224,7 @@ def test_verify_says_a_real_sweep_is_identical(tmp_path, monkeypatch):
     assert p.returncode == 0, p.stderr
     out = tmp_path / "rep"
     p = s.run("pipelines.report", f"mlflow.tracking_uri={s.uri}", f"report.out={out}", "report.verify=2",
-              f"hydra.run.dir={tmp_path / 'rr'}")
+              "report.render=off", f"hydra.run.dir={tmp_path / 'rr'}")
     assert p.returncode == 0, p.stderr
     rows = _read(out / "verify.csv")
     assert [r["identical"] for r in rows] == ["True", "True"]

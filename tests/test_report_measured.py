@@ -44,7 +44,7 @@ def measured(tmp_path_factory):
                              "analysis.masking=false")
         assert p.returncode == 0, p.stderr[-2000:]
     out = store.tmp / "report"
-    files, runs = report.build_report(store.uri, "ndf2hf", out, bootstrap=0)
+    files, runs = report.build_report(store.uri, "ndf2hf", out, bootstrap=0, render_mode="off")
     return {"store": store, "out": out, "files": files, "runs": runs, "rows": _read(out / "measured.csv")}
 
 

@@ -109,7 +109,7 @@ def test_sweep_logs_to_tracking_server_and_report_reads_it(server, tmp_path, mon
     assert not (tmp_path / "mlruns").exists() and not (tmp_path / "mlflow.db").exists()
 
     out = tmp_path / "report"
-    p = subprocess.run([sys.executable, "-m", "pipelines.report", *common, f"report.out={out}",
+    p = subprocess.run([sys.executable, "-m", "pipelines.report", *common, f"report.out={out}", "report.render=off",
                         f"hydra.run.dir={tmp_path / 'report_run'}"],
                        cwd=tmp_path, env=env, capture_output=True, text=True, timeout=180)
     assert p.returncode == 0, p.stderr
