@@ -1,6 +1,6 @@
 """What a job costs around its solve, beside the floor measured in the same run.
 
-    python benchmarks/bench_pipeline.py [--quick] [--skip-parallel] [--skip-large]
+    python benchmarks/bench_pipeline.py [--quick] [--skip-parallel] [--skip-large] [--only-large]
 
 Prints markdown tables:
 
@@ -14,7 +14,8 @@ Prints markdown tables:
 4. **Parallel launcher** on both cores against serial: 16 single-threaded annealing jobs with a
    1.5 s time budget (equal work), and 8 short jobs.
 5. **1024x1024 GGX projection with the default analysis**: the whole job against the solver's own
-   ``wall_time_s``.
+   ``wall_time_s`` (``--only-large`` runs this section alone; ``--phases`` adds the time of each
+   phase, by wrapping the functions listed in :data:`PHASES`).
 
 Everything runs on scratch stores under a temporary folder. Times are wall-clock seconds; the
 machine is shared, so read the ratios (each measured beside its floor), not single numbers.
@@ -149,6 +150,123 @@ def in_process_jobs(tmp: Path, n: int) -> float:
     return statistics.median(times[2:]), statistics.median(cpu[2:])
 
 
+#: Phases of the large job, timed by wrapping these functions (module, attribute, label); nested
+#: phases are listed under their parent, so the rows do not add up to the whole.
+PHASES = (
+    ("ndf2hf", "synthesize", "solve (ndf2hf.synthesize)"),
+    ("pipelines.analysis", "write_artifacts", "write_artifacts (everything after the solve but the recording)"),
+    ("ndf2hf", "measure_ndf", "  measure_ndf"),
+    ("ndf2hf.targets", "save_heightfield_png", "  heightfield.png (16-bit)"),
+    ("numpy", "save", "  np.save"),
+    ("numpy", "savetxt", "  history.csv"),
+    ("ndf2hf", "evaluate", "  evaluate (held-out at 4x bins)"),
+    ("ndf2hf.statistics", "autocorrelation_length", "  autocorrelation_length"),
+    ("pipelines.analysis", "analyse", "  analyse (masking, render, mesh)"),
+    ("ndf2hf.masking", "masking_analysis", "    masking_analysis (one cast, curves, orientation, G2)"),
+    ("ndf2hf.masking", "sample_points", "      sample_points"),
+    ("ndf2hf.masking", "cast", "      cast (ray marching)"),
+    ("ndf2hf.masking", "smith_g1", "      smith_g1 (target)"),
+    ("ndf2hf.masking", "smith_g1_facets", "      smith_g1_facets (exact G1 of the surface)"),
+    ("ndf2hf.masking", "_orientation", "      orientation-resolved masking"),
+    ("ndf2hf.g2", "_result", "      G2"),
+    ("pipelines.render", "render_pairs", "    render_pairs (Mitsuba)"),
+    ("ndf2hf.mesh", "export_mesh", "    export_mesh"),
+    ("pipelines.plotting", "save", "  figures (plotting.save, all)"),
+    ("pipelines.recorder", "RunRecorder.log_files", "recorder.log_files (artifacts to the store)"),
+    ("pipelines.recorder", "RunRecorder.log_curves", "recorder.log_curves"),
+    ("pipelines.recorder", "RunRecorder.log_metrics", "recorder.log_metrics"),
+)
+
+
+class _Timers:
+    """Wrap the functions of :data:`PHASES` and add up their wall time (re-entrant calls once)."""
+
+    def __init__(self):
+        import importlib
+
+        self.total: dict[str, float] = {}
+        self.calls: dict[str, int] = {}
+        self._undo = []
+        for mod, attr, label in PHASES:
+            try:
+                owner = importlib.import_module(mod)
+            except ImportError:
+                continue
+            *path, name = attr.split(".")
+            for p in path:
+                owner = getattr(owner, p)
+            fn = getattr(owner, name, None)
+            if fn is None:
+                continue
+            self.total[label] = 0.0
+            self.calls[label] = 0
+            setattr(owner, name, self._wrap(fn, label))
+            self._undo.append((owner, name, fn))
+
+    def _wrap(self, fn, label):
+        import functools
+
+        depth = [0]
+
+        @functools.wraps(fn)
+        def timed(*args, **kwargs):
+            depth[0] += 1
+            t = time.perf_counter()
+            try:
+                return fn(*args, **kwargs)
+            finally:
+                depth[0] -= 1
+                if depth[0] == 0:
+                    self.total[label] += time.perf_counter() - t
+                    self.calls[label] += 1
+
+        return timed
+
+    def restore(self):
+        for owner, name, fn in reversed(self._undo):
+            setattr(owner, name, fn)
+
+
+def large(tmp: Path, *, phases: bool = False) -> None:
+    """Section 5: the 1024x1024 GGX projection job in-process (``run_job``), whole against solver;
+    with ``phases``, also each phase's time (:data:`PHASES`)."""
+    from hydra import compose, initialize_config_dir
+    from mlflow import MlflowClient
+
+    from pipelines import config as C
+    from pipelines.jobs import load_config
+    from pipelines.synthesize import JobContext, run_job
+
+    uri = f"sqlite:///{tmp / 'large.db'}"
+    with initialize_config_dir(config_dir=str(C.CONF_DIR), version_base="1.3"):
+        cfg = compose("config", overrides=["strategy=projection", "target=ggx", "target.alpha=0.5",
+                                           "resolution=1024", "boundary=periodic", f"mlflow.tracking_uri={uri}",
+                                           "progress=false"])
+    timers = _Timers() if phases else None
+    t = time.perf_counter()
+    try:
+        run_job(load_config(cfg), JobContext(out_dir=tmp / "large"))
+    finally:
+        if timers is not None:
+            timers.restore()
+    whole = time.perf_counter() - t
+    c = MlflowClient(uri)
+    (run,) = c.search_runs([c.get_experiment_by_name("ndf2hf").experiment_id])
+    solver = run.data.metrics["wall_time_s"]
+    print("## 1024x1024 GGX 0.5 projection, default analysis\n")
+    table([["whole job (solve, analysis, recording)", whole, solver, whole / solver]],
+          ["what", "seconds", "solver's own wall_time_s", "x solver"])
+    if timers is not None:
+        print("### Phases (wall time, nested phases indented)\n")
+        table([[label.replace("  ", "&nbsp;&nbsp;"), timers.total[label], timers.calls[label]]
+               for _, _, label in PHASES if label in timers.total],
+              ["phase", "seconds", "calls"])
+        m = run.data.metrics
+        print("masking: " + ", ".join(f"{k}={m[k]:.4g}" for k in ("n_rays", "g1_sampling_rmse", "g1_rmse",
+                                                                  "g1_orientation_spread", "brdf_rel_error")
+                                      if k in m) + "\n")
+
+
 def table(rows, head):
     print("| " + " | ".join(head) + " |")
     print("|" + "---|" * len(head))
@@ -162,7 +280,13 @@ def main() -> None:
     ap.add_argument("--quick", action="store_true", help="fewer repetitions")
     ap.add_argument("--skip-parallel", action="store_true")
     ap.add_argument("--skip-large", action="store_true")
+    ap.add_argument("--only-large", action="store_true", help="only the 1024x1024 projection job (section 5)")
+    ap.add_argument("--phases", action="store_true", help="time the phases of the 1024x1024 job")
     a = ap.parse_args()
+    if a.only_large:
+        with tempfile.TemporaryDirectory(prefix="ndf2hf-bench-") as d:
+            large(Path(d), phases=a.phases)
+        return
     n = 6 if a.quick else 15
     with tempfile.TemporaryDirectory(prefix="ndf2hf-bench-") as d:
         tmp = Path(d)
@@ -219,27 +343,7 @@ def main() -> None:
                          "serial, first job start to last job end (s)", "parallel, same (s)", "speed-up, jobs"])
 
         if not a.skip_large:
-            from hydra import compose, initialize_config_dir
-            from mlflow import MlflowClient
-
-            from pipelines import config as C
-            from pipelines.jobs import load_config
-            from pipelines.synthesize import JobContext, run_job
-
-            uri = f"sqlite:///{tmp / 'large.db'}"
-            with initialize_config_dir(config_dir=str(C.CONF_DIR), version_base="1.3"):
-                cfg = compose("config", overrides=["strategy=projection", "target=ggx", "target.alpha=0.5",
-                                                   "resolution=1024", "boundary=periodic", f"mlflow.tracking_uri={uri}",
-                                                   "progress=false"])
-            t = time.perf_counter()
-            run_job(load_config(cfg), JobContext(out_dir=tmp / "large"))
-            whole = time.perf_counter() - t
-            c = MlflowClient(uri)
-            (run,) = c.search_runs([c.get_experiment_by_name("ndf2hf").experiment_id])
-            solver = run.data.metrics["wall_time_s"]
-            print("## 1024x1024 GGX 0.5 projection, default analysis\n")
-            table([["whole job (solve, analysis, recording)", whole, solver, whole / solver]],
-                  ["what", "seconds", "solver's own wall_time_s", "x solver"])
+            large(tmp, phases=a.phases)
 
 
 if __name__ == "__main__":

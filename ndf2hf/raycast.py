@@ -34,7 +34,10 @@ below it; partial tiles at the field's edges when ``T`` does not divide it). The
 triangle is a convex combination of its vertices, and the ray rises monotonically, so once the
 ray's height where it enters a tile exceeds that tile's maximum, it cannot meet the surface inside
 the tile: :func:`_visibility_kernel_tiled` jumps to the tile's exit and restarts the cell DDA there.
-Coarse tiles are tried first. The decisions are those of the global-max kernel (only the DDA's
+Coarse tiles are tried first. A ray along a row, a column or (on a square field) a diagonal
+only ever visits a band of a few lines (:func:`line_tops`), so it stops once it is above that
+band's maximum instead of the field's: a GGX surface has a few spikes hundreds of RMS heights
+tall, and climbing to them cost visible grazing rays about a hundred tile jumps. The decisions are those of the global-max kernel (only the DDA's
 floating-point bookkeeping differs after a jump; tested equal, and equal to the reference); ``method="global"`` keeps the previous kernel,
 which marches every cell until the ray passes the field's global maximum.
 
@@ -63,6 +66,7 @@ __all__ = [
     "TILE_SIZES",
     "cast",
     "front_factor",
+    "line_tops",
     "sample_points",
     "tile_maxima",
     "visibility",
@@ -361,7 +365,7 @@ def _visibility_kernel(h, cell_x, cell_y, a0, b0, active, cx, cy, rise, hmax, to
 
 @njit(cache=True, nogil=True)
 def _visibility_kernel_tiled(h, cell_x, cell_y, a0, b0, active, cx, cy, rise, hmax, tol,
-                             tmax_c, t_c, tmax_f, t_f, out):
+                             tmax_c, t_c, tmax_f, t_f, line_kind, line_top, out):
     """:func:`_visibility_kernel` with a two-level max pyramid: skip tiles the ray passes above.
 
     Parameters
@@ -374,10 +378,20 @@ def _visibility_kernel_tiled(h, cell_x, cell_y, a0, b0, active, cx, cy, rise, hm
         Coarse tile size in cells.
     tmax_f, t_f
         The same for the fine tiles.
+    line_kind : int
+        Which cells the ray can ever visit, for a tighter stop than ``hmax`` (:func:`line_tops`):
+        0 any (stop above ``hmax``), 1 a band of rows (``cy == 0``; ``line_top`` by the origin's
+        ``cell_y``), 2 a band of columns (``cx == 0``; by ``cell_x``), 3 a band of diagonals of a
+        square field (``cx == cy``; by ``(cell_x - cell_y) mod n``), 4 of anti-diagonals
+        (``cx == -cy``; by ``(cell_x + cell_y) mod n``).
+    line_top : float64 (n_lines,)
+        The maximum vertex height over the cells of each band (unused if ``line_kind`` is 0).
 
     Where the ray enters a tile (its lowest point there, the ray rises) strictly above the tile's
     maximum, it cannot meet any triangle of the tile: the walk jumps to the cell where the ray leaves
     the tile and restarts the DDA there. Otherwise the cell is checked as in the plain kernel.
+    The walk stops once the ray is above every cell it can still visit (``line_top`` of its band,
+    else ``hmax``): the decisions are those of the global kernel.
     """
     big = 1e300
     ny, nx = h.shape
@@ -390,6 +404,16 @@ def _visibility_kernel_tiled(h, cell_x, cell_y, a0, b0, active, cx, cy, rise, hm
             continue
         i = cell_x[n]
         j = cell_y[n]
+        if line_kind == 1:
+            top = line_top[j]
+        elif line_kind == 2:
+            top = line_top[i]
+        elif line_kind == 3:
+            top = line_top[(i - j) % nx]
+        elif line_kind == 4:
+            top = line_top[(i + j) % nx]
+        else:
+            top = hmax
         ua = a0[n]
         vb = b0[n]
         z0 = _cell_height(h, i, j, ua, vb)
@@ -422,7 +446,7 @@ def _visibility_kernel_tiled(h, cell_x, cell_y, a0, b0, active, cx, cy, rise, hm
         dg = cx - cy
         s_in = 0.0
         vis = 1
-        while z0 + s_in * rise <= hmax:
+        while z0 + s_in * rise <= top:
             z_in = z0 + s_in * rise
             ii = i % nx
             if ii < 0:
@@ -664,10 +688,64 @@ def cast(h, points: SamplePoints, directions, *, dx: float = 1.0, workers: int |
     return out
 
 
+#: Bands of :func:`line_tops`, in lines either side of a ray's origin line: ``(lo, hi)`` per kind.
+#: Rows/columns: a ray with ``cy == 0`` stays in the cell rows ``j0`` and ``j0 + 1`` (a jump
+#: restarts it at ``floor(v0)``), whose vertices are rows ``j0 .. j0 + 2``; one more row below
+#: for margin. Diagonals: the line ``u - v = c`` (``u + v = c``) crosses the cells with ``i - j``
+#: (``i + j``) within 2 of the origin cell's, whose vertices lie within 3 (within 4 above); one
+#: more either side for a ray whose direction is not exactly diagonal (its drift is kept below one
+#: cell over the whole walk, see :func:`_line_kind`).
+LINE_BANDS = {1: (-1, 2), 2: (-1, 2), 3: (-5, 5), 4: (-5, 6)}
+
+
+def line_tops(h, kind: int) -> np.ndarray:
+    """Maximum vertex height over each band of lines of periodic ``h``, the stop of the tiled kernel.
+
+    ``kind`` 1: per cell row ``j``, the maximum of vertex rows ``j + LINE_BANDS[1]`` (mod ``ny``);
+    2: the same per column; 3: per diagonal ``d = (i - j) mod n`` of a square ``n x n`` field, the
+    maximum over the vertices ``(x, y)`` with ``(x - y - d) mod n`` within ``LINE_BANDS[3]``; 4: per
+    anti-diagonal ``(i + j) mod n``, over ``(x + y - d) mod n`` within ``LINE_BANDS[4]``.
+
+    Returns
+    -------
+    numpy.ndarray of float64, shape ``(ny,)`` (kind 1) or ``(nx,)``.
+    """
+    h = check_heightfield(h)
+    ny, nx = h.shape
+    if kind == 1:
+        line = h.max(axis=1)
+    elif kind == 2:
+        line = h.max(axis=0)
+    elif kind in (3, 4):
+        if ny != nx:
+            raise ValueError(f"diagonal bands need a square field, got {h.shape}")
+        y = np.arange(ny)[:, None]
+        d = np.arange(nx)[None, :]
+        line = h[y, (y + d) % nx if kind == 3 else (d - y) % nx].max(axis=0)  # vertices x -/+ y = d
+    else:
+        raise ValueError(f"kind must be 1, 2, 3 or 4, got {kind!r}")
+    lo, hi = LINE_BANDS[kind]
+    return np.max([np.roll(line, -e) for e in range(lo, hi + 1)], axis=0)  # [k] = max line[k + e]
+
+
+def _line_kind(shape, cx: float, cy: float, rise: float, hmin: float, hmax: float) -> int:
+    """The band a ray of horizontal direction ``(cx, cy)`` stays in (see :func:`line_tops`); 0: none."""
+    if cy == 0.0:
+        return 1
+    if cx == 0.0:
+        return 2
+    if shape[0] == shape[1]:
+        reach = (hmax - hmin) / rise + 2.0 * shape[0] + 2.0  # farther than any walk goes
+        if abs(abs(cx) - abs(cy)) * reach < 1.0:
+            return 3 if (cx > 0.0) == (cy > 0.0) else 4
+    return 0
+
+
 def _prepare(h, dx, method):
-    """What the kernels need besides the rays: ``(hmax, tol, pyramid)``."""
+    """What the kernels need besides the rays: ``(hmax, tol, pyramid, line tops)``; the line tops
+    (:func:`line_tops`) are filled per kind when a direction first needs them."""
     pyramid = tuple((tile_maxima(h, t), t) for t in TILE_SIZES) if method == "tiled" else None
-    return float(h.max()), _height_tol(h, dx), pyramid
+    return float(h.max()), _height_tol(h, dx), pyramid, {}
 
 
 def _run_kernel(h, dx, points, theta_deg, phi_deg, active, workers, *, method="tiled", prep=None,
@@ -683,11 +761,14 @@ def _run_kernel(h, dx, points, theta_deg, phi_deg, active, workers, *, method="t
         # exact axis directions, so the DDA does not crawl along a cell edge at 1e-17 slopes
         cx = 0.0 if abs(cx) < 1e-15 else cx
         cy = 0.0 if abs(cy) < 1e-15 else cy
-    hmax, tol, pyramid = _prepare(h, dx, method) if prep is None else prep
+    hmax, tol, pyramid, tops = _prepare(h, dx, method) if prep is None else prep
     if method == "tiled":
         (tm_c, t_c), (tm_f, t_f) = pyramid
         kernel = _visibility_kernel_tiled
-        args = (cx, cy, rise, hmax, tol, tm_c, t_c, tm_f, t_f)
+        kind = _line_kind(h.shape, cx, cy, rise, float(h.min()), hmax) if rise < math.inf else 0
+        if kind and kind not in tops:
+            tops[kind] = line_tops(h, kind)
+        args = (cx, cy, rise, hmax, tol, tm_c, t_c, tm_f, t_f, kind, tops[kind] if kind else np.zeros(1))
     else:
         kernel = _visibility_kernel
         args = (cx, cy, rise, hmax, tol)

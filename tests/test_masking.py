@@ -387,6 +387,41 @@ def test_tiled_kernel_matches_global_kernel(tiles, monkeypatch):
         assert 0 < a.mean() < 1
 
 
+def test_line_tops_bound_every_vertex_a_ray_of_their_band_can_reach():
+    h = np.random.default_rng(3).random((11, 11))
+    n = 11
+    for kind, (lo, hi) in R.LINE_BANDS.items():
+        top = R.line_tops(h, kind)
+        assert top.shape == (n,)
+        for k in range(n):
+            y, x = np.mgrid[0:n, 0:n]
+            line = {1: y, 2: x, 3: (x - y) % n, 4: (x + y) % n}[kind]
+            band = np.isin(line, [(k + e) % n for e in range(lo, hi + 1)])
+            assert top[k] == h[band].max()
+    with pytest.raises(ValueError, match="square"):
+        R.line_tops(np.zeros((4, 5)), 3)
+
+
+@pytest.mark.parametrize("shape", [(64, 64), (37, 37), (24, 40)])
+def test_band_stops_decide_as_the_global_kernel_on_a_spiky_field(shape):
+    """Rays along rows, columns and diagonals stop above their band's maximum (line_tops) instead of
+    the global one: a tall spike elsewhere (as GGX surfaces have) changes nothing they decide."""
+    h = gaussian_heightfield(max(shape), rng=5, alpha=0.6, correlation_length=2.0)[:shape[0], :shape[1]].copy()
+    h[3, 5] += 60.0
+    h[shape[0] // 2, 1] -= 30.0
+    dirs = [(60, 0), (85, 90), (80, 180), (75, 270), (45, 45), (84, 135), (70, 225), (88, 315), (65, -30),
+            (30, 0), (20, 90)]
+    pts = R.sample_points(h.shape, n_samples=4 * 2 * h.size, rng=2)
+    a = R.cast(h, pts, dirs, method="tiled")
+    np.testing.assert_array_equal(a, R.cast(h, pts, dirs, method="global"))
+    assert 0.05 < a.mean() < 0.95
+    if shape == (37, 37):  # and the reference, on a subset
+        sub = R.SamplePoints(pts.shape, *(getattr(pts, f)[::23] for f in
+                                          ("cell_x", "cell_y", "tri", "a", "b", "facet", "weight")))
+        for q in (0, 4, 5, 7):
+            np.testing.assert_array_equal(R.visibility(h, sub, *dirs[q]), R.visibility_reference(h, sub, *dirs[q]))
+
+
 def test_cast_equals_per_direction_visibility(rough):
     pts = R.sample_points(rough.shape, n_samples=500, rng=3)
     v = R.cast(rough, pts, CAST_DIRS[:4])
