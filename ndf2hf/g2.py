@@ -36,7 +36,7 @@ from .directions import check_directions
 from .directions import omega as _omega
 from .geometry import check_dx, check_heightfield
 from .raycast import front_factor, sample_points
-from .smith import _check_alpha, smith_g1, smith_g1_facets, smith_lambda
+from .smith import _check_alpha, smith_g1, smith_lambda
 
 __all__ = [
     "G2_CSV_COLUMNS",
@@ -151,8 +151,8 @@ def _result(c, pairs: np.ndarray, rows_i: np.ndarray, rows_o: np.ndarray, target
     g1_o = np.asarray(smith_g1(target, to, po), dtype=np.float64)
     lam_i = np.asarray(smith_lambda(target, ti, pi), dtype=np.float64)
     lam_o = np.asarray(smith_lambda(target, to, po), dtype=np.float64)
-    own_i = smith_g1_facets(c.facet_s_x, c.facet_s_y, ti, pi, dx=c.dx, a_macro=c.a_macro)
-    own_o = smith_g1_facets(c.facet_s_x, c.facet_s_y, to, po, dx=c.dx, a_macro=c.a_macro)
+    own = c.own_g1()  # every direction of the cast, one pass over the facets
+    own_i, own_o = own[rows_i], own[rows_o]
     unc, hc = g1_i * g1_o, 1.0 / (1.0 + lam_i + lam_o)
     unc_own = own_i * own_o
     hc_own = 1.0 / (1.0 / own_i + 1.0 / own_o - 1.0)  # 1 / (1 + Lambda_i + Lambda_o), Lambda = 1/G1 - 1

@@ -78,7 +78,7 @@ from __future__ import annotations
 import logging
 import math
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -215,6 +215,7 @@ class _Cast:
     a_macro: float
     facet_s_x: np.ndarray
     facet_s_y: np.ndarray
+    cache: dict = field(default_factory=dict, compare=False, repr=False)
 
     def weights(self, q: int) -> np.ndarray:
         """Each point's share of ``A_f <omega_q, m_f>+``, shape ``(N,)`` (0 on back-facing facets)."""
@@ -227,6 +228,14 @@ class _Cast:
     def g1(self, q: int) -> float:
         num, den = self.sums(q)
         return 1.0 if self.theta[q] == 0.0 else (num / den if den > 0 else math.nan)
+
+    def own_g1(self) -> np.ndarray:
+        """Smith's exact ``G1`` of the surface's own facets (:func:`smith_g1_facets`) for every
+        direction of the cast, ``(n_dirs,)``: computed once (one pass over the facets) and shared."""
+        if "own_g1" not in self.cache:
+            self.cache["own_g1"] = smith_g1_facets(self.facet_s_x, self.facet_s_y, self.theta, self.phi,
+                                                   dx=self.dx, a_macro=self.a_macro)
+        return self.cache["own_g1"]
 
 
 def _cast(h, dx, theta, phi, points, *, reference=False, workers=None, method="tiled") -> _Cast:
@@ -477,7 +486,7 @@ def _curves(c: _Cast, rows: np.ndarray, shape, target) -> dict:
     theta, phi = c.theta[rows], c.phi[rows]
     meas = np.array([c.g1(q) for q in rows], dtype=np.float64)
     smith = np.asarray(smith_g1(target, theta, phi), dtype=np.float64)
-    proj = smith_g1_facets(c.facet_s_x, c.facet_s_y, theta, phi, dx=c.dx, a_macro=c.a_macro)
+    proj = c.own_g1()[rows]
     diff = meas - smith
     return {
         "theta": theta.copy(),

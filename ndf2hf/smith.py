@@ -23,6 +23,7 @@ import math
 from numbers import Integral, Real
 
 import numpy as np
+from numba import njit
 from scipy.special import erfc
 
 from .directions import check_theta
@@ -35,6 +36,7 @@ __all__ = [
     "smith_g1_beckmann",
     "smith_g1_ggx",
     "smith_g1_facets",
+    "smith_g1_facets_reference",
     "smith_g1_heightfield",
     "smith_g1_numerical",
     "smith_lambda",
@@ -330,6 +332,19 @@ def smith_g1_facets(s_x, s_y, theta_i, phi_i, *, dx: float, a_macro: float) -> n
         ``G1 = cos(theta_i) A_macro / sum_f A_f <omega, m_f>+``, the broadcast shape; 1 at ``theta_i = 0``.
     """
     t, p = _angles(theta_i, phi_i)
+    flat_t, flat_p = t.ravel(), p.ravel()
+    st = np.sin(flat_t)
+    om = np.ascontiguousarray(np.stack([st * np.cos(flat_p), st * np.sin(flat_p), np.cos(flat_t)], axis=1))
+    front = 0.5 * dx * dx * _front_sums(np.ascontiguousarray(s_x, dtype=np.float64),
+                                        np.ascontiguousarray(s_y, dtype=np.float64), om)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        out = np.where(flat_t == 0.0, 1.0, om[:, 2] * a_macro / front)
+    return out.reshape(t.shape)
+
+
+def smith_g1_facets_reference(s_x, s_y, theta_i, phi_i, *, dx: float, a_macro: float) -> np.ndarray:
+    """:func:`smith_g1_facets` in plain NumPy, one direction at a time (the tests' reference)."""
+    t, p = _angles(theta_i, phi_i)
     out = np.empty(t.shape)
     for idx in np.ndindex(t.shape):
         if t[idx] == 0.0:
@@ -339,6 +354,33 @@ def smith_g1_facets(s_x, s_y, theta_i, phi_i, *, dx: float, a_macro: float) -> n
         ox, oy, oz = st * math.cos(p[idx]), st * math.sin(p[idx]), math.cos(t[idx])
         front = 0.5 * dx * dx * np.sum(np.maximum(0.0, oz - s_x * ox - s_y * oy))
         out[idx] = oz * a_macro / front
+    return out
+
+
+#: Facets per block of :func:`_front_sums` (block sums are added up in order: the rounding error
+#: grows with the number of blocks, not of facets).
+_FRONT_BLOCK = 4096
+
+
+@njit(cache=True)
+def _front_sums(s_x, s_y, om):
+    """``sum_f max(0, oz - s_x[f] ox - s_y[f] oy)`` for every row ``(ox, oy, oz)`` of ``om``, one pass
+    over the facets (every direction per facet), summed per block of :data:`_FRONT_BLOCK` facets."""
+    n_dir = om.shape[0]
+    out = np.zeros(n_dir)
+    part = np.zeros(n_dir)
+    n = s_x.size
+    for start in range(0, n, _FRONT_BLOCK):
+        part[:] = 0.0
+        for f in range(start, min(start + _FRONT_BLOCK, n)):
+            a = s_x[f]
+            b = s_y[f]
+            for q in range(n_dir):
+                v = om[q, 2] - a * om[q, 0] - b * om[q, 1]
+                if v > 0.0:
+                    part[q] += v
+        for q in range(n_dir):
+            out[q] += part[q]
     return out
 
 

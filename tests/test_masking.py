@@ -387,6 +387,21 @@ def test_tiled_kernel_matches_global_kernel(tiles, monkeypatch):
         assert 0 < a.mean() < 1
 
 
+def test_smith_g1_facets_kernel_matches_numpy_reference():
+    from ndf2hf.geometry import facets
+    from ndf2hf.smith import smith_g1_facets, smith_g1_facets_reference
+
+    h = gaussian_heightfield(96, rng=4, alpha=0.7, correlation_length=2.0)  # 18,432 facets: several blocks
+    f = facets(h, boundary="periodic", dx=0.7)
+    th, ph = np.meshgrid(np.arange(0.0, 89.0, 4.0), [0.0, 33.0, 90.0, 200.0])
+    got = smith_g1_facets(f.s_x, f.s_y, th, ph, dx=0.7, a_macro=h.size * 0.49)
+    want = smith_g1_facets_reference(f.s_x, f.s_y, th, ph, dx=0.7, a_macro=h.size * 0.49)
+    assert got.shape == th.shape and np.all(got[:, 0] == 1.0)
+    np.testing.assert_allclose(got, want, rtol=1e-12, atol=0)
+    assert got.min() < 0.6
+    assert smith_g1_facets(f.s_x, f.s_y, 60.0, 10.0, dx=0.7, a_macro=h.size * 0.49).shape == ()
+
+
 def test_line_tops_bound_every_vertex_a_ray_of_their_band_can_reach():
     h = np.random.default_rng(3).random((11, 11))
     n = 11
