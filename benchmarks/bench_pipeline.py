@@ -228,8 +228,9 @@ class _Timers:
 
 
 def large(tmp: Path, *, phases: bool = False) -> None:
-    """Section 5: the 1024x1024 GGX projection job in-process (``run_job``), whole against solver;
-    with ``phases``, also each phase's time (:data:`PHASES`)."""
+    """Section 5: the 1024x1024 GGX projection job in-process (``run_job``) on an existing store
+    (created before the clock starts: its migrations are a store's one-off cost, not a job's),
+    whole against solver; with ``phases``, also each phase's time (:data:`PHASES`)."""
     from hydra import compose, initialize_config_dir
     from mlflow import MlflowClient
 
@@ -242,6 +243,9 @@ def large(tmp: Path, *, phases: bool = False) -> None:
         cfg = compose("config", overrides=["strategy=projection", "target=ggx", "target.alpha=0.5",
                                            "resolution=1024", "boundary=periodic", f"mlflow.tracking_uri={uri}",
                                            "progress=false"])
+    from pipelines import tracking
+
+    tracking.ensure_store(uri, "ndf2hf")  # an existing store, as for every run but a store's first
     timers = _Timers() if phases else None
     t = time.perf_counter()
     try:

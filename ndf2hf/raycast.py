@@ -260,6 +260,18 @@ def _cell_height(h, i, j, a, b):
 
 
 @njit(cache=True, inline="always")
+def _wrapped_height(h, ii, jj, i1, j1, a, b):
+    """:func:`_cell_height` of the cell with wrapped indices ``(ii, jj)`` and far corner ``(i1, j1)``
+    (``ii + 1``, ``jj + 1`` wrapped): the same arithmetic, no index wrapping."""
+    h00 = h[jj, ii]
+    if a >= b:  # T1 = (p00, p10, p11)
+        h10 = h[jj, i1]
+        return h00 + a * (h10 - h00) + b * (h[j1, i1] - h10)
+    h01 = h[j1, ii]  # T2 = (p00, p11, p01)
+    return h00 + a * (h[j1, i1] - h01) + b * (h01 - h00)
+
+
+@njit(cache=True, inline="always")
 def _clamp01(x):
     if x < 0.0:
         return 0.0
@@ -395,6 +407,11 @@ def _visibility_kernel_tiled(h, cell_x, cell_y, a0, b0, active, cx, cy, rise, hm
     """
     big = 1e300
     ny, nx = h.shape
+    # tile of each wrapped column / row, per level (no integer division in the walk)
+    tile_cx = np.arange(nx) // t_c
+    tile_cy = np.arange(ny) // t_c
+    tile_fx = np.arange(nx) // t_f
+    tile_fy = np.arange(ny) // t_f
     for n in range(cell_x.size):
         if active[n] == 0:
             out[n] = 0
@@ -446,29 +463,32 @@ def _visibility_kernel_tiled(h, cell_x, cell_y, a0, b0, active, cx, cy, rise, hm
         dg = cx - cy
         s_in = 0.0
         vis = 1
+        # wrapped indices of the current cell and of its far corner, kept in step with (i, j)
+        ii = i % nx
+        jj = j % ny
+        i1 = ii + 1 if ii + 1 < nx else 0
+        j1 = jj + 1 if jj + 1 < ny else 0
         while z0 + s_in * rise <= top:
             z_in = z0 + s_in * rise
-            ii = i % nx
-            if ii < 0:
-                ii += nx
-            jj = j % ny
-            if jj < 0:
-                jj += ny
             jumped = False
             for level in range(2):
                 if level == 0:
                     t = t_c
-                    m = tmax_c[jj // t, ii // t]
+                    ti = tile_cx[ii]
+                    tj = tile_cy[jj]
+                    m = tmax_c[tj, ti]
                 else:
                     t = t_f
-                    m = tmax_f[jj // t, ii // t]
+                    ti = tile_fx[ii]
+                    tj = tile_fy[jj]
+                    m = tmax_f[tj, ti]
                 if not z_in > m:
                     continue
                 # the tile's cells, unwrapped: [x_lo, x_hi) x [y_lo, y_hi)
-                x_lo = i - ii + (ii // t) * t
-                x_hi = i - ii + min((ii // t) * t + t, nx)
-                y_lo = j - jj + (jj // t) * t
-                y_hi = j - jj + min((jj // t) * t + t, ny)
+                x_lo = i - ii + ti * t
+                x_hi = i - ii + min(ti * t + t, nx)
+                y_lo = j - jj + tj * t
+                y_hi = j - jj + min(tj * t + t, ny)
                 if cx > 0.0:
                     sx = (x_hi - u0) / cx
                 elif cx < 0.0:
@@ -501,6 +521,14 @@ def _visibility_kernel_tiled(h, cell_x, cell_y, a0, b0, active, cx, cy, rise, hm
                     tmax_y = (j + 1 - v0) / cy
                 elif cy < 0.0:
                     tmax_y = (v0 - j) / -cy
+                ii = i % nx
+                if ii < 0:
+                    ii += nx
+                jj = j % ny
+                if jj < 0:
+                    jj += ny
+                i1 = ii + 1 if ii + 1 < nx else 0
+                j1 = jj + 1 if jj + 1 < ny else 0
                 jumped = True
                 break
             if jumped:
@@ -511,13 +539,13 @@ def _visibility_kernel_tiled(h, cell_x, cell_y, a0, b0, active, cx, cy, rise, hm
                 s_d = ((v0 - j) - (u0 - i)) / dg
                 if s_d > s_in and s_d < s_out:
                     a = _clamp01(u0 + s_d * cx - i)
-                    zs = _cell_height(h, i, j, a, a)
+                    zs = _wrapped_height(h, ii, jj, i1, j1, a, a)
                     if z0 + s_d * rise - zs < -tol:
                         vis = 0
                         break
             a = _clamp01(u0 + s_out * cx - i)
             b = _clamp01(v0 + s_out * cy - j)
-            zs = _cell_height(h, i, j, a, b)
+            zs = _wrapped_height(h, ii, jj, i1, j1, a, b)
             if z0 + s_out * rise - zs < -tol:
                 vis = 0
                 break
@@ -525,10 +553,22 @@ def _visibility_kernel_tiled(h, cell_x, cell_y, a0, b0, active, cx, cy, rise, hm
                 i += step_i
                 s_in = tmax_x
                 tmax_x += tdel_x
+                i1 = ii if step_i < 0 else (i1 + 1 if i1 + 1 < nx else 0)
+                ii += step_i
+                if ii == nx:
+                    ii = 0
+                elif ii < 0:
+                    ii = nx - 1
             else:
                 j += step_j
                 s_in = tmax_y
                 tmax_y += tdel_y
+                j1 = jj if step_j < 0 else (j1 + 1 if j1 + 1 < ny else 0)
+                jj += step_j
+                if jj == ny:
+                    jj = 0
+                elif jj < 0:
+                    jj = ny - 1
         out[n] = vis
 
 
