@@ -140,7 +140,8 @@ def _subtriangles(m: int) -> np.ndarray:
 def _morton(cx: np.ndarray, cy: np.ndarray) -> np.ndarray:
     """Z-order (Morton) code of cells ``(cx, cy)``, int64 (interleaved bits, x lowest)."""
     code = np.zeros(cx.shape, dtype=np.int64)
-    for bit in range(31):
+    top = int(max(cx.max(initial=0), cy.max(initial=0))).bit_length()  # the bits above are all 0
+    for bit in range(min(top, 31)):
         code |= ((cx >> bit) & 1) << (2 * bit)
         code |= ((cy >> bit) & 1) << (2 * bit + 1)
     return code
