@@ -52,16 +52,16 @@ def heldout_edges(theta_edges: np.ndarray, phi_edges: np.ndarray, factor: int = 
 
 
 def wasserstein_theta(h, target, *, boundary: str = "open", dx: float = 1.0,
-                      bin_deg: float = WASSERSTEIN_BIN_DEG, dy: float | None = None) -> float:
+                      bin_deg: float = WASSERSTEIN_BIN_DEG, dy: float | None = None, facets_of_h=None) -> float:
     """Area-weighted 1-Wasserstein distance (degrees) between the theta distribution of ``h``'s
     facets and the target's.
 
     Both are taken as histograms at ``bin_deg`` resolution (the target is usually known only
     binned); ``W1 = integral |F_h(theta) - F_t(theta)| d theta`` over [0, 90]. The binning adds an
-    error of at most ``bin_deg``.
+    error of at most ``bin_deg``. ``facets_of_h``: ``h``'s facets if the caller has them.
     """
     te, pe = uniform_edges(int(round(90.0 / bin_deg)), 1)
-    f = facets(h, boundary=boundary, dx=dx, dy=dy)
+    f = facets(h, boundary=boundary, dx=dx, dy=dy) if facets_of_h is None else facets_of_h
     m = histogram(f.theta_m, f.phi_m, f.area, te, pe).ravel()
     m = m / m.sum()
     t = _target_ndf(target, te, pe).values.ravel()
@@ -78,20 +78,22 @@ def _target_ndf(target, theta_edges, phi_edges) -> NDF:
 
 def evaluate(h, target, *, theta_edges, phi_edges, boundary: str = "open", dx: float = 1.0,
              heldout_factor: int = 4, dy: float | None = None, measured: NDF | None = None,
-             target_ndf: NDF | None = None) -> dict[str, float]:
+             target_ndf: NDF | None = None, facets_of_h=None) -> dict[str, float]:
     """All comparison metrics of heightfield ``h`` against ``target`` (an NDF or a target object).
 
     Returns a dict with ``mse`` (at the loss binning), ``rel_error``, ``heldout_mse`` and
     ``heldout_rel_error`` (at a ``heldout_factor`` times finer binning; NaN when the target cannot
     be evaluated there, e.g. a table at its own resolution) and ``wasserstein_theta_deg``.
     ``measured`` and ``target_ndf``, if given, are ``h``'s and the target's NDF at the loss bins
-    (already computed by the caller: not measured again).
+    (already computed by the caller: not measured again); ``facets_of_h``, ``h``'s facets
+    (:func:`ndf2hf.geometry.facets`, same boundary and spacing), likewise.
     """
+    f = facets(h, boundary=boundary, dx=dx, dy=dy) if facets_of_h is None else facets_of_h
     theta_edges = np.asarray(theta_edges, dtype=np.float64)
     phi_edges = np.asarray(phi_edges, dtype=np.float64)
     t = target_ndf if target_ndf is not None else _target_ndf(target, theta_edges, phi_edges)
     m = measured if measured is not None else measure_ndf(h, theta_edges=theta_edges, phi_edges=phi_edges,
-                                                          boundary=boundary, dx=dx, dy=dy)
+                                                          boundary=boundary, dx=dx, dy=dy, facets_of_h=f)
     out = {"mse": mse(m, t), "rel_error": rel_error(m, t)}
     fte, fpe = heldout_edges(theta_edges, phi_edges, heldout_factor)
     try:
@@ -99,11 +101,11 @@ def evaluate(h, target, *, theta_edges, phi_edges, boundary: str = "open", dx: f
     except ValueError:
         out["heldout_mse"] = out["heldout_rel_error"] = float("nan")
     else:
-        fm = measure_ndf(h, theta_edges=fte, phi_edges=fpe, boundary=boundary, dx=dx, dy=dy)
+        fm = measure_ndf(h, theta_edges=fte, phi_edges=fpe, boundary=boundary, dx=dx, dy=dy, facets_of_h=f)
         out["heldout_mse"] = mse(fm, ft)
         out["heldout_rel_error"] = rel_error(fm, ft)
     try:
-        out["wasserstein_theta_deg"] = wasserstein_theta(h, target, boundary=boundary, dx=dx, dy=dy)
+        out["wasserstein_theta_deg"] = wasserstein_theta(h, target, boundary=boundary, dx=dx, dy=dy, facets_of_h=f)
     except ValueError:
         out["wasserstein_theta_deg"] = float("nan")
     return out

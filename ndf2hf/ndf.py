@@ -277,6 +277,7 @@ def measure_ndf(
     phi_edges=None,
     dy: float | None = None,
     theta_max: float = 90.0,
+    facets_of_h=None,
 ) -> NDF:
     """Measure the area-weighted NDF of heightfield ``h`` (shape ``(ny, nx)``, ``h[y, x]``).
 
@@ -286,6 +287,8 @@ def measure_ndf(
         dx: grid spacing along x (columns); dy: along y (rows), default ``dx``.
         theta_edges, phi_edges: explicit edges in degrees, overriding the bin counts.
         theta_max: the uniform theta bins cover [0, theta_max]; steeper facets count in the last bin.
+        facets_of_h: ``ndf2hf.geometry.facets(h, boundary=boundary, dx=dx, dy=dy)`` if the caller
+            already has them (one pass over the facets for several binnings).
 
     Returns:
         :class:`NDF` with ``theta_edges``, ``phi_edges`` and ``values`` (shape
@@ -294,5 +297,5 @@ def measure_ndf(
     te0, pe0 = uniform_edges(theta_bins, phi_bins, theta_max=theta_max)
     te = te0 if theta_edges is None else check_theta_edges(theta_edges)
     pe = pe0 if phi_edges is None else check_edges(phi_edges, name="phi_edges", span=PHI_RANGE)
-    f = facets(h, boundary=boundary, dx=dx, dy=dy)
+    f = facets(h, boundary=boundary, dx=dx, dy=dy) if facets_of_h is None else facets_of_h
     return NDF(te, pe, histogram(f.theta_m, f.phi_m, f.area, te, pe))

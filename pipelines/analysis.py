@@ -90,9 +90,13 @@ def write_artifacts(out: Path, job, result, details: dict | None = None) -> dict
     c = job.conf
     out.mkdir(parents=True, exist_ok=True)
     h = np.asarray(result.heightfield, dtype=np.float64)
+    masking = _Background(_masking, job, h) if _masking_wanted(c) else None  # casts while we write
     np.save(out / "heightfield.npy", h)
+    from ndf2hf.geometry import facets
+
+    f = facets(h, boundary=c.boundary, dx=job.dx, dy=job.dy)  # once, for every binning below
     measured = ndf2hf.measure_ndf(h, theta_edges=job.theta_edges, phi_edges=job.phi_edges,
-                                  boundary=c.boundary, dx=job.dx, dy=job.dy)
+                                  boundary=c.boundary, dx=job.dx, dy=job.dy, facets_of_h=f)
     job.target_ndf.to_csv(out / "target_ndf.csv")
     measured.to_csv(out / "measured_ndf.csv")
     png_lo, png_hi = save_heightfield_png(h, out / "heightfield.png")  # 0 and 65535 stand for these
@@ -108,7 +112,8 @@ def write_artifacts(out: Path, job, result, details: dict | None = None) -> dict
                fmt=["%d", "%.17g", "%.17g", "%.17g", "%.17g"])
     metrics = ndf2hf.evaluate(h, job.target, theta_edges=job.theta_edges, phi_edges=job.phi_edges,
                               boundary=c.boundary, dx=job.dx, dy=job.dy, heldout_factor=c.ndf.heldout_factor,
-                              measured=measured, target_ndf=job.target_ndf)
+                              measured=measured, target_ndf=job.target_ndf, facets_of_h=f)
+    del f
     metrics.pop("mse", None)  # == best_mse; the name "mse" is the curve
     periodic = c.boundary == "periodic"
     metrics["autocorrelation_length"] = autocorrelation_length(h, dx=job.dx, dy=job.dy, periodic=periodic)
@@ -120,8 +125,55 @@ def write_artifacts(out: Path, job, result, details: dict | None = None) -> dict
         write_topography(out / "heightfield.nc", h, dx=job.dx, dy=job.dy, unit=job.target.unit, periodic=periodic)
         write_maps(out / "heightfield", h, dx=job.dx, dy=job.dy, unit=job.target.unit, periodic=periodic)
     metrics["height_min"], metrics["height_max"] = png_lo, png_hi
-    metrics.update(analyse(out, job, h, details))
+    metrics.update(analyse(out, job, h, details, masking=masking))
     return metrics
+
+
+class _Background:
+    """``fn(*args)`` in a daemon thread, started at once; :meth:`get` waits and returns its result
+    (or raises its exception). The ray cast releases the GIL, so it runs beside the single-threaded
+    work of :func:`write_artifacts` (figures, PNG, evaluation); its result does not depend on it."""
+
+    def __init__(self, fn, *args):
+        import threading
+
+        self._result = self._error = None
+        self._thread = threading.Thread(target=self._run, args=(fn, args), daemon=True,
+                                        name=f"ndf2hf-{fn.__name__.strip('_')}")
+        self._thread.start()
+
+    def _run(self, fn, args):
+        try:
+            self._result = fn(*args)
+        except BaseException as e:  # noqa: BLE001 - re-raised by get(), in the caller's thread
+            self._error = e
+
+    def get(self):
+        self._thread.join()
+        if self._error is not None:
+            raise self._error
+        return self._result
+
+
+def _masking_wanted(c) -> bool:
+    return bool(c.analysis.masking) and c.boundary == "periodic"
+
+
+def _masking(job, h):
+    """The run's masking analysis (``analysis.masking``): curves, orientation-resolved masking and
+    G2 from one cast (:func:`ndf2hf.masking.masking_analysis`)."""
+    import numpy as np
+
+    from ndf2hf.g2 import g2_pairs
+    from ndf2hf.masking import ORIENTATION_DIRECTIONS, masking_analysis
+
+    c = job.conf
+    a = c.analysis
+    theta = np.arange(0.0, 85.0 + 1e-9, a.masking_theta_step)
+    return masking_analysis(h, job.target, theta_deg=theta, phi_deg=a.masking_phi,
+                            orientation_directions=ORIENTATION_DIRECTIONS,
+                            g2_pairs=g2_pairs() if a.g2 else None, dx=job.dx, n_samples=a.masking_samples,
+                            rng=c.seed)
 
 
 def second_order(job, h, periodic: bool) -> dict[str, float]:
@@ -166,16 +218,15 @@ def render_tiles(h) -> int:
     return 3 if 2 * 9 * h.size <= MAX_RENDER_TRIANGLES else 1
 
 
-def analyse(out: Path, job, h, details: dict | None = None) -> dict[str, float]:
+def analyse(out: Path, job, h, details: dict | None = None, *, masking: _Background | None = None) -> dict[str, float]:
     """Masking against Smith G1, rendered appearance and the mesh export (``analysis.*``); writes
     ``masking.csv``/``.png``, ``brdf.csv``, ``appearance.png`` and ``heightfield.<ply|obj>``.
 
     ``details``, if given, receives what was measured (``masking``: the masking curves,
     ``orientation``: masking by facet orientation, ``brdf``: the BRDF table) for callers that
-    compare surfaces (:mod:`pipelines.ambiguity`)."""
+    compare surfaces (:mod:`pipelines.ambiguity`). ``masking``: the masking analysis already
+    started in the background (:func:`write_artifacts`), else it is measured here."""
     details = {} if details is None else details
-    import numpy as np
-
     from . import plotting
 
     c = job.conf
@@ -189,25 +240,6 @@ def analyse(out: Path, job, h, details: dict | None = None) -> dict[str, float]:
         from ndf2hf.mesh import export_mesh
 
         export_mesh(h, out / f"heightfield.{a.mesh}", dx=job.dx, boundary=c.boundary)
-    if a.masking and c.boundary != "periodic":
-        _say_once("masking", "masking is measured on periodic heightfields only (boundary=%s): skipped", c.boundary)
-    elif a.masking:
-        from ndf2hf.g2 import g2_pairs, g2_to_csv
-        from ndf2hf.masking import ORIENTATION_DIRECTIONS, masking_analysis, masking_curves_to_csv
-
-        theta = np.arange(0.0, 85.0 + 1e-9, a.masking_theta_step)
-        # one cast: curves, orientation-resolved masking and G2 share every direction's rays
-        m = masking_analysis(h, job.target, theta_deg=theta, phi_deg=a.masking_phi,
-                             orientation_directions=ORIENTATION_DIRECTIONS,
-                             g2_pairs=g2_pairs() if a.g2 else None, dx=job.dx, n_samples=a.masking_samples,
-                             rng=c.seed)
-        masking_curves_to_csv(m.curves, out / "masking.csv")
-        plotting.save(plotting.plot_masking(m.curves), out / "masking.png")
-        metrics.update(m.metrics())  # g1_rmse, g1_max_abs, g1_sampling_rmse, n_rays, g1_orientation_spread, g2_*
-        if m.g2 is not None:
-            g2_to_csv(m.g2, out / "g2.csv")
-            plotting.save(plotting.plot_g2(m.g2.table), out / "g2.png")
-        details.update(masking=m.curves, orientation=m.orientation, g2=m.g2)
     if a.render != "off":
         from . import render
 
@@ -225,4 +257,19 @@ def analyse(out: Path, job, h, details: dict | None = None) -> dict[str, float]:
             plotting.save(plotting.plot_appearance(render.appearance_figure_data(pairs=pairs)), out / "appearance.png")
             metrics["brdf_rel_error"] = render.brdf_rel_error(table)
             details["brdf"] = table
+    if a.masking and c.boundary != "periodic":
+        _say_once("masking", "masking is measured on periodic heightfields only (boundary=%s): skipped", c.boundary)
+    elif a.masking:
+        from ndf2hf.g2 import g2_to_csv
+        from ndf2hf.masking import masking_curves_to_csv
+
+        # one cast: curves, orientation-resolved masking and G2 share every direction's rays
+        m = masking.get() if masking is not None else _masking(job, h)
+        masking_curves_to_csv(m.curves, out / "masking.csv")
+        plotting.save(plotting.plot_masking(m.curves), out / "masking.png")
+        metrics.update(m.metrics())  # g1_rmse, g1_max_abs, g1_sampling_rmse, n_rays, g1_orientation_spread, g2_*
+        if m.g2 is not None:
+            g2_to_csv(m.g2, out / "g2.csv")
+            plotting.save(plotting.plot_g2(m.g2.table), out / "g2.png")
+        details.update(masking=m.curves, orientation=m.orientation, g2=m.g2)
     return metrics

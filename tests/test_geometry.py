@@ -134,3 +134,21 @@ def test_bad_bins_raise(kwargs, match):
 def test_bad_heightfield_raises(h, match):
     with pytest.raises(ValueError, match=match):
         measure_ndf(h)
+
+
+def test_facets_computed_once_give_the_same_ndf_and_metrics():
+    """measure_ndf / evaluate with the caller's facets (facets_of_h) equal the ones that compute them."""
+    from ndf2hf.geometry import facets as _facets
+    from ndf2hf.metrics import evaluate
+    from ndf2hf.ndf import measure_ndf, uniform_edges
+    from ndf2hf.targets import GGXTarget
+
+    h = np.random.default_rng(11).normal(size=(24, 20))
+    te, pe = uniform_edges(9, 2)
+    for boundary in ("open", "periodic"):
+        f = _facets(h, boundary=boundary, dx=0.5, dy=0.8)
+        a = measure_ndf(h, theta_edges=te, phi_edges=pe, boundary=boundary, dx=0.5, dy=0.8)
+        b = measure_ndf(h, theta_edges=te, phi_edges=pe, boundary=boundary, dx=0.5, dy=0.8, facets_of_h=f)
+        np.testing.assert_array_equal(a.values, b.values)
+        kw = dict(theta_edges=te, phi_edges=pe, boundary=boundary, dx=0.5, dy=0.8, heldout_factor=4)
+        assert evaluate(h, GGXTarget(0.5), **kw) == evaluate(h, GGXTarget(0.5), **kw, facets_of_h=f)
