@@ -186,6 +186,7 @@ class _Timers:
         import importlib
 
         self.total: dict[str, float] = {}
+        self.cpu: dict[str, float] = {}
         self.calls: dict[str, int] = {}
         self._undo = []
         for mod, attr, label in PHASES:
@@ -195,11 +196,12 @@ class _Timers:
                 continue
             *path, name = attr.split(".")
             for p in path:
-                owner = getattr(owner, p)
-            fn = getattr(owner, name, None)
+                owner = getattr(owner, p, None)
+            fn = getattr(owner, name, None)  # None: not in this version of the code
             if fn is None:
                 continue
             self.total[label] = 0.0
+            self.cpu[label] = 0.0
             self.calls[label] = 0
             setattr(owner, name, self._wrap(fn, label))
             self._undo.append((owner, name, fn))
@@ -213,12 +215,14 @@ class _Timers:
         def timed(*args, **kwargs):
             depth[0] += 1
             t = time.perf_counter()
+            c = time.process_time()
             try:
                 return fn(*args, **kwargs)
             finally:
                 depth[0] -= 1
                 if depth[0] == 0:
                     self.total[label] += time.perf_counter() - t
+                    self.cpu[label] += time.process_time() - c
                     self.calls[label] += 1
 
         return timed
@@ -249,12 +253,14 @@ def large(tmp: Path, *, phases: bool = False) -> None:
     tracking.ensure_store(uri, "ndf2hf")  # an existing store, as for every run but a store's first
     timers = _Timers() if phases else None
     t = time.perf_counter()
+    cpu = time.process_time()
     try:
         run_job(load_config(cfg), JobContext(out_dir=tmp / "large"))
     finally:
         if timers is not None:
             timers.restore()
     whole = time.perf_counter() - t
+    cpu = time.process_time() - cpu
     c = MlflowClient(uri)
     (run,) = c.search_runs([c.get_experiment_by_name("ndf2hf").experiment_id])
     solver = run.data.metrics["wall_time_s"]
@@ -263,9 +269,12 @@ def large(tmp: Path, *, phases: bool = False) -> None:
           ["what", "seconds", "solver's own wall_time_s", "x solver"])
     if timers is not None:
         print("### Phases (wall time, nested phases indented)\n")
-        table([[label.replace("  ", "&nbsp;&nbsp;"), timers.total[label], timers.calls[label]]
+        print(f"CPU time of the process (every thread): whole job {cpu:.3g} s, of which the solve "
+              f"{timers.cpu[PHASES[0][2]]:.3g} s; the rest {cpu - timers.cpu[PHASES[0][2]]:.3g} s. A phase's CPU "
+              "counts every thread running meanwhile (the background cast too).\n")
+        table([[label.replace("  ", "&nbsp;&nbsp;"), timers.total[label], timers.cpu[label], timers.calls[label]]
                for _, _, label in PHASES if label in timers.total],
-              ["phase", "seconds", "calls"])
+              ["phase", "seconds", "CPU s (all threads)", "calls"])
         m = run.data.metrics
         print("masking: " + ", ".join(f"{k}={m[k]:.4g}" for k in ("n_rays", "g1_sampling_rmse", "g1_rmse",
                                                                   "g1_orientation_spread", "brdf_rel_error")

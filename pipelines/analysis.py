@@ -90,7 +90,9 @@ def write_artifacts(out: Path, job, result, details: dict | None = None) -> dict
     c = job.conf
     out.mkdir(parents=True, exist_ok=True)
     h = np.asarray(result.heightfield, dtype=np.float64)
-    masking = _Background(_masking, job, h) if _masking_wanted(c) else None  # casts while we write
+    # the cast and the render run in the background while this thread writes (both release the GIL)
+    masking = _Background(_masking, job, h) if _masking_wanted(c) else None
+    rendering = _Background(_render, job, h) if _render_wanted(job) else None
     np.save(out / "heightfield.npy", h)
     from ndf2hf.geometry import facets
 
@@ -125,7 +127,7 @@ def write_artifacts(out: Path, job, result, details: dict | None = None) -> dict
         write_topography(out / "heightfield.nc", h, dx=job.dx, dy=job.dy, unit=job.target.unit, periodic=periodic)
         write_maps(out / "heightfield", h, dx=job.dx, dy=job.dy, unit=job.target.unit, periodic=periodic)
     metrics["height_min"], metrics["height_max"] = png_lo, png_hi
-    metrics.update(analyse(out, job, h, details, masking=masking))
+    metrics.update(analyse(out, job, h, details, masking=masking, rendering=rendering))
     return metrics
 
 
@@ -157,6 +159,26 @@ class _Background:
 
 def _masking_wanted(c) -> bool:
     return bool(c.analysis.masking) and c.boundary == "periodic"
+
+
+def _render_wanted(job) -> bool:
+    """Whether :func:`analyse` will render (``analysis.render`` not off, Mitsuba installed, a target
+    with a Mitsuba BSDF); the messages and the error of ``render=on`` are :func:`analyse`'s."""
+    if job.conf.analysis.render == "off":
+        return False
+    from . import render
+
+    return render.mitsuba_available() and job.target.bsdf() is not None
+
+
+def _render(job, h):
+    """The heightfield beside its target's BRDF for the default light / view pairs (``analysis.render``)."""
+    from . import render
+
+    c = job.conf
+    a = c.analysis
+    return render.render_pairs(h, job.target, dx=job.dx, boundary=c.boundary, spp=a.render_spp,
+                               pixels=a.render_pixels, seed=c.seed, tiles=render_tiles(h))
 
 
 def _masking(job, h):
@@ -218,14 +240,16 @@ def render_tiles(h) -> int:
     return 3 if 2 * 9 * h.size <= MAX_RENDER_TRIANGLES else 1
 
 
-def analyse(out: Path, job, h, details: dict | None = None, *, masking: _Background | None = None) -> dict[str, float]:
+def analyse(out: Path, job, h, details: dict | None = None, *, masking: _Background | None = None,
+            rendering: _Background | None = None) -> dict[str, float]:
     """Masking against Smith G1, rendered appearance and the mesh export (``analysis.*``); writes
     ``masking.csv``/``.png``, ``brdf.csv``, ``appearance.png`` and ``heightfield.<ply|obj>``.
 
     ``details``, if given, receives what was measured (``masking``: the masking curves,
     ``orientation``: masking by facet orientation, ``brdf``: the BRDF table) for callers that
-    compare surfaces (:mod:`pipelines.ambiguity`). ``masking``: the masking analysis already
-    started in the background (:func:`write_artifacts`), else it is measured here."""
+    compare surfaces (:mod:`pipelines.ambiguity`). ``masking``, ``rendering``: the masking
+    analysis and the renders already started in the background (:func:`write_artifacts`), else
+    they are made here."""
     details = {} if details is None else details
     from . import plotting
 
@@ -250,8 +274,7 @@ def analyse(out: Path, job, h, details: dict | None = None, *, masking: _Backgro
         elif job.target.bsdf() is None:  # Mitsuba is not imported for targets it cannot render
             _say_once("render-target", "rendered appearance needs a target with a Mitsuba BSDF (beckmann, ggx): skipped")
         else:
-            pairs = render.render_pairs(h, job.target, dx=job.dx, boundary=c.boundary, spp=a.render_spp,
-                                        pixels=a.render_pixels, seed=c.seed, tiles=render_tiles(h))
+            pairs = rendering.get() if rendering is not None else _render(job, h)
             table = render.brdf_table(pairs)
             table.to_csv(out / "brdf.csv", index=False)
             plotting.save(plotting.plot_appearance(render.appearance_figure_data(pairs=pairs)), out / "appearance.png")
