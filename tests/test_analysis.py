@@ -1,0 +1,46 @@
+"""The per-run analysis (pipelines.analysis): the cast and the renders started in the background by
+write_artifacts give exactly what analyse measures in line."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+from hydra import compose, initialize_config_dir
+
+import ndf2hf
+from pipelines import analysis as A
+from pipelines import config as C
+from pipelines import render as R
+from pipelines.jobs import load_config, prepare
+
+
+def _job(*overrides: str):
+    with initialize_config_dir(config_dir=str(C.CONF_DIR), version_base="1.3"):
+        cfg = compose(config_name="config", overrides=["strategy=projection", "target=ggx", "target.alpha=0.5",
+                                                       "resolution=32", "boundary=periodic", *overrides])
+    return prepare(load_config(cfg))
+
+
+def test_background_cast_and_render_equal_the_inline_analysis(tmp_path):
+    job = _job("analysis.render=" + ("on" if R.mitsuba_available() else "off"))
+    result = ndf2hf.synthesize(job.target, rng=job.conf.seed, **job.synthesize_kwargs())
+    full = A.write_artifacts(tmp_path / "bg", job, result)  # masking and render in the background
+    (tmp_path / "inline").mkdir()
+    inline = A.analyse(tmp_path / "inline", job, result.heightfield)
+    assert {"g1_sampling_rmse", "n_rays", "g2_rmse_uncorrelated"} <= set(inline)
+    assert R.mitsuba_available() <= ("brdf_rel_error" in inline)
+    for k, v in inline.items():
+        assert full[k] == v or (math.isnan(v) and math.isnan(full[k])), k
+    names = ["masking.csv", "g2.csv"] + (["brdf.csv"] if R.mitsuba_available() else [])
+    for name in names:
+        assert (tmp_path / "bg" / name).read_bytes() == (tmp_path / "inline" / name).read_bytes(), name
+
+
+def test_background_errors_reach_the_caller():
+    def fail():
+        raise ValueError("cast failed")
+
+    with pytest.raises(ValueError, match="cast failed"):
+        A._Background(fail).get()
+    assert A._Background(lambda: 3).get() == 3
