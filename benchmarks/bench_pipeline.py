@@ -173,8 +173,11 @@ PHASES = (
     ("pipelines.analysis", "_Background.get", "    waiting for the masking (cast in the background since the solve)"),
     ("pipelines.render", "render_pairs", "    render_pairs (Mitsuba)"),
     ("ndf2hf.mesh", "export_mesh", "    export_mesh"),
-    ("pipelines.plotting", "save", "  figures (plotting.save, all)"),
+    ("pipelines.plotting", "write_ndf_png", "  ndf.png"),
+    ("pipelines.plotting", "write_heightfield_3d_png", "  heightfield_3d.png"),
+    ("pipelines.plotting", "save", "  other figures (plotting.save: masking, g2, appearance)"),
     ("pipelines.recorder", "RunRecorder.log_files", "recorder.log_files (artifacts to the store)"),
+    ("pipelines.recorder", "RunRecorder.log", "recorder.log (metrics, tags, curves)"),
     ("pipelines.recorder", "RunRecorder.log_curves", "recorder.log_curves"),
     ("pipelines.recorder", "RunRecorder.log_metrics", "recorder.log_metrics"),
 )
