@@ -153,7 +153,6 @@ def in_process_jobs(tmp: Path, n: int) -> float:
 #: Phases of the large job, timed by wrapping these functions (module, attribute, label); nested
 #: phases are listed under their parent, so the rows do not add up to the whole.
 PHASES = (
-    ("pipelines.analysis", "_prefetch", "prefetch (in the background during the solve: imports, reference renders)"),
     ("ndf2hf", "synthesize", "solve (ndf2hf.synthesize)"),
     ("pipelines.analysis", "write_artifacts", "write_artifacts (everything after the solve but the recording)"),
     ("ndf2hf", "measure_ndf", "  measure_ndf"),
@@ -170,7 +169,7 @@ PHASES = (
     ("ndf2hf.masking", "smith_g1_facets", "      smith_g1_facets (exact G1 of the surface)"),
     ("ndf2hf.masking", "_orientation", "      orientation-resolved masking"),
     ("ndf2hf.g2", "_result", "      G2"),
-    ("pipelines.analysis", "_Background.get", "    waiting for the masking (cast in the background since the solve)"),
+    ("pipelines.analysis", "_Background.get", "    waiting for the background work (cast, render)"),
     ("pipelines.render", "render_pairs", "    render_pairs (Mitsuba)"),
     ("ndf2hf.mesh", "export_mesh", "    export_mesh"),
     ("pipelines.plotting", "write_ndf_png", "  ndf.png"),
@@ -181,9 +180,6 @@ PHASES = (
     ("pipelines.recorder", "RunRecorder.log_curves", "recorder.log_curves"),
     ("pipelines.recorder", "RunRecorder.log_metrics", "recorder.log_metrics"),
 )
-
-
-SOLVE = "solve (ndf2hf.synthesize)"
 
 
 class _Timers:
@@ -277,7 +273,7 @@ def large(tmp: Path, *, phases: bool = False) -> None:
     if timers is not None:
         print("### Phases (wall time, nested phases indented)\n")
         print(f"CPU time of the process (every thread): whole job {cpu:.3g} s, of which the solve "
-              f"{timers.cpu[SOLVE]:.3g} s; the rest {cpu - timers.cpu[SOLVE]:.3g} s. A phase's CPU "
+              f"{timers.cpu[PHASES[0][2]]:.3g} s; the rest {cpu - timers.cpu[PHASES[0][2]]:.3g} s. A phase's CPU "
               "counts every thread running meanwhile (the background cast too).\n")
         table([[label.replace("  ", "&nbsp;&nbsp;"), timers.total[label], timers.cpu[label], timers.calls[label]]
                for _, _, label in PHASES if label in timers.total],

@@ -76,10 +76,8 @@ def summary_metrics(result) -> dict[str, float]:
     }
 
 
-def write_artifacts(out: Path, job, result, details: dict | None = None, *,
-                    prefetch: _Background | None = None) -> dict[str, float]:
-    """Write every artifact into ``out``; return the evaluation metrics. ``prefetch``: what
-    :func:`start_prefetch` made while the solver ran."""
+def write_artifacts(out: Path, job, result, details: dict | None = None) -> dict[str, float]:
+    """Write every artifact into ``out``; return the evaluation metrics."""
     import numpy as np
 
     import ndf2hf
@@ -94,9 +92,7 @@ def write_artifacts(out: Path, job, result, details: dict | None = None, *,
     h = np.asarray(result.heightfield, dtype=np.float64)
     # the cast and the render run in the background while this thread writes (both release the GIL)
     masking = _Background(_masking, job, h) if _masking_wanted(c) else None
-    made = prefetch.get() if prefetch is not None else None
-    references = made[1] if made is not None and made[0] == h.shape else None  # else rendered with h
-    rendering = _Background(_render, job, h, references) if _render_wanted(job) else None
+    rendering = _Background(_render, job, h) if _render_wanted(job) else None
     np.save(out / "heightfield.npy", h)
     from ndf2hf.geometry import facets
 
@@ -175,42 +171,14 @@ def _render_wanted(job) -> bool:
     return render.mitsuba_available() and job.target.bsdf() is not None
 
 
-def _render_args(job, shape) -> dict:
-    a = job.conf.analysis
-    return {"spp": a.render_spp, "pixels": a.render_pixels, "seed": job.conf.seed, "tiles": _tiles(shape)}
-
-
-def _render(job, h, references=None):
-    """The heightfield beside its target's BRDF for the default light / view pairs (``analysis.render``);
-    ``references``: the target's images if already made (:func:`start_prefetch`)."""
+def _render(job, h):
+    """The heightfield beside its target's BRDF for the default light / view pairs (``analysis.render``)."""
     from . import render
-
-    return render.render_pairs(h, job.target, dx=job.dx, boundary=job.conf.boundary, references=references,
-                               **_render_args(job, h.shape))
-
-
-def start_prefetch(job) -> _Background:
-    """Start, in the background, what the run's analysis needs that the solve does not change, so
-    it is made while the solver runs (its threads leave a core idle much of the time): the modules
-    the analysis imports (matplotlib, the numba kernels of the cast) and the reference renders of
-    the target (Mitsuba). :meth:`_Background.get` returns ``(shape, reference images)`` for a
-    ``resolution`` x ``resolution`` result (None if the run does not render); pass it to
-    :func:`write_artifacts` (``prefetch=``)."""
-    return _Background(_prefetch, job)
-
-
-def _prefetch(job):
-    from . import plotting  # noqa: F401 - imports matplotlib
 
     c = job.conf
-    if _masking_wanted(c):
-        from ndf2hf import g2, masking  # noqa: F401 - loads the kernels
-    if not _render_wanted(job):
-        return None
-    from . import render
-
-    shape = (int(c.resolution), int(c.resolution))  # the solver's output; checked by write_artifacts
-    return shape, render.render_references(job.target, **_render_args(job, shape))
+    a = c.analysis
+    return render.render_pairs(h, job.target, dx=job.dx, boundary=c.boundary, spp=a.render_spp,
+                               pixels=a.render_pixels, seed=c.seed, tiles=render_tiles(h))
 
 
 def _masking(job, h):
@@ -269,11 +237,7 @@ MAX_RENDER_TRIANGLES = 1_000_000
 
 
 def render_tiles(h) -> int:
-    return _tiles(h.shape)
-
-
-def _tiles(shape) -> int:
-    return 3 if 2 * 9 * int(shape[0]) * int(shape[1]) <= MAX_RENDER_TRIANGLES else 1
+    return 3 if 2 * 9 * h.size <= MAX_RENDER_TRIANGLES else 1
 
 
 def analyse(out: Path, job, h, details: dict | None = None, *, masking: _Background | None = None,

@@ -82,7 +82,6 @@ __all__ = [
     "pixel_noise",
     "render_heightfield",
     "render_pairs",
-    "render_references",
     "reference_bsdf",
     "reference_spp",
     "render_reference",
@@ -524,47 +523,19 @@ def render_pairs(
     max_depth: int = 2,
     seed: int = 0,
     variant: str = DEFAULT_VARIANT,
-    references: list | None = None,
 ) -> list[RenderPair]:
     """Render ``h`` and ``target``'s reference for every ``(light_dir, view_dir)`` of ``directions``.
 
     Each scene is built once and re-aimed per pair. ``target``: Beckmann, GGX or heightfield (see
-    :func:`render_reference`). ``references``: the reference images already made by
-    :func:`render_references` with the same arguments (then only ``h`` is rendered).
+    :func:`render_reference`).
     """
-    pairs = _check_directions(directions)
-    if references is None:
-        references = render_references(target, directions=pairs, spp=spp, pixels=pixels, tiles=tiles,
-                                       light_size_deg=light_size_deg, max_depth=max_depth, seed=seed,
-                                       variant=variant)
-    elif len(references) != len(pairs):
-        raise ValueError(f"references: {len(references)} images for {len(pairs)} direction pairs")
-    common = dict(spp=spp, pixels=pixels, light_size_deg=light_size_deg, max_depth=max_depth, seed=seed)
-    hf = _heightfield_scene(h, dx=dx, boundary=boundary, tiles=tiles, bsdf=None, variant=variant, **common)
-    return [RenderPair(light, view, hf.render(light, view), ref) for (light, view), ref in zip(pairs, references)]
-
-
-def render_references(
-    target,
-    *,
-    directions=DEFAULT_DIRECTIONS,
-    spp: int = DEFAULT_SPP,
-    pixels: int = DEFAULT_PIXELS,
-    tiles: int = DEFAULT_TILES,
-    light_size_deg: float = DEFAULT_LIGHT_SIZE,
-    max_depth: int = 2,
-    seed: int = 0,
-    variant: str = DEFAULT_VARIANT,
-) -> list[np.ndarray]:
-    """The reference images of :func:`render_pairs` (``target``'s BRDF for every pair of
-    ``directions``), one scene built once: they do not depend on the heightfield, so a run can make
-    them while it solves and pass them to :func:`render_pairs` (``references=``); the same images."""
     pairs = _check_directions(directions)
     if getattr(target, "name", None) != "heightfield":
         reference_bsdf(target)  # fails before any rendering, naming the kinds that work
-    ref = _reference_scene(target, bsdf=None, tiles=tiles, variant=variant, spp=spp, pixels=pixels,
-                           light_size_deg=light_size_deg, max_depth=max_depth, seed=seed)
-    return [ref.render(light, view) for light, view in pairs]
+    common = dict(spp=spp, pixels=pixels, light_size_deg=light_size_deg, max_depth=max_depth, seed=seed)
+    hf = _heightfield_scene(h, dx=dx, boundary=boundary, tiles=tiles, bsdf=None, variant=variant, **common)
+    ref = _reference_scene(target, bsdf=None, tiles=tiles, variant=variant, **common)
+    return [RenderPair(light, view, hf.render(light, view), ref.render(light, view)) for light, view in pairs]
 
 
 def brdf_table(pairs):

@@ -257,7 +257,6 @@ def solve_and_record(job: Job, rec, *, monitor=None, progress=None, details: dic
     from . import analysis
 
     c = job.conf
-    prefetch = analysis.start_prefetch(job)  # what the analysis needs that the solve does not change
     start_ms = int(time.time() * 1000)
     try:
         result = ndf2hf.synthesize(job.target, rng=c.seed, callback=monitor, **job.synthesize_kwargs(), **kwargs)
@@ -270,7 +269,7 @@ def solve_and_record(job: Job, rec, *, monitor=None, progress=None, details: dic
     curves = ANNEAL_CURVES if job.strategy in ndf2hf.ANNEAL_STRATEGIES else ("mse",)
     metrics = analysis.summary_metrics(result)
     # files first, then the network: should the store fail now, local_dir holds the heightfield
-    metrics.update(analysis.write_artifacts(rec.local_dir, job, result, details, prefetch=prefetch))
+    metrics.update(analysis.write_artifacts(rec.local_dir, job, result, details))
     rec.log(metrics=metrics, tags={"stop_status": result.status, "stop_message": result.message},
             history=result.history, start_ms=start_ms, wall_time_s=result.wall_time_s, keys=curves)
     if monitor is not None and result.checkpoint is not None and result.status not in ("converged", "max_iterations"):

@@ -122,20 +122,6 @@ def test_brdf_grid_of_a_rough_surface(mi):
     assert fig["rel_diff"][0] == pytest.approx(table["rel_diff"][R.FIGURE_DIRECTIONS[0]])
 
 
-def test_references_made_beforehand_give_the_same_pairs(mi):
-    h = gaussian_heightfield(16, rng=3, alpha=0.4)
-    dirs = R.DEFAULT_DIRECTIONS[1:3]
-    kw = dict(directions=dirs, spp=4, pixels=16, seed=2)
-    refs = R.render_references(BeckmannTarget(0.4), **kw)
-    a = R.render_pairs(h, BeckmannTarget(0.4), boundary="periodic", **kw)
-    b = R.render_pairs(h, BeckmannTarget(0.4), boundary="periodic", references=refs, **kw)
-    for p, q in zip(a, b):
-        np.testing.assert_array_equal(p.heightfield, q.heightfield)
-        np.testing.assert_array_equal(p.reference, q.reference)
-    with pytest.raises(ValueError, match="references"):
-        R.render_pairs(h, BeckmannTarget(0.4), references=refs[:1], **kw)
-
-
 def test_heightfield_target_is_its_own_perfect_reference(mi):
     h = np.random.default_rng(0).random((8, 8))
     dirs = R.DEFAULT_DIRECTIONS[:2]
