@@ -3,6 +3,9 @@
 :func:`write_artifacts` writes the contract's files into a folder (the run recorder's) and returns
 the evaluation metrics; :func:`analyse` adds masking, rendered appearance and the mesh
 (``analysis.*``). The result's NDF is measured once here and shared by the files and metrics.
+:func:`write_artifacts` starts the masking cast and the Mitsuba renders in background threads
+as soon as it has the heightfield (both release the GIL most of the time), writes the other files
+meanwhile, and :func:`analyse` collects them; the results are those of an in-line analysis.
 
 To add a per-run analysis (two files): a function in the core (``ndf2hf/``) that measures it, and
 here an ``analysis.*`` key in :class:`AnalysisConf` plus a block in :func:`analyse` that writes its
