@@ -169,7 +169,7 @@ PHASES = (
     ("ndf2hf.masking", "smith_g1_facets", "      smith_g1_facets (exact G1 of the surface)"),
     ("ndf2hf.masking", "_orientation", "      orientation-resolved masking"),
     ("ndf2hf.g2", "_result", "      G2"),
-    ("pipelines.analysis", "_Background.get", "    waiting for the background work (cast, render)"),
+    ("pipelines.analysis", "_Background.get", "    waiting for the background cast"),
     ("pipelines.render", "render_pairs", "    render_pairs (Mitsuba)"),
     ("ndf2hf.mesh", "export_mesh", "    export_mesh"),
     ("pipelines.plotting", "write_ndf_png", "  ndf.png"),

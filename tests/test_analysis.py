@@ -1,5 +1,5 @@
-"""The per-run analysis (pipelines.analysis): the cast and the renders started in the background by
-write_artifacts give exactly what analyse measures in line."""
+"""The per-run analysis (pipelines.analysis): the cast started in the background by write_artifacts
+gives exactly what analyse measures in line (and the renders beside it are unchanged)."""
 
 from __future__ import annotations
 
@@ -22,10 +22,10 @@ def _job(*overrides: str):
     return prepare(load_config(cfg))
 
 
-def test_background_cast_and_render_equal_the_inline_analysis(tmp_path):
+def test_background_cast_equals_the_inline_analysis(tmp_path):
     job = _job("analysis.render=" + ("on" if R.mitsuba_available() else "off"))
     result = ndf2hf.synthesize(job.target, rng=job.conf.seed, **job.synthesize_kwargs())
-    full = A.write_artifacts(tmp_path / "bg", job, result)  # masking and render in the background
+    full = A.write_artifacts(tmp_path / "bg", job, result)  # masking in the background
     (tmp_path / "inline").mkdir()
     inline = A.analyse(tmp_path / "inline", job, result.heightfield)
     assert {"g1_sampling_rmse", "n_rays", "g2_rmse_uncorrelated"} <= set(inline)
