@@ -107,20 +107,21 @@ def cancel() -> None:
 
 
 def warm() -> int:
-    """In a worker: import what a job imports, and leave without teardown at the end."""
+    """In a worker: import what a job imports, load the annealing kernels from numba's cache and
+    matplotlib's fonts (a tiny solve and a figure drawn to memory), and leave without teardown at
+    the end. The tracking store is not touched: the parent may be creating it right now."""
     import atexit
 
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot  # noqa: F401
     import mlflow  # noqa: F401
 
-    import ndf2hf  # noqa: F401  (numba and the kernels' modules)
+    import ndf2hf
     import pipelines.analysis  # noqa: F401
-    import pipelines.plotting  # noqa: F401
     import pipelines.synthesize  # noqa: F401
+    from ndf2hf.targets import GGXTarget
+    from pipelines import plotting
 
+    r = ndf2hf.synthesize(GGXTarget(0.5), strategy="basic", resolution=4, iterations=10, rng=0)
+    plotting.to_png_bytes(plotting.plot_ndf(ndf2hf.measure_ndf(r.heightfield), ndf2hf.measure_ndf(r.heightfield)))
     atexit.register(_leave)
     return os.getpid()
 
