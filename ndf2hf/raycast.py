@@ -252,12 +252,7 @@ def _cell_height(h, i, j, a, b):
     j1 = jj + 1
     if j1 == ny:
         j1 = 0
-    h00 = h[jj, ii]
-    if a >= b:  # T1 = (p00, p10, p11)
-        h10 = h[jj, i1]
-        return h00 + a * (h10 - h00) + b * (h[j1, i1] - h10)
-    h01 = h[j1, ii]  # T2 = (p00, p11, p01)
-    return h00 + a * (h[j1, i1] - h01) + b * (h01 - h00)
+    return _wrapped_height(h, ii, jj, i1, j1, a, b)
 
 
 @njit(cache=True, inline="always")

@@ -309,7 +309,6 @@ def run_and_exit(main: Callable[[], object]) -> None:
     profiler or a tracer (``python -m cProfile`` writes its file after ``main`` returns).
     """
     import atexit
-    import os
     import threading
 
     if sys.getprofile() is not None or sys.gettrace() is not None:
@@ -328,6 +327,14 @@ def run_and_exit(main: Callable[[], object]) -> None:
     if shutdown is not None:
         shutdown()
     atexit._run_exitfuncs()
+    exit_now(code)
+
+
+def exit_now(code: int) -> None:
+    """Flush the standard streams and end the process at once (``os._exit``): no atexit handler,
+    no interpreter teardown. For the very end of a process whose work is recorded."""
+    import os
+
     for stream in (sys.stdout, sys.stderr):
         try:
             stream.flush()

@@ -129,12 +129,7 @@ def warm() -> int:
 def _leave() -> None:
     """The worker's last atexit handler to run (registered after the libraries' own): flush the
     logs and streams, then exit without the interpreter's teardown."""
-    import sys
+    from .cli import exit_now
 
     logging.shutdown()
-    for stream in (sys.stdout, sys.stderr):
-        try:
-            stream.flush()
-        except (OSError, ValueError):
-            pass
-    os._exit(0)
+    exit_now(0)
