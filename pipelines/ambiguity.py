@@ -249,6 +249,7 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    from pipelines.entry import ambiguity as _entry
+    from pipelines.cli import run_and_exit
+    from pipelines.ambiguity import main as _main
 
-    _entry()
+    run_and_exit(_main)

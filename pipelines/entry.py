@@ -1,6 +1,6 @@
-"""The console scripts and ``python -m pipelines.<name>``: each runs its module's ``main`` through
-:func:`pipelines.cli.run_and_exit` (no second of interpreter teardown after the work is recorded).
-Tests call the modules' ``main`` functions directly."""
+"""The console scripts: each runs its module's ``main`` through :func:`pipelines.cli.run_and_exit`
+(no second of interpreter teardown after the work is recorded), as ``python -m pipelines.<name>``
+does. Tests call the modules' ``main`` functions directly."""
 
 from __future__ import annotations
 

@@ -27,11 +27,9 @@ from __future__ import annotations
 
 import base64
 import logging
-import math
 import sys
 import tempfile
 import time
-from dataclasses import dataclass, field
 from pathlib import Path
 
 import hydra
@@ -41,6 +39,7 @@ from omegaconf.errors import OmegaConfBaseException
 from . import config as _config
 from .jobs import describe_error
 from .report_data import RunSet, group_sets, write_tables
+from .report_table import Table, fmt
 
 logger = logging.getLogger(__name__)
 
@@ -97,19 +96,6 @@ def selection_filter(user_filter: str = "", sweep_id: str | None = None) -> str:
 
 
 # --- formatting ---------------------------------------------------------------------------------
-def fmt(v, kind: str = "g") -> str:
-    """A number for a table (blank for NaN/None)."""
-    if v is None or (isinstance(v, float) and not math.isfinite(v)):
-        return ""
-    if isinstance(v, str):
-        return v
-    if kind == "int":
-        return f"{int(v)}"
-    if kind == "s":
-        return f"{v:.3g} s"
-    return f"{v:.4g}"
-
-
 def _md_code(v) -> str:
     """Inline code that may itself contain backticks."""
     v = str(v)
@@ -118,23 +104,6 @@ def _md_code(v) -> str:
 
 def _md_cell(v) -> str:
     return str(v).replace("|", "\\|").replace("\n", " ")
-
-
-@dataclass
-class Table:
-    """A table for the templates: header, rows of cell strings, text (left aligned) columns, and
-    a note on rows left out."""
-
-    header: list[str]
-    rows: list[list[str]]
-    text_cols: set[int] = field(default_factory=set)
-    more: str = ""
-
-    def head(self, n: int, where: str) -> Table:
-        if len(self.rows) <= n:
-            return self
-        return Table(self.header, self.rows[:n], self.text_cols,
-                     f"... {len(self.rows) - n} more rows in {where}.")
 
 
 def _stat_cells(st) -> list[str]:
@@ -505,6 +474,7 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    from pipelines.entry import report as _entry
+    from pipelines.cli import run_and_exit
+    from pipelines.report import main as _main
 
-    _entry()
+    run_and_exit(_main)

@@ -143,7 +143,7 @@ def spectra(v: MeasuredView, n_rings: int = 40) -> dict:
 
 
 def table(v: MeasuredView):
-    from .report import Table, fmt
+    from .report_table import Table, fmt
 
     u = v.unit or "units of dx"
     rows = []

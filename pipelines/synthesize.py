@@ -382,6 +382,7 @@ def main() -> None:
 
 if __name__ == "__main__":
     # Run through the package module, so that the task function pickles by reference (joblib).
-    from pipelines.entry import synthesize as _entry
+    from pipelines.cli import run_and_exit
+    from pipelines.synthesize import main as _main
 
-    _entry()
+    run_and_exit(_main)

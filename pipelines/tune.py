@@ -165,6 +165,7 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    from pipelines.entry import tune as _entry
+    from pipelines.cli import run_and_exit
+    from pipelines.tune import main as _main
 
-    _entry()
+    run_and_exit(_main)

@@ -115,10 +115,9 @@ def warm() -> int:
     import mlflow  # noqa: F401
 
     import ndf2hf
-    import pipelines.analysis  # noqa: F401
-    import pipelines.synthesize  # noqa: F401
     from ndf2hf.targets import GGXTarget
-    from pipelines import plotting
+
+    from . import analysis, jobs, plotting, recorder, tracking  # noqa: F401  (what a job's module imports)
 
     r = ndf2hf.synthesize(GGXTarget(0.5), strategy="basic", resolution=4, iterations=10, rng=0)
     plotting.to_png_bytes(plotting.plot_ndf(ndf2hf.measure_ndf(r.heightfield), ndf2hf.measure_ndf(r.heightfield)))
