@@ -61,3 +61,14 @@ class Store:
         c = self.client()
         exp = c.get_experiment_by_name(experiment)
         return [] if exp is None else c.search_runs([exp.experiment_id], max_results=1000)
+
+
+def ctrl_c_reaches_child() -> None:
+    """``preexec_fn`` for a child that a test stops with SIGINT: Ctrl-C's default action back.
+
+    A shell starts background jobs with SIGINT ignored, and a child inherits that (Python then
+    installs no KeyboardInterrupt handler): run from a backgrounded CI script, the test's SIGINT
+    would not reach the job at all."""
+    import signal
+
+    signal.signal(signal.SIGINT, signal.SIG_DFL)

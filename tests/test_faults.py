@@ -9,7 +9,7 @@ import time
 import numpy as np
 import pytest
 
-from pipeline_support import Store
+from pipeline_support import Store, ctrl_c_reaches_child
 
 LONG = ["strategy=theta", "resolution=32", "boundary=periodic", "step_size=0.05", "schedule.t0=0.01",
         "schedule.gamma=0.9999995", "iterations=6000000"]
@@ -88,7 +88,7 @@ def test_terminated_run_ends_killed_with_artifacts(store, sig, code):
     args = [sys.executable, "-m", "pipelines.synthesize", *LONG[:-1], "iterations=2000000000",
             *store.cli_args(), "progress=false", "checkpoint_every_s=0.5"]
     proc = subprocess.Popen(args, cwd=store.tmp, env=store.env(), stdout=subprocess.PIPE,
-                            stderr=subprocess.STDOUT, text=True)
+                            stderr=subprocess.STDOUT, text=True, preexec_fn=ctrl_c_reaches_child)
     try:
         deadline = time.monotonic() + 60
         def started():  # config.yaml is written once the MLflow run exists (no client here: it would

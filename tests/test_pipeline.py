@@ -18,7 +18,7 @@ import numpy as np
 import pytest
 
 import ndf2hf
-from pipeline_support import Store
+from pipeline_support import Store, ctrl_c_reaches_child
 from pipelines.synthesize import ARTIFACTS
 
 CONTRACT_METRICS = ("best_mse", "initial_mse", "iterations_done", "wall_time_s", "iterations_per_s")
@@ -174,7 +174,8 @@ def test_report_on_empty_selection_fails_cleanly(shared, single):
 def test_ctrl_c_logs_best_so_far_and_ends_killed(store):
     args = [sys.executable, "-m", "pipelines.synthesize", "iterations=2000000000", "schedule=constant",
             "schedule.t0=1.0", "progress=true", *store.cli_args()]
-    proc = subprocess.Popen(args, cwd=store.tmp, env=store.env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    proc = subprocess.Popen(args, cwd=store.tmp, env=store.env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            preexec_fn=ctrl_c_reaches_child)
     deadline = time.monotonic() + 120
     line = ""
     while time.monotonic() < deadline:  # the first progress line means the solver is running
