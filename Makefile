@@ -20,7 +20,7 @@ run: venv
 	$(PY) -m pipelines.report report.out=report
 
 test: venv
-	$(PY) -m pytest -q
+	$(PY) -m pytest -q --durations=20
 
 test-fast: venv
 	$(PY) -m pytest -q -m "not slow"
