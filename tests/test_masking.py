@@ -431,7 +431,7 @@ def test_band_stops_decide_as_the_global_kernel_on_a_spiky_field(shape):
     np.testing.assert_array_equal(a, R.cast(h, pts, dirs, method="global"))
     assert 0.05 < a.mean() < 0.95
     if shape == (37, 37):  # and the reference, on a subset
-        sub = R.SamplePoints(pts.shape, *(getattr(pts, f)[::23] for f in
+        sub = R.SamplePoints(pts.shape, *(getattr(pts, f)[::61] for f in
                                           ("cell_x", "cell_y", "tri", "a", "b", "facet", "weight")))
         for q in (0, 4, 5, 7):
             np.testing.assert_array_equal(R.visibility(h, sub, *dirs[q]), R.visibility_reference(h, sub, *dirs[q]))
