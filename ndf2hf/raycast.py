@@ -237,15 +237,32 @@ def sample_points(shape, *, n_samples=None, rng=None) -> SamplePoints:
 # the kernel
 # --------------------------------------------------------------------------------------------
 @njit(cache=True, inline="always")
+def _wrap(k, n):
+    """Index ``k`` of a periodic axis of ``n`` cells, in ``[0, n)``."""
+    k = k % n
+    if k < 0:
+        k += n
+    return k
+
+
+@njit(cache=True, inline="always")
+def _axis_start(c, k, w0, big):
+    """Where a ray starts marching along one axis (a DDA): direction component ``c``, current cell
+    ``k``, position ``w0`` (in cells). Returns ``(step, s to the next cell edge, s between
+    edges)``; a ray that does not move along the axis never reaches an edge (``big``)."""
+    if c > 0.0:
+        return 1, (k + 1 - w0) / c, 1.0 / c
+    if c < 0.0:
+        return -1, (w0 - k) / -c, -1.0 / c
+    return 0, big, big
+
+
+@njit(cache=True, inline="always")
 def _cell_height(h, i, j, a, b):
     """Surface height at local ``(a, b)`` of unwrapped cell ``(i, j)`` (column, row) of periodic ``h``."""
     ny, nx = h.shape
-    ii = i % nx
-    if ii < 0:
-        ii += nx
-    jj = j % ny
-    if jj < 0:
-        jj += ny
+    ii = _wrap(i, nx)
+    jj = _wrap(j, ny)
     i1 = ii + 1
     if i1 == nx:
         i1 = 0
@@ -316,30 +333,8 @@ def _visibility_kernel(h, cell_x, cell_y, a0, b0, active, cx, cy, rise, hmax, to
         z0 = _cell_height(h, i, j, ua, vb)
         u0 = i + ua
         v0 = j + vb
-        if cx > 0.0:
-            step_i = 1
-            tmax_x = (i + 1 - u0) / cx
-            tdel_x = 1.0 / cx
-        elif cx < 0.0:
-            step_i = -1
-            tmax_x = (u0 - i) / -cx
-            tdel_x = -1.0 / cx
-        else:
-            step_i = 0
-            tmax_x = big
-            tdel_x = big
-        if cy > 0.0:
-            step_j = 1
-            tmax_y = (j + 1 - v0) / cy
-            tdel_y = 1.0 / cy
-        elif cy < 0.0:
-            step_j = -1
-            tmax_y = (v0 - j) / -cy
-            tdel_y = -1.0 / cy
-        else:
-            step_j = 0
-            tmax_y = big
-            tdel_y = big
+        step_i, tmax_x, tdel_x = _axis_start(cx, i, u0, big)
+        step_j, tmax_y, tdel_y = _axis_start(cy, j, v0, big)
         dg = cx - cy
         s_in = 0.0
         vis = 1
@@ -432,36 +427,14 @@ def _visibility_kernel_tiled(h, cell_x, cell_y, a0, b0, active, cx, cy, rise, hm
         z0 = _cell_height(h, i, j, ua, vb)
         u0 = i + ua
         v0 = j + vb
-        if cx > 0.0:
-            step_i = 1
-            tmax_x = (i + 1 - u0) / cx
-            tdel_x = 1.0 / cx
-        elif cx < 0.0:
-            step_i = -1
-            tmax_x = (u0 - i) / -cx
-            tdel_x = -1.0 / cx
-        else:
-            step_i = 0
-            tmax_x = big
-            tdel_x = big
-        if cy > 0.0:
-            step_j = 1
-            tmax_y = (j + 1 - v0) / cy
-            tdel_y = 1.0 / cy
-        elif cy < 0.0:
-            step_j = -1
-            tmax_y = (v0 - j) / -cy
-            tdel_y = -1.0 / cy
-        else:
-            step_j = 0
-            tmax_y = big
-            tdel_y = big
+        step_i, tmax_x, tdel_x = _axis_start(cx, i, u0, big)
+        step_j, tmax_y, tdel_y = _axis_start(cy, j, v0, big)
         dg = cx - cy
         s_in = 0.0
         vis = 1
         # wrapped indices of the current cell and of its far corner, kept in step with (i, j)
-        ii = i % nx
-        jj = j % ny
+        ii = _wrap(i, nx)
+        jj = _wrap(j, ny)
         i1 = ii + 1 if ii + 1 < nx else 0
         j1 = jj + 1 if jj + 1 < ny else 0
         while z0 + s_in * rise <= top:
@@ -509,20 +482,10 @@ def _visibility_kernel_tiled(h, cell_x, cell_y, a0, b0, active, cx, cy, rise, hm
                     i = min(max(i, x_lo), x_hi - 1)
                 if s_new > s_in:
                     s_in = s_new
-                if cx > 0.0:
-                    tmax_x = (i + 1 - u0) / cx
-                elif cx < 0.0:
-                    tmax_x = (u0 - i) / -cx
-                if cy > 0.0:
-                    tmax_y = (j + 1 - v0) / cy
-                elif cy < 0.0:
-                    tmax_y = (v0 - j) / -cy
-                ii = i % nx
-                if ii < 0:
-                    ii += nx
-                jj = j % ny
-                if jj < 0:
-                    jj += ny
+                _, tmax_x, _ = _axis_start(cx, i, u0, big)
+                _, tmax_y, _ = _axis_start(cy, j, v0, big)
+                ii = _wrap(i, nx)
+                jj = _wrap(j, ny)
                 i1 = ii + 1 if ii + 1 < nx else 0
                 j1 = jj + 1 if jj + 1 < ny else 0
                 jumped = True
