@@ -73,22 +73,8 @@ def _rotl(x, k):
 
 @njit(cache=True, inline="always")
 def rng_next(s):
-    s0 = s[0]
-    s1 = s[1]
-    s2 = s[2]
-    s3 = s[3]
-    result = _rotl(s1 * U64(5), 7) * U64(9)
-    t = s1 << U64(17)
-    s2 ^= s0
-    s3 ^= s1
-    s1 ^= s2
-    s0 ^= s3
-    s2 ^= t
-    s3 = _rotl(s3, 45)
-    s[0] = s0
-    s[1] = s1
-    s[2] = s2
-    s[3] = s3
+    """The next 64-bit output of the generator state ``s`` (advanced in place): :func:`_xo_next`."""
+    result, s[0], s[1], s[2], s[3] = _xo_next(s[0], s[1], s[2], s[3])
     return result
 
 
