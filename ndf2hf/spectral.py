@@ -58,7 +58,7 @@ from .annealing import normalize_rng, resolve_target
 from .geometry import check_boundary, check_heightfield, facet_slopes, resolve_spacing
 from .metrics import mse
 from .ndf import NDF, measure_ndf, uniform_edges
-from .options import CommonOptions
+from .options import CommonOptions, ProjectionOptions
 from .projection import edge_targets, fast_ndf, integrate, make_matcher
 from .threads import max_threads
 from .result import CallbackState, History, SynthesisResult
@@ -103,17 +103,17 @@ class SpectralOptions:
     ndf_steps: int = 1
     rtol: float = 1e-4
     patience: int = 8
-    empirical_sectors: int = 64
+    empirical_sectors: int = ProjectionOptions.empirical_sectors  # the options it shares with projection
     psd_rings: int = 60
     plain_rings: float = 2.0
     polish_steps: int = 20
-    theta_res_deg: float = 0.05
-    phi_sectors_fine: int = 72
-    stretched_sectors: int = 16
+    theta_res_deg: float = ProjectionOptions.theta_res_deg
+    phi_sectors_fine: int = ProjectionOptions.phi_sectors_fine
+    stretched_sectors: int = ProjectionOptions.stretched_sectors
     acl_rings: float = 3.0
     acl_max_scale: float = 20.0
-    lattice_max_levels: float = 32.0
-    lattice_sweeps: int = 50
+    lattice_max_levels: float = ProjectionOptions.lattice_max_levels
+    lattice_sweeps: int = ProjectionOptions.lattice_sweeps
 
     def __post_init__(self):
         for name in ("alternations", "polish_steps", "ndf_steps", "patience", "empirical_sectors", "psd_rings",
