@@ -22,10 +22,9 @@ from pathlib import Path
 
 import numpy as np
 
+from .config import PROJECT_ROOT
 from .report_data import Run, write_csv
-
-PROJECT_ROOT = Path(__file__).resolve().parent.parent
-ENV_TAG = "ndf2hf.env"
+from .tracking import ENV_TAG
 #: Overrides of the recorded command that the re-run replaces.
 _REPLACED = ("mlflow.tracking_uri=", "hydra.run.dir=", "hydra.sweep.dir=", "progress=")
 
