@@ -71,6 +71,9 @@ def detrend(h, mode: str = "plane") -> np.ndarray:
 #: Tukey, cosine tapers over ``TUKEY_ALPHA / 2`` of each side, flat between).
 PSD_WINDOWS = ("hann", "tukey")
 TUKEY_ALPHA = 0.25
+#: The window :func:`psd_log_rmse` compares a measurement's PSD with (see there why), and so
+#: whatever shows the PSDs that metric compares.
+METRIC_WINDOW = "tukey"
 
 
 def _window_1d(n: int, window: str) -> np.ndarray:
@@ -152,7 +155,7 @@ def default_q_edges(shape, dx: float, dy: float, n: int = 40) -> np.ndarray:
 
 def psd_log_rmse(h, target_h, dx: float = 1.0, dy: float | None = None, *, periodic: bool = True,
                  target_dx: float | None = None, target_dy: float | None = None,
-                 target_periodic: bool = False, n_rings: int = 30, window: str = "tukey") -> float:
+                 target_periodic: bool = False, n_rings: int = 30, window: str = METRIC_WINDOW) -> float:
     """RMS over rings of ``log10(C_h / C_target)``, the radially averaged PSDs
     (:func:`radial_psd`), over the band both resolve: from the larger of the two lowest wavenumbers
     to the smaller of the two Nyquists, in ``n_rings`` log-spaced rings (those empty in either are
@@ -172,7 +175,7 @@ def psd_log_rmse(h, target_h, dx: float = 1.0, dy: float | None = None, *, perio
     tny, tnx = np.shape(target_h)
     q_lo = max(2.0 * np.pi / max(nx * dx, ny * dy), 2.0 * np.pi / max(tnx * tdx, tny * tdy))
     if not (periodic and target_periodic):
-        q_lo *= 3.0  # the Hann window's main lobe blurs the two lowest wavenumbers
+        q_lo *= 3.0  # the window's main lobe blurs the two lowest wavenumbers
     q_hi = min(np.pi / max(dx, dy), np.pi / max(tdx, tdy))
     if not q_hi > q_lo:
         raise ValueError("psd_log_rmse: the two surfaces resolve no common band of wavenumbers")

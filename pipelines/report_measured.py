@@ -129,13 +129,13 @@ def load(uri: str, r: Run, tmp: Path, cache: dict | None = None) -> MeasuredView
 def spectra(v: MeasuredView, n_rings: int = 40) -> dict:
     """Radially averaged PSDs on common rings (from the lower of the two lowest wavenumbers to the
     Nyquist) and radially averaged autocorrelations, of the measurement and the tile."""
-    from ndf2hf.statistics import radial_acf, radial_psd
+    from ndf2hf.statistics import METRIC_WINDOW, radial_acf, radial_psd
 
     sizes = [max(a.shape[1] * v.dx, a.shape[0] * v.dy) for a in (v.measurement, v.tile)]
     q_lo = 2.0 * np.pi / max(sizes)
     q_hi = np.pi / max(v.dx, v.dy)
     edges = np.geomspace(q_lo * 0.999, q_hi * 1.001, n_rings + 1)
-    qm, cm = radial_psd(v.measurement, dx=v.dx, dy=v.dy, periodic=False, q_edges=edges)
+    qm, cm = radial_psd(v.measurement, dx=v.dx, dy=v.dy, periodic=False, q_edges=edges, window=METRIC_WINDOW)
     qt, ct = radial_psd(v.tile, dx=v.dx, dy=v.dy, periodic=v.periodic, q_edges=edges)
     rm, am = radial_acf(v.measurement, dx=v.dx, dy=v.dy, periodic=False)
     rt, at = radial_acf(v.tile, dx=v.dx, dy=v.dy, periodic=v.periodic)
@@ -172,7 +172,7 @@ def measured_figure(v: MeasuredView, tag: str):
                f"{r.metric('psd_log_rmse'):.3g}, heldout_rel_error {r.metric('heldout_rel_error'):.3g}). Top: the detrended measurement (grey: missing points; dashed: "
                f"the tile's size) and the synthesized tile on one colour scale, x and y in {v.unit or 'units of dx'}. "
                "Bottom: their NDFs over theta (summed over phi), radially averaged PSDs (log-log; the measurement "
-               "Hann-windowed as an open surface) and radially averaged autocorrelations (dotted: 1/e; "
+               "Tukey-windowed as an open surface, as psd_log_rmse compares it) and radially averaged autocorrelations (dotted: 1/e; "
                "vertical lines: the autocorrelation lengths).")
     return Figure(f"measured_{tag}.png", f"{v.file}: {r.strategy}", plotting.to_png_bytes(fig), caption)
 
