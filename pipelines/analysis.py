@@ -80,8 +80,11 @@ def summary_metrics(result) -> dict[str, float]:
     }
 
 
-def write_artifacts(out: Path, job, result, details: dict | None = None) -> dict[str, float]:
-    """Write every artifact into ``out``; return the evaluation metrics."""
+def write_artifacts(out: Path, job, result, details: dict | None = None, *, draw=None) -> dict[str, float]:
+    """Write every artifact into ``out``; return the evaluation metrics.
+
+    ``draw``: a callable taking the per-run figure requests (:func:`plotting.ndf_png_request`,
+    ...) to draw them elsewhere (:mod:`pipelines.figure_drawer`); None draws them here."""
     import numpy as np
 
     import ndf2hf
@@ -105,9 +108,15 @@ def write_artifacts(out: Path, job, result, details: dict | None = None) -> dict
     job.target_ndf.to_csv(out / "target_ndf.csv")
     measured.to_csv(out / "measured_ndf.csv")
     png_lo, png_hi = save_heightfield_png(h, out / "heightfield.png")  # 0 and 65535 stand for these
-    plotting.write_ndf_png(out / "ndf.png", job.target_ndf, measured, mse=result.loss,
-                           title=f"{job.strategy}: target beside measured NDF")
-    plotting.write_heightfield_3d_png(out / "heightfield_3d.png", h, reference=job.target_heightfield, dx=job.dx)
+    figures = [plotting.ndf_png_request(out / "ndf.png", job.target_ndf, measured, mse=result.loss,
+                                        title=f"{job.strategy}: target beside measured NDF"),
+               plotting.heightfield_3d_png_request(out / "heightfield_3d.png", h, reference=job.target_heightfield,
+                                                   dx=job.dx)]
+    if draw is not None:
+        draw(figures)
+    else:
+        for req in figures:
+            plotting.draw_request(req)
     if job.target_heightfield is not None:
         np.save(out / "target_heightfield.npy", job.target_heightfield)
     hist = result.history

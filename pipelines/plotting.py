@@ -133,6 +133,66 @@ def write_heightfield_3d_png(path: os.PathLike | str, h, *, reference=None, titl
         layout.fig.savefig(os.fspath(path), format="png", dpi=dpi)
 
 
+# --- the per-run figures as requests: plain JSON-able dicts, drawn here or in a second process --
+#: The kinds of :func:`draw_request`.
+REQUEST_KINDS = ("ndf", "heightfield_3d")
+
+
+def ndf_png_request(path, target, measured, *, mse: float | None = None, title: str | None = None,
+                    caption: str | None = "auto", dpi: int = 110) -> dict:
+    """What :func:`write_ndf_png` needs, as plain values (``target``, ``measured``: NDFs)."""
+    def ndf(n):
+        return {"theta_edges": np.asarray(n.theta_edges).tolist(), "phi_edges": np.asarray(n.phi_edges).tolist(),
+                "values": np.asarray(n.values).tolist()}
+
+    return {"kind": "ndf", "path": os.path.abspath(path), "target": ndf(target), "measured": ndf(measured),
+            "mse": None if mse is None else float(mse), "title": title, "caption": caption, "dpi": int(dpi)}
+
+
+def heightfield_3d_png_request(path, h, *, reference=None, title: str = "output heightfield",
+                               reference_title: str = "target heightfield", dx: float = 1.0,
+                               exaggeration: float | None = None, unit: str = "", dpi: int = 110) -> dict:
+    """What :func:`write_heightfield_3d_png` needs, as plain values: the surfaces as drawn (cropped
+    to :data:`MAX_SURFACE_POINTS`, the crop named in the titles), so a request stays small."""
+    def panel(a, t):
+        crop, note = _crop(a)
+        return crop.tolist(), (f"{t}\n({note})" if note else t)
+
+    h_crop, title = panel(h, title)
+    ref_crop = None
+    if reference is not None:
+        ref_crop, reference_title = panel(reference, reference_title)
+    return {"kind": "heightfield_3d", "path": os.path.abspath(path), "h": h_crop, "reference": ref_crop,
+            "title": title, "reference_title": reference_title, "dx": float(dx),
+            "exaggeration": None if exaggeration is None else float(exaggeration), "unit": unit, "dpi": int(dpi)}
+
+
+def draw_request(req: Mapping) -> None:
+    """Draw one request of :func:`ndf_png_request` / :func:`heightfield_3d_png_request` to its
+    ``path``, written under a temporary name and renamed, so the file is whole or absent."""
+    from ndf2hf.ndf import NDF
+
+    kind = req.get("kind")
+    if kind not in REQUEST_KINDS:
+        raise ValueError(f"figure request kind must be one of {list(REQUEST_KINDS)}, got {kind!r}")
+    path = os.fspath(req["path"])
+    part = f"{path}.part"
+    if kind == "ndf":
+        def ndf(d):
+            return NDF(np.asarray(d["theta_edges"], dtype=np.float64), np.asarray(d["phi_edges"], dtype=np.float64),
+                       np.asarray(d["values"], dtype=np.float64))
+
+        write_ndf_png(part, ndf(req["target"]), ndf(req["measured"]), mse=req["mse"], title=req["title"],
+                      caption=req["caption"], dpi=req["dpi"])
+    else:
+        ref = req["reference"]
+        write_heightfield_3d_png(part, np.asarray(req["h"], dtype=np.float64),
+                                 reference=None if ref is None else np.asarray(ref, dtype=np.float64),
+                                 title=req["title"], reference_title=req["reference_title"], dx=req["dx"],
+                                 exaggeration=req["exaggeration"], unit=req["unit"], dpi=req["dpi"])
+    os.replace(part, path)
+
+
 # --- NDF ----------------------------------------------------------------------------------------
 def _is_heavy_tailed(target) -> bool:
     """More than 2 % of the target's area beyond 60 degrees."""

@@ -60,6 +60,7 @@ class RunRecorder:
         self.fallback_dir = fallback_dir
         self.status: str | None = None
         self._logged: set[Path] = set()
+        self._later = None  # files still being written elsewhere (finish_later)
 
     # --- lifecycle --------------------------------------------------------------------------------
     @classmethod
@@ -89,8 +90,16 @@ class RunRecorder:
 
     def __exit__(self, exc_type, exc, tb) -> bool:
         if exc is None:
+            if self._later is not None and self.status is None and not self._later.done():
+                _defer(self)  # ended FINISHED by finish_deferred() once its files are in
+                return False
+            self._finish_later_files()
             self.end("FINISHED")
             return False
+        try:
+            self._finish_later_files()
+        except Exception as e:  # noqa: BLE001 - already failing: keep the first error
+            logger.warning("run %s: %s", self.run_id, e)
         status = "KILLED" if isinstance(exc, (KeyboardInterrupt, SystemExit)) else "FAILED"
         if isinstance(exc, RecordingError):
             self.end("FAILED", quiet=True)
@@ -115,6 +124,17 @@ class RunRecorder:
             if not quiet:
                 raise self._failed(f"ending run {self.run_id} {status}", e) from None
             logger.warning("could not end run %s as %s: %s", self.run_id, status, e)
+
+    def finish_later(self, batch) -> None:
+        """Files still being written elsewhere (a :class:`pipelines.figure_drawer.Batch`: its
+        ``done()`` and ``wait() -> paths``): the run ends FINISHED only once they are recorded.
+        Leaving the block before they are written hands the run to :func:`finish_deferred`."""
+        self._later = batch
+
+    def _finish_later_files(self) -> None:
+        batch, self._later = self._later, None
+        if batch is not None:
+            self.log_files(batch.wait())
 
     # --- recording -------------------------------------------------------------------------------
     def _failed(self, what: str, e: BaseException) -> RecordingError:
@@ -194,3 +214,43 @@ class RunRecorder:
                 sub = None if str(rel) == "." else str(rel)
             self._guard(f"logging {p.name}", self.client.log_artifact, self.run_id, str(p), artifact_path=sub)
             self._logged.add(p)
+
+
+# --- runs whose last files are still being written (finish_later) -----------------------------------
+_DEFERRED: list[RunRecorder] = []
+#: At most this many runs wait for their files; the oldest is then waited for (back-pressure).
+MAX_DEFERRED = 2
+
+
+def _defer(rec: RunRecorder) -> None:
+    import atexit
+
+    if not _DEFERRED and not getattr(_defer, "registered", False):
+        atexit.register(finish_deferred, block=True)  # after a sweep's end, Ctrl-C or an error too
+        _defer.registered = True
+    _DEFERRED.append(rec)
+    while len(_DEFERRED) > MAX_DEFERRED:
+        _finish(_DEFERRED.pop(0))
+
+
+def finish_deferred(*, block: bool = False) -> int:
+    """End FINISHED the runs whose late files are now written (all of them with ``block``, waiting);
+    returns how many are still waiting."""
+    for rec in list(_DEFERRED):
+        if block or rec._later is None or rec._later.done():
+            _DEFERRED.remove(rec)
+            _finish(rec)
+    return len(_DEFERRED)
+
+
+def _finish(rec: RunRecorder) -> None:
+    try:
+        rec._finish_later_files()
+        rec.end("FINISHED")
+    except RecordingError as e:
+        logger.error("%s", e)
+        rec.end("FAILED", quiet=True)
+    except Exception as e:  # noqa: BLE001 - a figure could not be drawn at all: the run lacks it
+        logger.error("run %s: its last files could not be written (%s: %s)", rec.run_id, type(e).__name__, e)
+        rec.set_tags({"error": f"{type(e).__name__}: {e}"[:5000]})
+        rec.end("FAILED", quiet=True)

@@ -64,6 +64,8 @@ class JobContext:
         preset: the ``experiment=`` preset, if any.
         hydra_dir: Hydra's ``.hydra`` folder of the job (logged under ``hydra/``), if any.
         multirun: part of a sweep: a failing job is recorded FAILED and the sweep goes on.
+        figures_aside: draw the per-run figures in a second process
+            (:mod:`pipelines.figure_drawer`) while the next job runs: a sequential sweep's.
     """
 
     out_dir: Path
@@ -73,6 +75,7 @@ class JobContext:
     preset: str | None = None
     hydra_dir: Path | None = None
     multirun: bool = False
+    figures_aside: bool = False
 
 
 def reproduce_overrides(overrides, seed: int) -> list[str]:
@@ -135,8 +138,11 @@ def run_job(conf: SynthesizeConfig, ctx: JobContext) -> float:
     from .progress import Monitor, Progress
     from .recorder import RecordingError, RunRecorder
 
+    from .recorder import finish_deferred
+
     job = prepare(conf)
     c = job.conf
+    finish_deferred()  # the runs of earlier jobs whose figures are drawn by now
     from ndf2hf.threads import set_max_threads
 
     set_max_threads(c.threads if c.threads is not None else (ctx.sweep or {}).get("threads_per_job"))
@@ -178,7 +184,8 @@ def run_job(conf: SynthesizeConfig, ctx: JobContext) -> float:
             kwargs = {}
             if resume_state is not None:
                 kwargs["resume"] = {k: v for k, v in resume_state.items() if k != "iteration"}
-            result, _ = solve_and_record(job, rec, monitor=monitor, progress=progress, **kwargs)
+            result, _ = solve_and_record(job, rec, monitor=monitor, progress=progress,
+                                         figures_aside=ctx.figures_aside, **kwargs)
             if ctx.hydra_dir is not None and Path(ctx.hydra_dir).is_dir():
                 rec.log_files(sorted(Path(ctx.hydra_dir).iterdir()), artifact_path="hydra")
             if result.status == "interrupted":
@@ -246,11 +253,14 @@ def _relaunch(client, exp_id: str, job: Job, ctx: JobContext):
     return None, state, rid
 
 
-def solve_and_record(job: Job, rec, *, monitor=None, progress=None, details: dict | None = None, **kwargs):
+def solve_and_record(job: Job, rec, *, monitor=None, progress=None, details: dict | None = None,
+                     figures_aside: bool = False, **kwargs):
     """Solve ``job`` and record everything a synthesis run leaves (curves, summary and evaluation
     metrics, artifacts) through the recorder ``rec``; returns ``(result, metrics)``.
 
     ``details``, if given, receives what the per-run analyses measured (:func:`analysis.analyse`).
+    ``figures_aside``: the per-run figures are drawn by :mod:`pipelines.figure_drawer` and the run
+    ends once they are recorded (:meth:`RunRecorder.finish_later`).
     On an exception the best heightfield and curve so far are recorded (``monitor.salvage``)."""
     import ndf2hf
 
@@ -269,7 +279,14 @@ def solve_and_record(job: Job, rec, *, monitor=None, progress=None, details: dic
     curves = ANNEAL_CURVES if job.strategy in ndf2hf.ANNEAL_STRATEGIES else ("mse",)
     metrics = analysis.summary_metrics(result)
     # files first, then the network: should the store fail now, local_dir holds the heightfield
-    metrics.update(analysis.write_artifacts(rec.local_dir, job, result, details))
+    draw = None
+    if figures_aside:
+        from . import figure_drawer
+
+        def draw(requests):
+            rec.finish_later(figure_drawer.shared().submit(requests))
+
+    metrics.update(analysis.write_artifacts(rec.local_dir, job, result, details, draw=draw))
     rec.log(metrics=metrics, tags={"stop_status": result.status, "stop_message": result.message},
             history=result.history, start_ms=start_ms, wall_time_s=result.wall_time_s, keys=curves)
     if monitor is not None and result.checkpoint is not None and result.status not in ("converged", "max_iterations"):
@@ -319,16 +336,18 @@ def context_from_hydra() -> JobContext:
     hc = HydraConfig.get()
     multirun = hc.mode == RunMode.MULTIRUN
     out_dir = Path(hc.runtime.output_dir)
+    sweep = tracking.read_sweep_info(Path(str(hc.sweep.dir)).resolve()) if multirun else None
     choices = {str(k): str(v) for k, v in hc.runtime.choices.items() if not str(k).startswith("hydra/")}
     preset = choices.get("experiment")
     return JobContext(
         out_dir=out_dir,
         overrides=tuple(str(o) for o in hc.overrides.task),
         num=hc.job.get("num") if multirun else None,
-        sweep=tracking.read_sweep_info(Path(str(hc.sweep.dir)).resolve()) if multirun else None,
+        sweep=sweep,
         preset=None if preset in (None, "None", "null") else preset,
         hydra_dir=out_dir / hc.output_subdir if hc.output_subdir else None,
         multirun=multirun,
+        figures_aside=bool(multirun and (sweep or {}).get("figures_aside")),
     )
 
 

@@ -590,12 +590,16 @@ class TrackingCallback(Callback):
         info = {"sweep_id": sweep_id, "parent_run_id": run_id, "tracking_uri": uri,
                 "experiment": experiment, "experiment_id": exp_id, "sweep_dir": str(sweep_dir),
                 "swept_keys": swept_keys(overrides), "threads_per_job": threads_per_job(config),
+                "figures_aside": figures_aside(config),
                 "n_jobs_launched": n_sweep_jobs(config)}
         (sweep_dir / SWEEP_FILE).write_text(json.dumps(info, indent=2), encoding="utf-8")
         _OPEN_SWEEPS[run_id] = info
         logger.info("sweep %s: parent run %s in %s (experiment %s)", sweep_id, run_id, uri, experiment)
 
     def on_multirun_end(self, config: DictConfig, **kwargs: Any) -> None:
+        from .recorder import finish_deferred
+
+        finish_deferred(block=True)  # the last jobs' runs, whose figures were drawn aside
         info = read_sweep_info(Path(str(config.hydra.sweep.dir)))
         if info is not None and info.get("parent_run_id") in _OPEN_SWEEPS:
             if finish_sweep(_OPEN_SWEEPS[info["parent_run_id"]]) == "FAILED":
@@ -616,6 +620,14 @@ def n_sweep_jobs(config: DictConfig) -> int | None:
     except Exception as e:  # noqa: BLE001 - counting is a courtesy; the sweep itself decides
         logger.debug("could not count the sweep's jobs: %s", e)
         return None
+
+
+def figures_aside(config: DictConfig) -> bool:
+    """Whether a sweep's jobs draw their figures in a second process (:mod:`pipelines.figure_drawer`):
+    on Hydra's basic launcher (jobs one after another) with a second core free for it."""
+    target = str(OmegaConf.select(config, "hydra.launcher._target_") or "")
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+    return target.endswith("BasicLauncher") and cores >= 2
 
 
 def threads_per_job(config: DictConfig) -> int | None:
