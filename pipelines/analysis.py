@@ -83,7 +83,7 @@ def summary_metrics(result) -> dict[str, float]:
 def write_artifacts(out: Path, job, result, details: dict | None = None, *, draw=None) -> dict[str, float]:
     """Write every artifact into ``out``; return the evaluation metrics.
 
-    ``draw``: a callable taking the per-run figure requests (:func:`plotting.ndf_png_request`,
+    ``draw``: a callable taking the per-run figure requests (:func:`pipelines.figure_requests.ndf_png_request`,
     ...) to draw them elsewhere (:mod:`pipelines.figure_drawer`); None draws them here."""
     import numpy as np
 
@@ -92,7 +92,7 @@ def write_artifacts(out: Path, job, result, details: dict | None = None, *, draw
     from ndf2hf.surfaces import height_rms
     from ndf2hf.targets import save_heightfield_png
 
-    from . import plotting
+    from .figure_requests import heightfield_3d_png_request, ndf_png_request
 
     c = job.conf
     out.mkdir(parents=True, exist_ok=True)
@@ -108,13 +108,14 @@ def write_artifacts(out: Path, job, result, details: dict | None = None, *, draw
     job.target_ndf.to_csv(out / "target_ndf.csv")
     measured.to_csv(out / "measured_ndf.csv")
     png_lo, png_hi = save_heightfield_png(h, out / "heightfield.png")  # 0 and 65535 stand for these
-    figures = [plotting.ndf_png_request(out / "ndf.png", job.target_ndf, measured, mse=result.loss,
-                                        title=f"{job.strategy}: target beside measured NDF"),
-               plotting.heightfield_3d_png_request(out / "heightfield_3d.png", h, reference=job.target_heightfield,
-                                                   dx=job.dx)]
+    figures = [ndf_png_request(out / "ndf.png", job.target_ndf, measured, mse=result.loss,
+                               title=f"{job.strategy}: target beside measured NDF"),
+               heightfield_3d_png_request(out / "heightfield_3d.png", h, reference=job.target_heightfield, dx=job.dx)]
     if draw is not None:
         draw(figures)
     else:
+        from . import plotting  # matplotlib, only where figures are drawn
+
         for req in figures:
             plotting.draw_request(req)
     if job.target_heightfield is not None:
@@ -251,8 +252,6 @@ def analyse(out: Path, job, h, details: dict | None = None, *, masking: _Backgro
     compare surfaces (:mod:`pipelines.ambiguity`). ``masking``: the masking analysis already
     started in the background (:func:`write_artifacts`), else it is measured here."""
     details = {} if details is None else details
-    from . import plotting
-
     c = job.conf
     a = c.analysis
     metrics: dict[str, float] = {}
@@ -274,6 +273,8 @@ def analyse(out: Path, job, h, details: dict | None = None, *, masking: _Backgro
         elif job.target.bsdf() is None:  # Mitsuba is not imported for targets it cannot render
             _say_once("render-target", "rendered appearance needs a target with a Mitsuba BSDF (beckmann, ggx): skipped")
         else:
+            from . import plotting
+
             pairs = _render(job, h)
             table = render.brdf_table(pairs)
             table.to_csv(out / "brdf.csv", index=False)
@@ -285,6 +286,8 @@ def analyse(out: Path, job, h, details: dict | None = None, *, masking: _Backgro
     elif a.masking:
         from ndf2hf.g2 import g2_to_csv
         from ndf2hf.masking import masking_curves_to_csv
+
+        from . import plotting
 
         # one cast: curves, orientation-resolved masking and G2 share every direction's rays
         m = masking.get() if masking is not None else _masking(job, h)

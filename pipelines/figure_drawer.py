@@ -4,7 +4,7 @@ A sweep on Hydra's basic launcher runs its jobs one after another on one core. O
 0.46 s, its two figures (``ndf.png``, ``heightfield_3d.png``) take 0.17 s of CPU that need not be
 on that core. :class:`FigureDrawer` starts ``python -m pipelines.figure_drawer`` once (it imports
 matplotlib and :mod:`pipelines.plotting` only), sends it the figures as plain requests
-(:func:`pipelines.plotting.ndf_png_request`, one JSON line each on its stdin) and reads one line
+(:func:`pipelines.figure_requests.ndf_png_request`, one JSON line each on its stdin) and reads one line
 back per figure written. The child draws with the same kept figures as the parent would: the PNGs
 are pixel for pixel the same (``tests/test_figure_drawer.py``).
 
@@ -13,8 +13,8 @@ which ends the run FINISHED only once the batch's files are written and recorded
 has every artifact. Nothing depends on the child but speed: should it fail, be refused a figure
 or vanish, the parent draws what is missing itself, and a batch's figures are waited for at the
 latest when the sweep ends (or the process exits, interrupted or not). The child ignores Ctrl-C
-(the parent decides when to stop) and leaves when its stdin closes; the parent stops it by its
-own pid.
+(the parent decides when to stop); the parent stops it by its own pid once every figure sent is
+answered, or it leaves when its stdin closes.
 
 Messages are JSON (never pickles), parsed by the child with :func:`json.loads` only.
 """
@@ -48,10 +48,10 @@ class Batch:
         """Block until every figure is written (drawing here whatever the child did not); their paths."""
         if self.drawn_here is None:
             errors = self._drawer._wait(self._ids)
-            from . import plotting
-
             for req, err in zip(self._requests, errors):
                 if err is not None:
+                    from . import plotting  # matplotlib, only now
+
                     logger.warning("figure drawer: %s not drawn there (%s); drawing it here", req["path"], err)
                     plotting.draw_request(req)
             self.drawn_here = sum(err is not None for err in errors)
@@ -129,18 +129,34 @@ class FigureDrawer:
     def _wait(self, ids: list[int]) -> list[str | None]:
         with self._lock:
             self._lock.wait_for(lambda: all(i in self._answers for i in ids))
-            return [self._answers.pop(i) for i in ids]
+            return [self._answers[i] for i in ids]
+
+    def start(self) -> None:
+        """Start the child now (it imports matplotlib while the caller goes on)."""
+        with self._lock:
+            if self._proc is None and self._dead is None:
+                self._start()
+
+    @property
+    def running(self) -> bool:
+        return self._proc is not None and self._dead is None and self._proc.poll() is None
 
     def close(self, timeout: float = 10.0) -> None:
-        """Close the child's stdin (it finishes what it was sent, then leaves) and wait for it;
-        past ``timeout`` it is killed by its pid."""
+        """Stop the child by its pid once it has answered every figure sent (at most ``timeout``
+        seconds), so a process that never drew (a refused command line) leaves at once."""
         p = self._proc
         if p is None or p.poll() is not None:
             return
+        with self._lock:
+            self._lock.wait_for(lambda: self._dead is not None or len(self._answers) >= self._next, timeout=timeout)
         try:
             p.stdin.close()
-            p.wait(timeout=timeout)
-        except (OSError, subprocess.TimeoutExpired):
+        except OSError:
+            pass
+        p.terminate()
+        try:
+            p.wait(timeout=5)
+        except subprocess.TimeoutExpired:
             p.kill()
             p.wait()
 
@@ -157,6 +173,30 @@ def shared() -> FigureDrawer:
         _SHARED = FigureDrawer()
         atexit.register(close_shared)  # runs after the recorder's finish_deferred (registered later)
     return _SHARED
+
+
+def free_core() -> bool:
+    """Whether this process may use a second core (its CPU affinity), the drawer's condition."""
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+    return cores >= 2
+
+
+def start_early(argv: list[str]) -> None:
+    """At process start: start the drawer when this command line's jobs will draw aside (a single
+    run, or a sweep on the basic launcher) and a second core is free, so its imports overlap the
+    parent's. Jobs use it when it is running (:func:`started`)."""
+    from .cli import split_argv
+
+    multirun, overrides, leave = split_argv(argv)
+    launcher = next((o.split("=", 1)[1] for o in overrides if o.startswith("hydra/launcher=")), "basic")
+    if leave or launcher != "basic" or not free_core():
+        return
+    shared().start()
+
+
+def started() -> bool:
+    """Whether :func:`start_early` started the drawer (and it still runs)."""
+    return _SHARED is not None and _SHARED.running
 
 
 def close_shared() -> None:
@@ -176,7 +216,7 @@ def serve(stdin=None, stdout=None) -> int:
     stdout = sys.stdout if stdout is None else stdout
     from . import plotting
 
-    for line in stdin:
+    for line in stdin:  # until the parent closes it (or stops this process)
         if not line.strip():
             continue
         i, err = None, None

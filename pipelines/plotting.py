@@ -35,6 +35,9 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 from matplotlib.figure import Figure  # noqa: E402
 
+from .figure_requests import MAX_SURFACE_POINTS, REQUEST_KINDS  # noqa: E402,F401 (one home each)
+from .figure_requests import crop as _crop  # noqa: E402
+
 #: Low = green, high = red (the paper's figures 7 and 9).
 HEIGHT_CMAP = "RdYlGn_r"
 RESIDUAL_CMAP = "RdBu_r"
@@ -48,9 +51,6 @@ PALETTE = ("#0072B2", "#E69F00", "#009E73", "#CC79A7", "#D55E00", "#56B4E9", "#8
 FIXED_COLORS = {"basic": PALETTE[0], "theta": PALETTE[1], "phi": PALETTE[2], "projection": PALETTE[3],
                 "hybrid": PALETTE[4], "spectral": PALETTE[5]}
 
-#: Larger heightfields are drawn as their corner of this many points per side (a crop keeps the
-#: real facets; striding would alias them), which also keeps plot_surface fast at 1024^2.
-MAX_SURFACE_POINTS = 48
 
 GGX_CAPTION = ("GGX's heavy tail puts area in the steepest theta bins; a heightfield can only supply "
                "it with near-vertical facets, so expect cliffs in the surface.")
@@ -133,44 +133,12 @@ def write_heightfield_3d_png(path: os.PathLike | str, h, *, reference=None, titl
         layout.fig.savefig(os.fspath(path), format="png", dpi=dpi)
 
 
-# --- the per-run figures as requests: plain JSON-able dicts, drawn here or in a second process --
-#: The kinds of :func:`draw_request`.
-REQUEST_KINDS = ("ndf", "heightfield_3d")
-
-
-def ndf_png_request(path, target, measured, *, mse: float | None = None, title: str | None = None,
-                    caption: str | None = "auto", dpi: int = 110) -> dict:
-    """What :func:`write_ndf_png` needs, as plain values (``target``, ``measured``: NDFs)."""
-    def ndf(n):
-        return {"theta_edges": np.asarray(n.theta_edges).tolist(), "phi_edges": np.asarray(n.phi_edges).tolist(),
-                "values": np.asarray(n.values).tolist()}
-
-    return {"kind": "ndf", "path": os.path.abspath(path), "target": ndf(target), "measured": ndf(measured),
-            "mse": None if mse is None else float(mse), "title": title, "caption": caption, "dpi": int(dpi)}
-
-
-def heightfield_3d_png_request(path, h, *, reference=None, title: str = "output heightfield",
-                               reference_title: str = "target heightfield", dx: float = 1.0,
-                               exaggeration: float | None = None, unit: str = "", dpi: int = 110) -> dict:
-    """What :func:`write_heightfield_3d_png` needs, as plain values: the surfaces as drawn (cropped
-    to :data:`MAX_SURFACE_POINTS`, the crop named in the titles), so a request stays small."""
-    def panel(a, t):
-        crop, note = _crop(a)
-        return crop.tolist(), (f"{t}\n({note})" if note else t)
-
-    h_crop, title = panel(h, title)
-    ref_crop = None
-    if reference is not None:
-        ref_crop, reference_title = panel(reference, reference_title)
-    return {"kind": "heightfield_3d", "path": os.path.abspath(path), "h": h_crop, "reference": ref_crop,
-            "title": title, "reference_title": reference_title, "dx": float(dx),
-            "exaggeration": None if exaggeration is None else float(exaggeration), "unit": unit, "dpi": int(dpi)}
-
-
+# --- the per-run figures drawn from requests (pipelines.figure_requests), here or in a second process
 def draw_request(req: Mapping) -> None:
-    """Draw one request of :func:`ndf_png_request` / :func:`heightfield_3d_png_request` to its
-    ``path``, written under a temporary name and renamed, so the file is whole or absent."""
-    from ndf2hf.ndf import NDF
+    """Draw one request of :func:`pipelines.figure_requests.ndf_png_request` /
+    :func:`~pipelines.figure_requests.heightfield_3d_png_request` to its ``path``, written under a
+    temporary name and renamed, so the file is whole or absent."""
+    from .figure_requests import BinnedNDF
 
     kind = req.get("kind")
     if kind not in REQUEST_KINDS:
@@ -178,12 +146,8 @@ def draw_request(req: Mapping) -> None:
     path = os.fspath(req["path"])
     part = f"{path}.part"
     if kind == "ndf":
-        def ndf(d):
-            return NDF(np.asarray(d["theta_edges"], dtype=np.float64), np.asarray(d["phi_edges"], dtype=np.float64),
-                       np.asarray(d["values"], dtype=np.float64))
-
-        write_ndf_png(part, ndf(req["target"]), ndf(req["measured"]), mse=req["mse"], title=req["title"],
-                      caption=req["caption"], dpi=req["dpi"])
+        write_ndf_png(part, BinnedNDF.from_request(req["target"]), BinnedNDF.from_request(req["measured"]),
+                      mse=req["mse"], title=req["title"], caption=req["caption"], dpi=req["dpi"])
     else:
         ref = req["reference"]
         write_heightfield_3d_png(part, np.asarray(req["h"], dtype=np.float64),
@@ -316,14 +280,6 @@ def plot_heightfield(h, *, title: str = "heightfield", dx: float = 1.0, unit: st
 # --- 3-D surfaces -------------------------------------------------------------------------------
 def _unit(unit: str) -> str:
     return unit or "units of dx"
-
-
-def _crop(h):
-    h = np.asarray(h, dtype=np.float64)
-    if max(h.shape) > MAX_SURFACE_POINTS:
-        note = f"{min(h.shape[0], MAX_SURFACE_POINTS)}x{min(h.shape[1], MAX_SURFACE_POINTS)} corner of {h.shape[0]}x{h.shape[1]}"
-        return h[:MAX_SURFACE_POINTS, :MAX_SURFACE_POINTS], note
-    return h, ""
 
 
 def _nice_exaggeration(lateral: float, zrange: float, min_ratio: float = 0.2) -> float:

@@ -207,6 +207,8 @@ def run_job(conf: SynthesizeConfig, ctx: JobContext) -> float:
             return math.nan
         raise
     _restore_sigterm(old_term)
+    if not ctx.multirun:
+        finish_deferred(block=True)  # a single run ends with its figures recorded
     if result.status == "interrupted":
         logger.warning("interrupted: recorded the best heightfield so far (MSE %.6g); run %s KILLED",
                        result.loss, rec.run_id)
@@ -331,7 +333,7 @@ def context_from_hydra() -> JobContext:
     from hydra.core.hydra_config import HydraConfig
     from hydra.types import RunMode
 
-    from . import tracking
+    from . import figure_drawer, tracking
 
     hc = HydraConfig.get()
     multirun = hc.mode == RunMode.MULTIRUN
@@ -347,7 +349,7 @@ def context_from_hydra() -> JobContext:
         preset=None if preset in (None, "None", "null") else preset,
         hydra_dir=out_dir / hc.output_subdir if hc.output_subdir else None,
         multirun=multirun,
-        figures_aside=bool(multirun and (sweep or {}).get("figures_aside")),
+        figures_aside=bool((sweep or {}).get("figures_aside")) if multirun else figure_drawer.started(),
     )
 
 
@@ -387,10 +389,11 @@ def check_stores(cfgs) -> None:
 
 def main() -> None:
     """Console script ``ndf2hf-synthesize``: the command line checked (one line, exit 2), then Hydra."""
-    from . import warm_workers
+    from . import figure_drawer, warm_workers
     from .cli import guard
 
     warm_workers.start(sys.argv[1:])  # a parallel sweep's workers start importing now
+    figure_drawer.start_early(sys.argv[1:])  # else the figure drawer, on the second core
     try:
         guard("config", PROG, check=check_job, store=check_stores)
     except SystemExit:

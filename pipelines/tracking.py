@@ -625,9 +625,10 @@ def n_sweep_jobs(config: DictConfig) -> int | None:
 def figures_aside(config: DictConfig) -> bool:
     """Whether a sweep's jobs draw their figures in a second process (:mod:`pipelines.figure_drawer`):
     on Hydra's basic launcher (jobs one after another) with a second core free for it."""
+    from .figure_drawer import free_core
+
     target = str(OmegaConf.select(config, "hydra.launcher._target_") or "")
-    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
-    return target.endswith("BasicLauncher") and cores >= 2
+    return target.endswith("BasicLauncher") and free_core()
 
 
 def threads_per_job(config: DictConfig) -> int | None:

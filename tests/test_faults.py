@@ -110,6 +110,39 @@ def test_terminated_run_ends_killed_with_artifacts(store, sig, code):
     assert run.data.metrics["iterations_done"] > 0
 
 
+@pytest.mark.slow
+def test_ctrl_c_in_a_sequential_sweep_keeps_the_finished_jobs_whole(store):
+    """Job 0 finished (its figures drawn aside, pipelines.figure_drawer), job 1 is interrupted:
+    job 0 is FINISHED with every artifact, job 1 KILLED with its best so far."""
+    from pipelines.synthesize import ARTIFACTS
+
+    args = [sys.executable, "-m", "pipelines.synthesize", "-m", *LONG[:-1], "iterations=1000,2000000000",
+            *store.cli_args(), "progress=false", "checkpoint_every_s=0.5"]
+    proc = subprocess.Popen(args, cwd=store.tmp, env=store.env(), stdout=subprocess.PIPE,
+                            stderr=subprocess.STDOUT, text=True, preexec_fn=ctrl_c_reaches_child)
+    try:
+        deadline = time.monotonic() + 90
+
+        def started():  # job 1's run exists once its second config.yaml is written
+            return len([p for p in (store.db.parent / "mlruns").rglob("config.yaml") if p.parent.name == "artifacts"]) >= 2
+
+        while time.monotonic() < deadline and not started():
+            time.sleep(0.2)
+        assert started()
+        time.sleep(1.0)
+        proc.send_signal(signal.SIGINT)
+        out, _ = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 130, out
+    kids = sorted((r for r in store.runs() if r.data.tags.get("ndf2hf.kind") == "synthesize"),
+                  key=lambda r: r.info.start_time)
+    assert [r.info.status for r in kids] == ["FINISHED", "KILLED"], out
+    assert set(ARTIFACTS) <= _artifacts(store, kids[0])
+    assert {"heightfield.npy", "ndf.png", "heightfield_3d.png"} <= _artifacts(store, kids[1])
+
+
 # --- the table of bad inputs ---------------------------------------------------------------------
 def _bad_files(d):
     np.save(d / "nan.npy", np.full((4, 4), np.nan))

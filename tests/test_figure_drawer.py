@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 import ndf2hf
-from pipelines import plotting, recorder, tracking
+from pipelines import figure_requests, plotting, recorder, tracking
 from pipelines.figure_drawer import FigureDrawer
 from pipelines.recorder import RunRecorder
 
@@ -25,9 +25,9 @@ def _same_pixels(a, b) -> bool:
 def _requests(d, tag, seed=3, n=8):
     rng = np.random.default_rng(seed)
     h, ref = rng.normal(size=(n, n)), 5.0 + rng.normal(size=(n, n))
-    return [plotting.ndf_png_request(d / f"ndf_{tag}.png", ndf2hf.measure_ndf(ref), ndf2hf.measure_ndf(h),
+    return [figure_requests.ndf_png_request(d / f"ndf_{tag}.png", ndf2hf.measure_ndf(ref), ndf2hf.measure_ndf(h),
                                      mse=0.25, title="basic: target beside measured NDF"),
-            plotting.heightfield_3d_png_request(d / f"h3d_{tag}.png", h, reference=ref, dx=0.5)]
+            figure_requests.heightfield_3d_png_request(d / f"h3d_{tag}.png", h, reference=ref, dx=0.5)]
 
 
 @pytest.mark.parametrize("n", [8, 64])  # 64: drawn as its 48x48 corner, named in the title
@@ -37,13 +37,22 @@ def test_a_request_draws_what_the_direct_call_draws(tmp_path, n):
     t, m = ndf2hf.measure_ndf(ref), ndf2hf.measure_ndf(h)
     plotting.write_ndf_png(tmp_path / "ndf_direct.png", t, m, mse=1.5, title="x")
     plotting.write_heightfield_3d_png(tmp_path / "h3d_direct.png", h, reference=ref, dx=2.0)
-    plotting.draw_request(plotting.ndf_png_request(tmp_path / "ndf_req.png", t, m, mse=1.5, title="x"))
-    req = plotting.heightfield_3d_png_request(tmp_path / "h3d_req.png", h, reference=ref, dx=2.0)
-    assert np.asarray(req["h"]).shape == (min(n, plotting.MAX_SURFACE_POINTS),) * 2
+    plotting.draw_request(figure_requests.ndf_png_request(tmp_path / "ndf_req.png", t, m, mse=1.5, title="x"))
+    req = figure_requests.heightfield_3d_png_request(tmp_path / "h3d_req.png", h, reference=ref, dx=2.0)
+    assert np.asarray(req["h"]).shape == (min(n, figure_requests.MAX_SURFACE_POINTS),) * 2
     plotting.draw_request(req)
     assert _same_pixels(tmp_path / "ndf_direct.png", tmp_path / "ndf_req.png")
     assert _same_pixels(tmp_path / "h3d_direct.png", tmp_path / "h3d_req.png")
     assert not list(tmp_path.glob("*.part"))
+
+
+def test_a_2d_ndf_request_draws_what_the_direct_call_draws(tmp_path):
+    rng = np.random.default_rng(5)
+    t = ndf2hf.measure_ndf(rng.normal(size=(16, 16)), theta_bins=6, phi_bins=4)
+    m = ndf2hf.measure_ndf(rng.normal(size=(16, 16)), theta_bins=6, phi_bins=4)
+    plotting.write_ndf_png(tmp_path / "direct.png", t, m, mse=2.0)
+    plotting.draw_request(figure_requests.ndf_png_request(tmp_path / "req.png", t, m, mse=2.0))
+    assert _same_pixels(tmp_path / "direct.png", tmp_path / "req.png")
 
 
 def test_an_unknown_request_is_refused_in_one_line(tmp_path):
@@ -64,7 +73,7 @@ def test_the_child_draws_the_same_pixels(tmp_path):
         assert d._proc.poll() is None
     finally:
         d.close()
-    assert d._proc.poll() == 0  # it left when its stdin closed
+    assert d._proc.poll() is not None  # stopped once it had answered everything
     assert [p.name for p in paths] == [f"{k}_child{i}.png" for i in range(3) for k in ("ndf", "h3d")]
     for i in range(3):
         assert _same_pixels(tmp_path / "ndf_here.png", tmp_path / f"ndf_child{i}.png")
