@@ -62,6 +62,16 @@ Rooms
   facet orientation, the CSV table, and :func:`masking_analysis`, the one entry point for a run's
   analysis (every direction cast once, points and facets shared).
 
+What a run casts (:func:`masking_analysis`)
+-------------------------------------------
+Since the identity above is exact, a run's masking *curves* need no rays: :func:`masking_analysis`
+takes them from :func:`smith_g1_facets` (one pass over the facets for every direction) and casts
+rays only where only rays can answer: the orientation-resolved masking (``G1(omega, m)``) and G2.
+The ray-cast G1 of those directions against the exact one is ``g1_sampling_rmse``, so every run
+checks the caster (``masking.csv`` has both, ``g1_surface`` and ``g1_raycast``, the latter NaN on
+the curve directions not cast). ``curves="raycast"`` casts the curve directions as well (the
+previous analysis); :func:`masking_curves` and :func:`masking_measurement` always cast.
+
 Every name these rooms had here before the split is re-exported (``from ndf2hf.masking import X``).
 
 Default sampling (:func:`default_n_samples`)
@@ -69,8 +79,8 @@ Default sampling (:func:`default_n_samples`)
 With ``n_samples=None``, :func:`masking_analysis` casts ``k = m^2`` stratified rays per triangle,
 ``m = floor(sqrt(DEFAULT_RAYS / n_triangles))`` (at least 1), and beyond ``DEFAULT_RAYS`` triangles a
 random subset of ``DEFAULT_RAYS`` of them: about ``DEFAULT_RAYS`` rays at every size, so small fields
-get many rays per triangle (cheap, short rays) and ``g1_sampling_rmse`` (RMS over the directions of
-``G1_meas - smith_g1_heightfield``, the exact limit) stays below 2e-3 from 8x8 to 1024^2.
+get many rays per triangle (cheap, short rays) and ``g1_sampling_rmse`` (RMS over the directions
+cast of ``G1_meas - smith_g1_heightfield``, the exact limit) stays below 2e-3 from 8x8 to 1024^2.
 """
 
 from __future__ import annotations
@@ -115,6 +125,7 @@ logger = logging.getLogger(__name__)
 __all__ = [
     "DEFAULT_RAYS",
     "FINE_BINS",
+    "CURVE_SOURCES",
     "MASKING_CSV_COLUMNS",
     "MaskingAnalysis",
     "MaskingMeasurement",
@@ -140,8 +151,14 @@ __all__ = [
     "visibility_reference",
 ]
 
-#: Columns of the table :func:`masking_curves` returns under ``"table"``.
-MASKING_CSV_COLUMNS = ("theta_i_deg", "phi_i_deg", "g1_measured", "g1_smith")
+#: Columns of the table :func:`masking_curves` and :func:`masking_analysis` return under ``"table"``
+#: (``masking.csv``): the direction; ``g1_surface``, the surface's exact G1 (Smith's formula on its
+#: own facets, :func:`smith_g1_heightfield`, which the ray cast converges to); ``g1_raycast``, the
+#: ray-cast G1 where that direction was cast (NaN elsewhere); ``g1_smith``, the target's Smith G1.
+MASKING_CSV_COLUMNS = ("theta_i_deg", "phi_i_deg", "g1_surface", "g1_raycast", "g1_smith")
+
+#: What :func:`masking_analysis` takes the curves' G1 from (``curves=``).
+CURVE_SOURCES = ("exact", "raycast")
 
 #: About this many rays per direction by default (:func:`default_n_samples`).
 DEFAULT_RAYS = 1 << 18
@@ -238,14 +255,18 @@ class _Cast:
         return self.cache["own_g1"]
 
 
-def _cast(h, dx, theta, phi, points, *, reference=False, workers=None, method="tiled") -> _Cast:
-    """Cast every direction once with the same points; facets computed once."""
-    f = facets(h, boundary="periodic", dx=dx)
+def _cast(h, dx, theta, phi, points, *, reference=False, workers=None, method="tiled", facets_of_h=None,
+          own_g1=None) -> _Cast:
+    """Cast every direction once with the same points; facets computed once (or ``facets_of_h``, the
+    periodic facets of ``h``); ``own_g1``: :meth:`_Cast.own_g1` if the caller has it already."""
+    f = facets(h, boundary="periodic", dx=dx) if facets_of_h is None else facets_of_h
     s_x, s_y = f.s_x[points.facet], f.s_y[points.facet]
     t_start = time.perf_counter()
-    if reference:
+    if theta.size == 0:  # nothing to cast (the exact curves alone)
+        vis = np.zeros((0, points.size), np.uint8)
+    elif reference:
         vis = np.stack([visibility_reference(h, points, theta[q], phi[q], dx=dx).astype(np.uint8)
-                        for q in range(theta.size)]) if theta.size else np.zeros((0, points.size), np.uint8)
+                        for q in range(theta.size)])
     else:
         vis = cast(h, points, np.stack([theta, phi], axis=-1).reshape(-1, 2), dx=dx, workers=workers,
                    method=method, facet_slopes=(f.s_x, f.s_y))
@@ -253,8 +274,11 @@ def _cast(h, dx, theta, phi, points, *, reference=False, workers=None, method="t
         "masking: %d directions x %d sample points on %s in %.3f s (%s)",
         theta.size, points.size, h.shape, time.perf_counter() - t_start, "reference" if reference else method,
     )
-    return _Cast(theta=theta, phi=phi, points=points, vis=vis, s_x=s_x, s_y=s_y, dx=dx,
-                 a_macro=h.size * dx * dx, facet_s_x=f.s_x, facet_s_y=f.s_y)
+    c = _Cast(theta=theta, phi=phi, points=points, vis=vis, s_x=s_x, s_y=s_y, dx=dx,
+              a_macro=h.size * dx * dx, facet_s_x=f.s_x, facet_s_y=f.s_y)
+    if own_g1 is not None:
+        c.cache["own_g1"] = own_g1
+    return c
 
 
 def _measurement(c: _Cast, shape) -> MaskingMeasurement:
@@ -482,34 +506,49 @@ def masking_by_orientation(h, directions, *, theta_m_edges=THETA_M_EDGES, dx: fl
 # --------------------------------------------------------------------------------------------
 # curves
 # --------------------------------------------------------------------------------------------
-def _curves(c: _Cast, rows: np.ndarray, shape, target) -> dict:
-    theta, phi = c.theta[rows], c.phi[rows]
-    meas = np.array([c.g1(q) for q in rows], dtype=np.float64)
+def _curves(theta, phi, shape, target, surface, raycast, source: str) -> dict:
+    """The curves dict from the directions' exact G1 (``surface``) and ray-cast G1 (``raycast``, NaN
+    where not cast); ``source`` names which of the two is compared with Smith (``measured``)."""
+    raycast = np.asarray(raycast, dtype=np.float64)
+    surface = np.asarray(surface, dtype=np.float64)
+    meas = surface if source == "exact" else raycast
     smith = np.asarray(smith_g1(target, theta, phi), dtype=np.float64)
-    proj = c.own_g1()[rows]
     diff = meas - smith
     return {
         "theta": theta.copy(),
         "phi": phi.copy(),
         "shape": shape,
-        "measured": meas,
+        "source": source,
+        "measured": meas.copy(),
         "smith": smith,
-        "projected": proj,
+        "surface": surface.copy(),
+        "raycast": raycast.copy(),
         "g1_rmse": float(np.sqrt(np.mean(diff * diff))),
         "g1_max_abs": float(np.max(np.abs(diff))),
-        "sampling_rmse": float(np.sqrt(np.mean((meas - proj) ** 2))),
+        "sampling_rmse": _sampling_rmse(raycast, surface),
         "table": {
             "theta_i_deg": theta.copy(),
             "phi_i_deg": phi.copy(),
-            "g1_measured": meas.copy(),
+            "g1_surface": surface.copy(),
+            "g1_raycast": raycast.copy(),
             "g1_smith": smith.copy(),
         },
     }
 
 
+def _sampling_rmse(raycast: np.ndarray, surface: np.ndarray) -> float:
+    """RMS of ``raycast - surface`` over the directions that were cast (finite ``raycast``); NaN if none."""
+    cast_ = np.isfinite(raycast)
+    d = raycast[cast_] - surface[cast_]
+    return float(np.sqrt(np.mean(d * d))) if d.size else math.nan
+
+
 def masking_curves(h, target, *, theta_deg=np.arange(0, 86, 5), phi_deg=(0, 45, 90), dx: float = 1.0,
                    n_samples=None, rng=None) -> dict:
-    """Measured masking of periodic ``h`` beside Smith's G1 of ``target`` on a direction grid.
+    """Ray-cast masking of periodic ``h`` beside Smith's G1 of ``target`` on a direction grid.
+
+    Every direction is cast (this is the measurement, tested against the brute-force reference);
+    the per-run analysis, :func:`masking_analysis`, takes its curves from the exact identity instead.
 
     Parameters
     ----------
@@ -525,12 +564,14 @@ def masking_curves(h, target, *, theta_deg=np.arange(0, 86, 5), phi_deg=(0, 45, 
     Returns
     -------
     dict
-        ``theta``, ``phi`` (degrees), ``measured``, ``smith`` and ``projected`` (Smith's G1 of
-        ``h``'s own NDF, :func:`smith_g1_heightfield`: the measurement's exact limit), each of shape
-        ``(n_theta * n_phi,)``; ``shape`` ``(n_theta, n_phi)`` to reshape them; ``g1_rmse`` (RMS of
-        ``measured - smith`` over all directions), ``g1_max_abs`` (largest ``|measured - smith|``),
-        ``sampling_rmse`` (RMS of ``measured - projected``: the ray caster's sampling error); and
-        ``table``, a dict of the columns :data:`MASKING_CSV_COLUMNS` (e.g. for
+        Arrays of shape ``(n_theta * n_phi,)``: ``theta``, ``phi`` (degrees); ``raycast``, the
+        ray-cast G1; ``surface``, Smith's G1 of ``h``'s own NDF (:func:`smith_g1_heightfield`: the
+        ray cast's exact limit); ``smith``, the target's; ``measured``, the G1 compared with Smith
+        (here ``raycast``; ``source`` says which, ``"raycast"``). ``shape`` ``(n_theta, n_phi)`` to
+        reshape them; ``g1_rmse`` (RMS of ``measured - smith`` over all directions),
+        ``g1_max_abs`` (largest ``|measured - smith|``), ``sampling_rmse`` (RMS of
+        ``raycast - surface``: the ray caster's sampling error); and ``table``, a dict of the
+        columns :data:`MASKING_CSV_COLUMNS` (e.g. for
         ``pandas.DataFrame(d["table"]).to_csv(path, index=False)`` or
         :func:`masking_curves_to_csv`).
     """
@@ -540,7 +581,8 @@ def masking_curves(h, target, *, theta_deg=np.arange(0, 86, 5), phi_deg=(0, 45, 
     p = np.atleast_1d(np.asarray(phi_deg, dtype=np.float64)).ravel()
     theta, phi, _ = _check_directions(direction_grid(t, p))
     c = _cast(h, dx, theta, phi, sample_points(h.shape, n_samples=n_samples, rng=rng))
-    return _curves(c, np.arange(theta.size), (t.size, p.size), target)
+    raycast = np.array([c.g1(q) for q in range(theta.size)], dtype=np.float64)
+    return _curves(theta, phi, (t.size, p.size), target, c.own_g1(), raycast, "raycast")
 
 
 def masking_curves_to_csv(curves: dict, path_or_buf=None) -> str | None:
@@ -560,26 +602,32 @@ ORIENTATION_DIRECTIONS = tuple((t, p) for t in (60.0, 75.0, 85.0) for p in (0.0,
 
 @dataclass(frozen=True)
 class MaskingAnalysis:
-    """Everything a run reports about masking, from one cast (see :func:`masking_analysis`).
+    """Everything a run reports about masking (see :func:`masking_analysis`).
 
     Attributes
     ----------
     curves : dict
         As :func:`masking_curves` returns (``table`` for ``masking.csv``, ``measured``, ``smith``,
-        ``projected``, ``shape`` ``(n_theta, n_phi)``, ...).
+        ``surface``, ``raycast``, ``source``, ``shape`` ``(n_theta, n_phi)``, ...); with
+        ``curves="exact"`` (the default) ``measured`` is ``surface``, the exact G1, and ``raycast``
+        is NaN on the curve directions that were not cast.
     orientation : dict
         As :func:`masking_by_orientation` returns, for the orientation directions.
     g1_rmse, g1_max_abs : float
-        RMS and largest ``|G1_meas - smith_g1(target)|`` over the curve directions.
+        RMS and largest ``|curves["measured"] - smith_g1(target)|`` over the curve directions.
     g1_sampling_rmse : float
-        RMS over the curve directions of ``G1_meas - smith_g1_heightfield(h)`` (the exact limit of
-        the measurement: the ray caster's sampling error).
+        RMS over the directions cast (``sampling``) of the ray-cast G1 minus the exact
+        ``smith_g1_heightfield(h)`` (its limit): the ray caster's sampling error, checked on every
+        run. NaN if nothing was cast.
     n_rays : int
-        Sample points (ray origins) per direction.
+        Sample points (ray origins) per direction cast (0 if nothing was cast).
     orientation_spread_rms : float
         ``orientation["orientation_spread_rms"]`` (0 under Smith's assumption).
     n_directions_cast : int
         Distinct directions cast (each once).
+    sampling : dict
+        The directions cast, each once: ``theta``, ``phi`` (degrees), ``raycast`` (ray-cast G1),
+        ``surface`` (exact G1), each of shape ``(n_directions_cast,)``.
     g2 : ndf2hf.g2.G2Result or None
         Joint masking-shadowing on ``g2_pairs`` (from the same cast), if asked for.
     """
@@ -592,6 +640,7 @@ class MaskingAnalysis:
     n_rays: int
     orientation_spread_rms: float
     n_directions_cast: int
+    sampling: dict = field(default_factory=dict)
     g2: object = None
 
     def metrics(self) -> dict[str, float]:
@@ -609,16 +658,30 @@ class MaskingAnalysis:
         return out
 
 
+def _distinct(theta: np.ndarray, phi: np.ndarray, keys: dict | None = None) -> np.ndarray:
+    """Each direction's index among the distinct ones (exactly equal pairs) in ``keys``, which
+    grows in order of first appearance."""
+    keys = {} if keys is None else keys
+    return np.array([keys.setdefault((float(th), float(ph)), len(keys)) for th, ph in zip(theta, phi)],
+                    dtype=np.int64)
+
+
 def masking_analysis(h, target, *, theta_deg=np.arange(0.0, 85.0 + 1e-9, 5.0), phi_deg=(0.0, 45.0, 90.0),
                      orientation_directions=ORIENTATION_DIRECTIONS, theta_m_edges=THETA_M_EDGES,
-                     g2_pairs=None, dx: float = 1.0, n_samples=None, rng=None, workers: int | None = None,
-                     method: str = "tiled") -> MaskingAnalysis:
-    """Masking curves against Smith and masking by facet orientation of periodic ``h``, cast once.
+                     g2_pairs=None, curves: str = "exact", dx: float = 1.0, n_samples=None, rng=None,
+                     workers: int | None = None, method: str = "tiled") -> MaskingAnalysis:
+    """Masking curves against Smith, masking by facet orientation (and G2) of periodic ``h``.
 
-    The curve directions (all ``(theta_deg, phi_deg)`` pairs, theta-major), the orientation
-    directions and those of ``g2_pairs`` are merged; every distinct direction is cast once with the same sample points, over
-    facets computed once. The results equal :func:`masking_curves` and
-    :func:`masking_by_orientation` (and :func:`ndf2hf.g2.g2_table`) called with the same
+    The curves' G1 comes from the exact visible-area identity (``curves="exact"``, the default):
+    Smith's formula on the surface's own facets, :func:`smith_g1_heightfield`, which is what the
+    ray cast converges to (see the module docstring), in one pass over the facets for every
+    direction. Rays are cast only where only rays can answer: the orientation directions and the
+    directions of ``g2_pairs``, every distinct one once with the same sample points, over facets
+    computed once; the ray-cast G1 of those directions against the exact one is
+    ``g1_sampling_rmse``, a check of the caster on every run. ``curves="raycast"`` casts the curve
+    directions too and compares the ray-cast G1 with Smith (the curves then equal
+    :func:`masking_curves`). Either way the orientation-resolved masking and G2 equal
+    :func:`masking_by_orientation` and :func:`ndf2hf.g2.g2_table` called with the same
     ``n_samples`` and ``rng``.
 
     Parameters
@@ -637,6 +700,8 @@ def masking_analysis(h, target, *, theta_deg=np.arange(0.0, 85.0 + 1e-9, 5.0), p
     g2_pairs : array_like, shape ``(n, 4)``, optional
         ``(theta_i, phi_i, theta_o, phi_o)`` (degrees, e.g. :func:`ndf2hf.g2.g2_pairs`): also measure
         ``G2`` beside Smith's forms (``result.g2``, periodic surfaces as everything here).
+    curves : {"exact", "raycast"}
+        Where the curves' G1 comes from (see above).
     dx : float
         Grid spacing.
     n_samples : int or None
@@ -655,6 +720,8 @@ def masking_analysis(h, target, *, theta_deg=np.arange(0.0, 85.0 + 1e-9, 5.0), p
     h = check_heightfield(h)
     dx = check_dx(dx)
     method = _check_method(method)
+    if curves not in CURVE_SOURCES:
+        raise ValueError(f"curves must be one of {list(CURVE_SOURCES)}, got {curves!r}")
     t = np.atleast_1d(np.asarray(theta_deg, dtype=np.float64)).ravel()
     p = np.atleast_1d(np.asarray(phi_deg, dtype=np.float64)).ravel()
     c_theta, c_phi, _ = _check_directions(direction_grid(t, p))
@@ -670,32 +737,46 @@ def masking_analysis(h, target, *, theta_deg=np.arange(0.0, 85.0 + 1e-9, 5.0), p
         g_dirs = np.zeros((0, 2))
     if n_samples is None:
         n_samples = default_n_samples(h.shape)
-    # distinct directions (exactly equal pairs), in order of first appearance
-    all_theta = np.concatenate([c_theta, o_theta, g_dirs[:, 0]])
-    all_phi = np.concatenate([c_phi, o_phi, g_dirs[:, 1]])
+    # the directions cast, distinct (exactly equal pairs), in order of first appearance: the curve
+    # directions first if they are cast, then the orientation and G2 directions
     keys: dict[tuple[float, float], int] = {}
-    rows = np.array([keys.setdefault((float(th), float(ph)), len(keys)) for th, ph in zip(all_theta, all_phi)],
-                    dtype=np.int64)
-    first = np.array([k[0] for k in keys]), np.array([k[1] for k in keys])
+    curve_rows = _distinct(c_theta, c_phi, keys) if curves == "raycast" else None
+    ray_rows = _distinct(np.concatenate([o_theta, g_dirs[:, 0]]), np.concatenate([o_phi, g_dirs[:, 1]]), keys)
+    if curve_rows is None:  # a curve direction's row in the cast, -1 if it is not cast
+        curve_rows = np.array([keys.get((float(th), float(ph)), -1) for th, ph in zip(c_theta, c_phi)],
+                              dtype=np.int64)
+    cast_theta = np.array([k[0] for k in keys], dtype=np.float64)
+    cast_phi = np.array([k[1] for k in keys], dtype=np.float64)
+    # the exact G1 of every direction (curves and cast), one pass over the facets
+    f = facets(h, boundary="periodic", dx=dx)
+    own = smith_g1_facets(f.s_x, f.s_y, np.concatenate([c_theta, cast_theta]), np.concatenate([c_phi, cast_phi]),
+                          dx=dx, a_macro=h.size * dx * dx)
+    own_curves, own_cast = own[:c_theta.size], own[c_theta.size:]
     pts = sample_points(h.shape, n_samples=n_samples, rng=rng)
-    c = _cast(h, dx, first[0], first[1], pts, workers=workers, method=method)
-    curves = _curves(c, rows[:c_theta.size], (t.size, p.size), target)
-    n_co = c_theta.size + o_theta.size
-    orient = _orientation(c, rows[c_theta.size:n_co], edges)
+    c = _cast(h, dx, cast_theta, cast_phi, pts, workers=workers, method=method, facets_of_h=f, own_g1=own_cast)
+    del f
+    g1_cast = np.array([c.g1(q) for q in range(cast_theta.size)], dtype=np.float64)
+    raycast = np.full(c_theta.size, math.nan)
+    hit = curve_rows >= 0
+    raycast[hit] = g1_cast[curve_rows[hit]]
+    curves_d = _curves(c_theta, c_phi, (t.size, p.size), target, own_curves, raycast, curves)
+    n_o = o_theta.size
+    orient = _orientation(c, ray_rows[:n_o], edges)
     g2 = None
     if g2_pairs is not None:
         from .g2 import _result
 
         n_g = gp.shape[0]
-        g2 = _result(c, gp, rows[n_co:n_co + n_g], rows[n_co + n_g:], target)
+        g2 = _result(c, gp, ray_rows[n_o:n_o + n_g], ray_rows[n_o + n_g:], target)
     return MaskingAnalysis(
-        curves=curves,
+        curves=curves_d,
         orientation=orient,
-        g1_rmse=curves["g1_rmse"],
-        g1_max_abs=curves["g1_max_abs"],
-        g1_sampling_rmse=curves["sampling_rmse"],
-        n_rays=int(pts.size),
+        g1_rmse=curves_d["g1_rmse"],
+        g1_max_abs=curves_d["g1_max_abs"],
+        g1_sampling_rmse=_sampling_rmse(g1_cast, own_cast),
+        n_rays=int(pts.size) if keys else 0,
         orientation_spread_rms=orient["orientation_spread_rms"],
         n_directions_cast=len(keys),
+        sampling={"theta": cast_theta, "phi": cast_phi, "raycast": g1_cast, "surface": own_cast.copy()},
         g2=g2,
     )

@@ -362,7 +362,7 @@ def smith_g1_facets_reference(s_x, s_y, theta_i, phi_i, *, dx: float, a_macro: f
 _FRONT_BLOCK = 4096
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _front_sums(s_x, s_y, om):
     """``sum_f max(0, oz - s_x[f] ox - s_y[f] oy)`` for every row ``(ox, oy, oz)`` of ``om``, one pass
     over the facets (every direction per facet), summed per block of :data:`_FRONT_BLOCK` facets."""

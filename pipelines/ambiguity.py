@@ -5,10 +5,11 @@ For one target NDF, synthesise K surfaces that differ in seed, strategy and corr
 match the NDF (held-out metrics), and measure how far apart they are:
 
 - height statistics: autocorrelation length and height RMS;
-- masking: each surface's ray-cast G1 against the target's Smith G1 (``g1_rmse``) and, between
-  every pair, the RMS difference of their measured G1 curves. On a periodic heightfield that G1
-  is Smith's formula on the surface's own NDF, so it cannot differ much between surfaces with one
-  NDF; masking resolved by facet orientation (tilt bins, towards / away from the light, at 60-85
+- masking: each surface's G1 against the target's Smith G1 (``g1_rmse``) and, between every
+  pair, the RMS difference of their G1 curves (the runs' exact curves, ``masking.csv``'s
+  ``g1_surface``). On a periodic heightfield that G1 is Smith's formula on the surface's own NDF
+  (the ray cast's exact limit), so it cannot differ much between surfaces with one NDF; masking
+  resolved by facet orientation (tilt bins, towards / away from the light, at 60-85
   degrees) can: ``g1_orientation_spread`` per surface (zero under Smith's assumption) and
   ``g1_by_orientation_rmse_between`` per pair;
 - rendered appearance (Mitsuba 3, when installed): each surface's ``brdf_rel_error`` against the

@@ -30,11 +30,14 @@ class AnalysisConf:
     """What each run measures on its heightfield besides the NDF (``ndf2hf.masking``,
     ``pipelines.render``, ``ndf2hf.mesh``).
 
-    ``masking``: ray-cast masking against the target's Smith G1 (periodic runs only) on incidences
-    0..85 degrees every ``masking_theta_step`` at azimuths ``masking_phi``, with ``masking_samples``
-    points (null: enough that the sampling error ``g1_sampling_rmse`` stays below 2e-3 at every
-    size); ``g2``: joint masking-shadowing G2 on :func:`ndf2hf.g2.g2_pairs` from the same cast
-    (``g2.csv``, ``g2.png``, ``g2_rmse_*``). ``render``: ``auto`` (if Mitsuba is installed), ``on``
+    ``masking`` (periodic runs only): the surface's masking G1 against the target's Smith G1 on
+    incidences 0..85 degrees every ``masking_theta_step`` at azimuths ``masking_phi``, from the
+    exact visible-area identity (Smith's formula on the surface's own facets, which the ray cast
+    converges to; ``g1_rmse``, ``masking.csv``, ``masking.png``), and ray-cast masking resolved by
+    facet orientation (``g1_orientation_spread``) with ``masking_samples`` rays per direction (null:
+    enough that ``g1_sampling_rmse``, the ray-cast G1 of the directions cast minus the exact one,
+    stays below 2e-3 at every size); ``g2``: joint masking-shadowing G2 on
+    :func:`ndf2hf.g2.g2_pairs` from the same cast (``g2.csv``, ``g2.png``, ``g2_rmse_*``). ``render``: ``auto`` (if Mitsuba is installed), ``on``
     (required) or ``off``; ``render_spp`` samples per pixel, ``render_pixels`` per side.
     ``mesh``: export the heightfield as ``ply``, ``obj`` or ``none``, for heightfields of at most
     ``mesh_max_points`` points (512^2: a 10 MB PLY; a 1024^2 one is 52 MB, which ``heightfield.npy``,
@@ -175,8 +178,8 @@ def _render(job, h):
 
 
 def _masking(job, h):
-    """The run's masking analysis (``analysis.masking``): curves, orientation-resolved masking and
-    G2 from one cast (:func:`ndf2hf.masking.masking_analysis`)."""
+    """The run's masking analysis (``analysis.masking``, :func:`ndf2hf.masking.masking_analysis`):
+    exact curves, and orientation-resolved masking and G2 from one cast."""
     import numpy as np
 
     from ndf2hf.g2 import g2_pairs
@@ -277,7 +280,7 @@ def analyse(out: Path, job, h, details: dict | None = None, *, masking: _Backgro
         from ndf2hf.g2 import g2_to_csv
         from ndf2hf.masking import masking_curves_to_csv
 
-        # one cast: curves, orientation-resolved masking and G2 share every direction's rays
+        # exact curves; one cast for orientation-resolved masking and G2 (every direction's rays shared)
         m = masking.get() if masking is not None else _masking(job, h)
         masking_curves_to_csv(m.curves, out / "masking.csv")
         plotting.save(plotting.plot_masking(m.curves), out / "masking.png")

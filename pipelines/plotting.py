@@ -559,20 +559,28 @@ def plot_g2(table: dict, *, title: str = "joint masking-shadowing G2: Smith's fo
     return fig
 
 
-def plot_masking(curves: dict, *, title: str = "masking: measured G1 against Smith") -> Figure:
-    """Measured masking (ray cast on the heightfield, markers) against the target's Smith G1
-    (lines), one colour per incidence azimuth; ``curves`` from :func:`ndf2hf.masking.masking_curves`."""
+def plot_masking(curves: dict, *, title: str = "masking: the surface's G1 against Smith") -> Figure:
+    """The surface's masking (markers) against the target's Smith G1 (lines), one colour per
+    incidence azimuth; ``curves`` from :func:`ndf2hf.masking.masking_curves` or
+    :func:`ndf2hf.masking.masking_analysis`. Open circles are ``curves["measured"]`` (the exact G1 of
+    the surface's own facets, or the ray cast, as ``curves["source"]`` says); crosses, where the
+    exact curves are shown, the ray-cast G1 of the directions that were cast."""
     n_t, n_p = curves["shape"]
     theta = np.asarray(curves["theta"]).reshape(n_t, n_p)
     phi = np.asarray(curves["phi"]).reshape(n_t, n_p)
     meas = np.asarray(curves["measured"]).reshape(n_t, n_p)
     smith = np.asarray(curves["smith"]).reshape(n_t, n_p)
+    exact = curves.get("source") == "exact"
+    ray = np.asarray(curves["raycast"]).reshape(n_t, n_p) if exact and "raycast" in curves else None
+    what = "surface (exact)" if exact else "ray cast"
     fig, ax = plt.subplots(figsize=(7, 4.4), layout="constrained")
     palette = plt.get_cmap("tab10")
     for j in range(n_p):
         c = palette(j % 10)
         ax.plot(theta[:, j], smith[:, j], "-", color=c, label=f"Smith, phi {phi[0, j]:g} deg")
-        ax.plot(theta[:, j], meas[:, j], "o", color=c, ms=4, mfc="none", label=f"measured, phi {phi[0, j]:g} deg")
+        ax.plot(theta[:, j], meas[:, j], "o", color=c, ms=4, mfc="none", label=f"{what}, phi {phi[0, j]:g} deg")
+        if ray is not None and np.isfinite(ray[:, j]).any():
+            ax.plot(theta[:, j], ray[:, j], "x", color=c, ms=5, label=f"ray cast, phi {phi[0, j]:g} deg")
     ax.set_xlabel("incidence theta_i (deg)")
     ax.set_ylabel("G1 (visible fraction of projected area)")
     ax.set_ylim(min(0.0, float(np.nanmin(meas)) - 0.02), 1.02)
@@ -583,7 +591,7 @@ def plot_masking(curves: dict, *, title: str = "masking: measured G1 against Smi
 
 
 def plot_masking_overlay(named: Sequence[tuple[str, dict]], *, phi_index: int = 0) -> Figure:
-    """Several surfaces' measured G1 at one azimuth, over the (common) Smith G1."""
+    """Several surfaces' G1 (``curves["measured"]``) at one azimuth, over the (common) Smith G1."""
     fig, ax = plt.subplots(figsize=(7, 4.4), layout="constrained")
     palette = plt.get_cmap("tab10")
     for i, (name, c) in enumerate(named):

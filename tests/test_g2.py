@@ -88,7 +88,12 @@ def test_analysis_g2_shares_the_cast():
     r = G.g2_table(h, GGXTarget(0.5), pairs=pairs, n_samples=5000, rng=4)
     for k in r.table:
         np.testing.assert_array_equal(a.g2.table[k], r.table[k])
-    assert a.n_directions_cast == 18 * 3 + 2  # phi_o = 180 only is new
+    # cast: the 6 orientation directions (60 and 75 at phi 0 among them) and phi_o = 180 at 60, 75
+    assert a.n_directions_cast == 6 + 2
+    b = M.masking_analysis(h, GGXTarget(0.5), g2_pairs=pairs, n_samples=5000, rng=4, curves="raycast")
+    for k in r.table:
+        np.testing.assert_array_equal(b.g2.table[k], r.table[k])
+    assert b.n_directions_cast == 18 * 3 + 2  # with the curve directions cast, phi_o = 180 only is new
 
 
 def test_bad_pairs():

@@ -182,7 +182,9 @@ def test_gaussian_surface_matches_smith_beckmann():
     c = M.masking_curves(h, BeckmannTarget(alpha), theta_deg=np.arange(0, 71, 10), phi_deg=(0, 45, 90))
     assert c["shape"] == (8, 3) and c["measured"].shape == (24,)
     np.testing.assert_allclose(c["measured"], c["smith"], rtol=0.02)
-    np.testing.assert_allclose(c["measured"], c["projected"], rtol=0, atol=2e-3)
+    np.testing.assert_array_equal(c["measured"], c["raycast"])
+    assert c["source"] == "raycast"
+    np.testing.assert_allclose(c["raycast"], c["surface"], rtol=0, atol=2e-3)
     assert c["g1_rmse"] < 0.01
     assert c["smith"].min() < 0.94  # masking is not negligible at 70 degrees
 
@@ -227,7 +229,8 @@ def test_curves_table_and_csv(tmp_path):
 
     df = pd.read_csv(path)
     assert list(df.columns) == list(M.MASKING_CSV_COLUMNS)
-    np.testing.assert_array_equal(df["g1_measured"].to_numpy(), c["measured"])
+    np.testing.assert_array_equal(df["g1_raycast"].to_numpy(), c["raycast"])
+    np.testing.assert_array_equal(df["g1_surface"].to_numpy(), c["surface"])
     pd.DataFrame(c["table"]).to_csv(io.StringIO(), index=False)
 
 
@@ -452,40 +455,106 @@ PIPELINE_ORIENT = [(t, p) for t in (60.0, 75.0, 85.0) for p in (0.0, 90.0)]
 
 
 def test_analysis_equals_separate_curves_and_orientation():
+    """``curves="raycast"``: the previous analysis, every curve direction cast."""
     h = gaussian_heightfield(24, rng=4, alpha=0.6, correlation_length=2.0)
     tgt = GGXTarget(0.6)
     a = M.masking_analysis(h, tgt, theta_deg=PIPELINE_THETA, phi_deg=(0, 45, 90),
-                           orientation_directions=PIPELINE_ORIENT, n_samples=3000, rng=5)
+                           orientation_directions=PIPELINE_ORIENT, curves="raycast", n_samples=3000, rng=5)
     assert a.n_directions_cast == 18 * 3  # the orientation directions are among the curves': cast once
     c = M.masking_curves(h, tgt, theta_deg=PIPELINE_THETA, phi_deg=(0, 45, 90), n_samples=3000, rng=5)
     o = M.masking_by_orientation(h, PIPELINE_ORIENT, n_samples=3000, rng=5)
-    for k in ("measured", "smith", "projected", "theta", "phi"):
+    for k in ("measured", "smith", "surface", "raycast", "theta", "phi"):
         np.testing.assert_array_equal(a.curves[k], c[k])
-    assert a.curves["shape"] == c["shape"] == (18, 3)
+    assert a.curves["shape"] == c["shape"] == (18, 3) and a.curves["source"] == c["source"] == "raycast"
     for k in c["table"]:
         np.testing.assert_array_equal(a.curves["table"][k], c["table"][k])
     for k in ("g1_by_bin", "g1_by_bin_split", "front_projected_by_bin", "overall", "orientation_spread",
               "theta", "phi"):
         np.testing.assert_array_equal(a.orientation[k], o[k])
     assert a.orientation_spread_rms == o["orientation_spread_rms"]
+    # the cast directions are the curve directions here, so the sampling error is the curves'
     assert (a.g1_rmse, a.g1_max_abs, a.g1_sampling_rmse) == (c["g1_rmse"], c["g1_max_abs"], c["sampling_rmse"])
     assert a.n_rays == R.sample_points(h.shape, n_samples=3000).size == 2 * 24 * 24 and set(a.metrics()) >= {"g1_rmse", "g1_sampling_rmse", "n_rays"}
     # the previous kernel gives the same analysis
-    b = M.masking_analysis(h, tgt, theta_deg=PIPELINE_THETA, orientation_directions=PIPELINE_ORIENT,
+    b = M.masking_analysis(h, tgt, theta_deg=PIPELINE_THETA, orientation_directions=PIPELINE_ORIENT, curves="raycast",
                            n_samples=3000, rng=5, method="global")
     np.testing.assert_array_equal(b.curves["measured"], a.curves["measured"])
+    with pytest.raises(ValueError, match="curves"):
+        M.masking_analysis(h, tgt, curves="measured")
+
+
+def test_exact_curves_equal_the_ray_cast_within_its_sampling_error():
+    """The default analysis takes the curves from the exact identity and casts only the orientation
+    and G2 directions; the ray-cast curves agree with the exact ones within the sampling error, and
+    ``g1_sampling_rmse`` is measured on the directions cast. Orientation and G2 are unchanged."""
+    from ndf2hf.g2 import g2_pairs
+
+    h = gaussian_heightfield(32, rng=6, alpha=0.5, correlation_length=3.0)
+    tgt = GGXTarget(0.5)
+    kw = dict(theta_deg=PIPELINE_THETA, phi_deg=(0, 45, 90), orientation_directions=PIPELINE_ORIENT,
+              g2_pairs=g2_pairs(), n_samples=20000, rng=3)
+    e = M.masking_analysis(h, tgt, **kw)
+    r = M.masking_analysis(h, tgt, curves="raycast", **kw)
+    assert e.curves["source"] == "exact" and r.curves["source"] == "raycast"
+    # exact: the surface's own G1, Smith's formula on its facets
+    np.testing.assert_array_equal(e.curves["measured"], e.curves["surface"])
+    np.testing.assert_array_equal(e.curves["surface"], M.smith_g1_heightfield(h, e.curves["theta"], e.curves["phi"]))
+    np.testing.assert_array_equal(e.curves["surface"], r.curves["surface"])
+    # pointwise: 3e-3 at most here (85 degrees), the RMS 6e-4
+    np.testing.assert_allclose(r.curves["raycast"], e.curves["surface"], rtol=0, atol=5e-3)
+    assert r.curves["sampling_rmse"] < 2e-3 and abs(e.g1_rmse - r.g1_rmse) < 2e-3
+    # only the orientation and G2 directions are cast: 4 theta x 4 phi (the orientation ones among them)
+    dirs = {(float(t), float(p)) for t, p in zip(e.sampling["theta"], e.sampling["phi"])}
+    assert e.n_directions_cast == len(dirs) == 16 and r.n_directions_cast == 18 * 3 + 8
+    assert dirs == {(t, p) for t in (30.0, 60.0, 75.0, 85.0) for p in (0.0, 90.0, 180.0, 270.0)}
+    np.testing.assert_array_equal(e.sampling["surface"], M.smith_g1_heightfield(h, e.sampling["theta"], e.sampling["phi"]))
+    meas = M.masking_measured(h, np.stack([e.sampling["theta"], e.sampling["phi"]], axis=-1), n_samples=20000, rng=3)
+    np.testing.assert_array_equal(e.sampling["raycast"], meas)
+    assert e.g1_sampling_rmse == pytest.approx(float(np.sqrt(np.mean((meas - e.sampling["surface"]) ** 2))), rel=1e-12)
+    assert 0 < e.g1_sampling_rmse < 2e-3
+    # the table: ray-cast G1 where a curve direction was cast (theta 30, 60, 75, 85 at phi 0, 90), NaN elsewhere
+    tab = e.curves["table"]
+    cast_row = np.isfinite(tab["g1_raycast"])
+    assert cast_row.sum() == 8 and set(tab["theta_i_deg"][cast_row]) == {30.0, 60.0, 75.0, 85.0}
+    np.testing.assert_array_equal(tab["g1_raycast"][cast_row], r.curves["raycast"][cast_row])
+    d = tab["g1_raycast"][cast_row] - tab["g1_surface"][cast_row]  # the curves' own: over those 8
+    assert e.curves["sampling_rmse"] == pytest.approx(float(np.sqrt(np.mean(d * d))), rel=1e-12)
+    # orientation-resolved masking and G2 do not depend on which curves are cast
+    for k in ("g1_by_bin_split", "overall", "orientation_spread"):
+        np.testing.assert_array_equal(e.orientation[k], r.orientation[k])
+    for k in e.g2.table:
+        np.testing.assert_array_equal(e.g2.table[k], r.g2.table[k])
+    assert set(e.metrics()) == set(r.metrics()) >= {"g1_rmse", "g1_max_abs", "g1_sampling_rmse", "n_rays",
+                                                    "g1_orientation_spread", "g2_rmse_uncorrelated"}
+    assert e.n_rays == r.n_rays == R.sample_points(h.shape, n_samples=20000).size
+    # same seed, same results, bit for bit
+    again = M.masking_analysis(h, tgt, **kw)
+    assert again.metrics() == e.metrics()
+    for k in e.curves["table"]:
+        np.testing.assert_array_equal(again.curves["table"][k], e.curves["table"][k])
 
 
 def test_analysis_directions_not_in_the_curves_are_cast_too():
     h = np.random.default_rng(2).random((8, 8))
     a = M.masking_analysis(h, BeckmannTarget(0.4), theta_deg=[0, 50], phi_deg=[0], orientation_directions=[(70, 33)],
-                           n_samples=512)
+                           n_samples=512, curves="raycast")
     assert a.n_directions_cast == 3
+    # exact curves: only the orientation direction is cast
+    e = M.masking_analysis(h, BeckmannTarget(0.4), theta_deg=[0, 50], phi_deg=[0], orientation_directions=[(70, 33)],
+                           n_samples=512)
+    assert e.n_directions_cast == 1
+    np.testing.assert_array_equal(e.orientation["g1_by_bin_split"], a.orientation["g1_by_bin_split"])
     o = M.masking_by_orientation(h, [(70, 33)], n_samples=512)
     np.testing.assert_array_equal(a.orientation["g1_by_bin_split"], o["g1_by_bin_split"])
     empty = M.masking_analysis(h, BeckmannTarget(0.4), theta_deg=[0, 50], phi_deg=[0], orientation_directions=[],
-                               n_samples=512)
+                               n_samples=512, curves="raycast")
     assert empty.orientation["overall"].shape == (0,) and math.isnan(empty.orientation_spread_rms)
+    # exact curves and nothing else: no rays at all
+    none = M.masking_analysis(h, BeckmannTarget(0.4), theta_deg=[0, 50], phi_deg=[0], orientation_directions=[],
+                              n_samples=512)
+    assert none.n_directions_cast == 0 and none.n_rays == 0 and math.isnan(none.g1_sampling_rmse)
+    assert np.isnan(none.curves["raycast"]).all() and math.isnan(none.orientation_spread_rms)
+    np.testing.assert_array_equal(none.curves["measured"], empty.curves["surface"])
 
 
 def test_default_n_samples():
@@ -499,17 +568,26 @@ def test_default_n_samples():
 @pytest.mark.parametrize("n", [8, 32, 128])
 @pytest.mark.parametrize("rng", [None, 0])
 def test_default_sampling_is_accurate_at_every_size(n, rng):
-    """g1_sampling_rmse (ray cast minus the exact G1 of the surface's own facets) <= 2e-3 by default.
+    """g1_sampling_rmse (ray cast minus the exact G1 of the surface's own facets) <= 2e-3 by default,
+    over the directions the pipeline's analysis casts (orientation and G2: 16 directions at 30-85
+    degrees) and over the curve directions when those are cast (``curves="raycast"``).
 
-    Observed on GGX 0.5 projection surfaces: 1.4e-4 (8^2), 1.5e-4 (32^2), 8e-4 (128^2), 6e-4
-    (256^2), 5e-4 (512^2), 1.1e-3 (1024^2); before, a 32^2 field got 2048 rays and was 0.048 off.
+    Observed on Gaussian surfaces over the 16 directions: 1.0e-4 (8^2), 7e-5 (32^2), 3e-4 (128^2),
+    5e-4 (256^2), 2-4e-4 (512^2), 6e-4 (1024^2); over the 54 curve directions on GGX 0.5 projection
+    surfaces: 1.4e-4 (8^2), 1.5e-4 (32^2), 8e-4 (128^2), 6e-4 (256^2), 5e-4 (512^2), 1.1e-3
+    (1024^2); before the default sampling, a 32^2 field got 2048 rays and was 0.048 off.
     """
+    from ndf2hf.g2 import g2_pairs
+
     h = gaussian_heightfield(n, rng=n, alpha=0.5, correlation_length=min(4.0, n / 4))
     a = M.masking_analysis(h, GGXTarget(0.5), theta_deg=PIPELINE_THETA, orientation_directions=PIPELINE_ORIENT,
-                           rng=rng)
-    assert a.n_rays == M.default_n_samples(h.shape)
+                           g2_pairs=g2_pairs(), rng=rng)
+    assert a.n_rays == M.default_n_samples(h.shape) and a.n_directions_cast == 16
     assert a.g1_sampling_rmse <= 2e-3
-    assert a.curves["projected"].min() < 0.8  # real masking at grazing incidence
+    assert a.curves["surface"].min() < 0.8  # real masking at grazing incidence
+    r = M.masking_analysis(h, GGXTarget(0.5), theta_deg=PIPELINE_THETA, orientation_directions=PIPELINE_ORIENT,
+                           curves="raycast", rng=rng)
+    assert r.g1_sampling_rmse <= 2e-3
 
 
 # --- Smith Lambda, duck typing ---------------------------------------------------------------
