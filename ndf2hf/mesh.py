@@ -74,15 +74,20 @@ def tile_heights(h, *, boundary: str = "open", tiles: int = 1) -> np.ndarray:
 
 
 def grid_faces(nvy: int, nvx: int) -> np.ndarray:
-    """Faces of a ``nvy`` x ``nvx`` vertex grid (row-major vertex ids), shape ``(2 * cells, 3)``."""
-    r, c = np.mgrid[0 : nvy - 1, 0 : nvx - 1]
-    p00 = (r * nvx + c).reshape(-1)
-    p10 = p00 + 1
-    p01 = p00 + nvx
-    p11 = p01 + 1
-    t1 = np.stack([p00, p10, p11], axis=-1)
-    t2 = np.stack([p00, p11, p01], axis=-1)
-    return np.stack([t1, t2], axis=1).reshape(-1, 3).astype(np.int64)
+    """Faces of a ``nvy`` x ``nvx`` vertex grid (row-major vertex ids), shape ``(2 * cells, 3)``.
+
+    Written into one array (no temporaries of its size: at 1024^2 the faces are 48 MB, and fresh
+    memory is what costs, up to seconds when the kernel compacts pages for it)."""
+    p00 = np.arange(nvy - 1, dtype=np.int64)[:, None] * nvx + np.arange(nvx - 1, dtype=np.int64)[None, :]
+    out = np.empty((nvy - 1, nvx - 1, 2, 3), dtype=np.int64)
+    t1, t2 = out[:, :, 0], out[:, :, 1]
+    t1[..., 0] = p00  # T1 = (p00, p10, p11)
+    np.add(p00, 1, out=t1[..., 1])
+    np.add(p00, nvx + 1, out=t1[..., 2])
+    t2[..., 0] = p00  # T2 = (p00, p11, p01)
+    t2[..., 1] = t1[..., 2]
+    np.add(p00, nvx, out=t2[..., 2])
+    return out.reshape(-1, 3)
 
 
 def tile_copies(*, boundary: str = "open", tiles: int = 1) -> list[tuple[int, int, bool, bool]]:
@@ -139,8 +144,11 @@ def heightfield_mesh(h, *, dx: float = 1.0, boundary: str = "open", tiles: int =
     dx = check_dx(dx)
     hv = tile_heights(h, boundary=boundary, tiles=tiles)
     nvy, nvx = hv.shape
-    row, col = np.mgrid[0:nvy, 0:nvx]
-    vertices = np.stack([col * dx, row * dx, hv], axis=-1).reshape(-1, 3).astype(np.float64)
+    vertices = np.empty((nvy, nvx, 3))  # filled in place: no temporaries of its size
+    vertices[..., 0] = np.arange(nvx) * dx
+    vertices[..., 1] = (np.arange(nvy) * dx)[:, None]
+    vertices[..., 2] = hv
+    vertices = vertices.reshape(-1, 3)
     if tiles == 1:
         return vertices, grid_faces(nvy, nvx)
     ny, nx = np.shape(h)

@@ -3,10 +3,11 @@
 :func:`write_artifacts` writes the contract's files into a folder (the run recorder's) and returns
 the evaluation metrics; :func:`analyse` adds masking, rendered appearance and the mesh
 (``analysis.*``). The result's NDF is measured once here and shared by the files and metrics.
-:func:`write_artifacts` starts the masking cast in a background thread as soon as it has the
-heightfield (its kernels release the GIL), writes the other files and renders meanwhile, and
-:func:`analyse` collects it; the results are those of an in-line analysis. (Rendering in the
-background too was slower: Mitsuba's scene build holds the GIL, so the writing waited.)
+:func:`write_artifacts` starts the masking cast and the render in background threads as soon as
+it has the heightfield (the cast's kernels release the GIL; Mitsuba's scene build holds it), writes
+the other files meanwhile, and :func:`analyse` collects them; the results
+are those of an in-line analysis. (Rendering in the background was slower while the cast was
+large: 62 directions then, 16 now that the curves are exact.)
 
 To add a per-run analysis (two files): a function in the core (``ndf2hf/``) that measures it, and
 here an ``analysis.*`` key in :class:`AnalysisConf` plus a block in :func:`analyse` that writes its
@@ -97,8 +98,10 @@ def write_artifacts(out: Path, job, result, details: dict | None = None) -> dict
     c = job.conf
     out.mkdir(parents=True, exist_ok=True)
     h = np.asarray(result.heightfield, dtype=np.float64)
-    # the cast runs in the background while this thread writes and renders (its kernels release the GIL)
+    # the cast and the render run in the background while this thread writes (the cast's kernels
+    # release the GIL; Mitsuba's scene build holds it, the rest of the render shares it)
     masking = _Background(_masking, job, h) if _masking_wanted(c) else None
+    rendering = _Background(_render, job, h) if _render_wanted(job) else None
     np.save(out / "heightfield.npy", h)
     from ndf2hf.geometry import facets
 
@@ -133,14 +136,15 @@ def write_artifacts(out: Path, job, result, details: dict | None = None) -> dict
         write_topography(out / "heightfield.nc", h, dx=job.dx, dy=job.dy, unit=job.target.unit, periodic=periodic)
         write_maps(out / "heightfield", h, dx=job.dx, dy=job.dy, unit=job.target.unit, periodic=periodic)
     metrics["height_min"], metrics["height_max"] = png_lo, png_hi
-    metrics.update(analyse(out, job, h, details, masking=masking))
+    metrics.update(analyse(out, job, h, details, masking=masking, rendering=rendering))
     return metrics
 
 
 class _Background:
     """``fn(*args)`` in a daemon thread, started at once; :meth:`get` waits and returns its result
-    (or raises its exception). The ray cast releases the GIL, so it runs beside the single-threaded
-    work of :func:`write_artifacts` (figures, PNG, evaluation); its result does not depend on it."""
+    (or raises its exception). The ray cast releases the GIL and the render does for part of its
+    time, so they run beside the single-threaded work of :func:`write_artifacts` (figures, PNG,
+    evaluation); their results do not depend on it."""
 
     def __init__(self, fn, *args):
         import threading
@@ -165,6 +169,14 @@ class _Background:
 
 def _masking_wanted(c) -> bool:
     return bool(c.analysis.masking) and c.boundary == "periodic"
+
+
+def _render_wanted(job) -> bool:
+    """Whether :func:`analyse` renders (``analysis.render`` not off, Mitsuba installed, a target
+    with a Mitsuba BSDF); :func:`analyse` says why not."""
+    from . import render
+
+    return job.conf.analysis.render != "off" and render.mitsuba_available() and job.target.bsdf() is not None
 
 
 def _render(job, h):
@@ -236,14 +248,16 @@ def render_tiles(h) -> int:
     return 3 if 2 * 9 * h.size <= MAX_RENDER_TRIANGLES else 1
 
 
-def analyse(out: Path, job, h, details: dict | None = None, *, masking: _Background | None = None) -> dict[str, float]:
+def analyse(out: Path, job, h, details: dict | None = None, *, masking: _Background | None = None,
+            rendering: _Background | None = None) -> dict[str, float]:
     """Masking against Smith G1, rendered appearance and the mesh export (``analysis.*``); writes
     ``masking.csv``/``.png``, ``brdf.csv``, ``appearance.png`` and ``heightfield.<ply|obj>``.
 
     ``details``, if given, receives what was measured (``masking``: the masking curves,
     ``orientation``: masking by facet orientation, ``brdf``: the BRDF table) for callers that
     compare surfaces (:mod:`pipelines.ambiguity`). ``masking``: the masking analysis already
-    started in the background (:func:`write_artifacts`), else it is measured here."""
+    started in the background (:func:`write_artifacts`), else it is measured here; ``rendering``
+    likewise for the renders."""
     details = {} if details is None else details
     from . import plotting
 
@@ -268,7 +282,7 @@ def analyse(out: Path, job, h, details: dict | None = None, *, masking: _Backgro
         elif job.target.bsdf() is None:  # Mitsuba is not imported for targets it cannot render
             _say_once("render-target", "rendered appearance needs a target with a Mitsuba BSDF (beckmann, ggx): skipped")
         else:
-            pairs = _render(job, h)
+            pairs = rendering.get() if rendering is not None else _render(job, h)
             table = render.brdf_table(pairs)
             table.to_csv(out / "brdf.csv", index=False)
             plotting.save(plotting.plot_appearance(render.appearance_figure_data(pairs=pairs)), out / "appearance.png")
