@@ -96,7 +96,7 @@ from .directions import DEG as _DEG
 from .directions import check_directions as _check_directions
 from .directions import direction_grid
 from .directions import omega as _omega
-from .geometry import check_dx, check_heightfield, facets
+from .geometry import check_dx, check_heightfield, facet_slopes
 from .raycast import (
     METHODS,
     SamplePoints,
@@ -255,12 +255,13 @@ class _Cast:
         return self.cache["own_g1"]
 
 
-def _cast(h, dx, theta, phi, points, *, reference=False, workers=None, method="tiled", facets_of_h=None,
+def _cast(h, dx, theta, phi, points, *, reference=False, workers=None, method="tiled", slopes=None,
           own_g1=None) -> _Cast:
-    """Cast every direction once with the same points; facets computed once (or ``facets_of_h``, the
-    periodic facets of ``h``); ``own_g1``: :meth:`_Cast.own_g1` if the caller has it already."""
-    f = facets(h, boundary="periodic", dx=dx) if facets_of_h is None else facets_of_h
-    s_x, s_y = f.s_x[points.facet], f.s_y[points.facet]
+    """Cast every direction once with the same points; the facets' slopes computed once (or
+    ``slopes``, ``(s_x, s_y)`` of the periodic facets of ``h``); ``own_g1``: :meth:`_Cast.own_g1`
+    if the caller has it already."""
+    f_sx, f_sy = facet_slopes(h, boundary="periodic", dx=dx) if slopes is None else slopes
+    s_x, s_y = f_sx[points.facet], f_sy[points.facet]
     t_start = time.perf_counter()
     if theta.size == 0:  # nothing to cast (the exact curves alone)
         vis = np.zeros((0, points.size), np.uint8)
@@ -269,13 +270,13 @@ def _cast(h, dx, theta, phi, points, *, reference=False, workers=None, method="t
                         for q in range(theta.size)])
     else:
         vis = cast(h, points, np.stack([theta, phi], axis=-1).reshape(-1, 2), dx=dx, workers=workers,
-                   method=method, facet_slopes=(f.s_x, f.s_y))
+                   method=method, facet_slopes=(f_sx, f_sy))
     logger.debug(
         "masking: %d directions x %d sample points on %s in %.3f s (%s)",
         theta.size, points.size, h.shape, time.perf_counter() - t_start, "reference" if reference else method,
     )
     c = _Cast(theta=theta, phi=phi, points=points, vis=vis, s_x=s_x, s_y=s_y, dx=dx,
-              a_macro=h.size * dx * dx, facet_s_x=f.s_x, facet_s_y=f.s_y)
+              a_macro=h.size * dx * dx, facet_s_x=f_sx, facet_s_y=f_sy)
     if own_g1 is not None:
         c.cache["own_g1"] = own_g1
     return c
@@ -748,13 +749,12 @@ def masking_analysis(h, target, *, theta_deg=np.arange(0.0, 85.0 + 1e-9, 5.0), p
     cast_theta = np.array([k[0] for k in keys], dtype=np.float64)
     cast_phi = np.array([k[1] for k in keys], dtype=np.float64)
     # the exact G1 of every direction (curves and cast), one pass over the facets
-    f = facets(h, boundary="periodic", dx=dx)
-    own = smith_g1_facets(f.s_x, f.s_y, np.concatenate([c_theta, cast_theta]), np.concatenate([c_phi, cast_phi]),
+    slopes = facet_slopes(h, boundary="periodic", dx=dx)  # all the cast and the exact G1 need of the facets
+    own = smith_g1_facets(*slopes, np.concatenate([c_theta, cast_theta]), np.concatenate([c_phi, cast_phi]),
                           dx=dx, a_macro=h.size * dx * dx)
     own_curves, own_cast = own[:c_theta.size], own[c_theta.size:]
     pts = sample_points(h.shape, n_samples=n_samples, rng=rng)
-    c = _cast(h, dx, cast_theta, cast_phi, pts, workers=workers, method=method, facets_of_h=f, own_g1=own_cast)
-    del f
+    c = _cast(h, dx, cast_theta, cast_phi, pts, workers=workers, method=method, slopes=slopes, own_g1=own_cast)
     g1_cast = np.array([c.g1(q) for q in range(cast_theta.size)], dtype=np.float64)
     raycast = np.full(c_theta.size, math.nan)
     hit = curve_rows >= 0

@@ -58,7 +58,8 @@ from numba import njit
 from .threads import max_threads
 from .directions import DEG, check_directions, check_theta
 from .directions import omega as _omega
-from .geometry import check_dx, check_heightfield, facets
+from .geometry import check_dx, check_heightfield
+from .geometry import facet_slopes as _facet_slopes
 
 __all__ = [
     "METHODS",
@@ -557,8 +558,7 @@ def front_factor(s_x: np.ndarray, s_y: np.ndarray, omega) -> np.ndarray:
 
 def _front_factor(h: np.ndarray, dx: float, omega) -> np.ndarray:
     """:func:`front_factor` of the periodic facets of ``h``, shape ``(2 ny nx,)``."""
-    f = facets(h, boundary="periodic", dx=dx)
-    return front_factor(f.s_x, f.s_y, omega)
+    return front_factor(*_facet_slopes(h, boundary="periodic", dx=dx), omega)
 
 
 def _height_tol(h: np.ndarray, dx: float) -> float:
@@ -673,8 +673,7 @@ def cast(h, points: SamplePoints, directions, *, dx: float = 1.0, workers: int |
     method = _check_method(method)
     theta, phi, _ = check_directions(directions)
     if facet_slopes is None:
-        f = facets(h, boundary="periodic", dx=dx)
-        facet_slopes = (f.s_x, f.s_y)
+        facet_slopes = _facet_slopes(h, boundary="periodic", dx=dx)
     s_x, s_y = facet_slopes[0][points.facet], facet_slopes[1][points.facet]
     prep = _prepare(h, dx, method)
     out = np.empty((theta.size, points.size), dtype=np.uint8)

@@ -27,7 +27,7 @@ from numba import njit
 from scipy.special import erfc
 
 from .directions import check_theta
-from .geometry import check_dx, check_heightfield, facets, n_cells
+from .geometry import check_dx, check_heightfield, facet_slopes, n_cells
 from .ndf import NDF, uniform_edges
 
 __all__ = [
@@ -307,9 +307,9 @@ def smith_g1_heightfield(h, theta_i, phi_i, *, dx: float = 1.0, boundary: str = 
     """
     h = check_heightfield(h)
     dx = check_dx(dx)
-    f = facets(h, boundary=boundary, dx=dx)
+    s_x, s_y = facet_slopes(h, boundary=boundary, dx=dx)  # the slopes are all it needs of the facets
     ncy, ncx = n_cells(h.shape, boundary)
-    return smith_g1_facets(f.s_x, f.s_y, theta_i, phi_i, dx=dx, a_macro=ncy * ncx * dx * dx)
+    return smith_g1_facets(s_x, s_y, theta_i, phi_i, dx=dx, a_macro=ncy * ncx * dx * dx)
 
 
 def smith_g1_facets(s_x, s_y, theta_i, phi_i, *, dx: float, a_macro: float) -> np.ndarray:
