@@ -12,12 +12,17 @@ Rows per size:
 - ``old``: :mod:`ndf2hf.masking` as of ``--old-commit`` (loaded from git in this process): the
   global-max kernel, curves and orientation cast separately (the 6 orientation directions twice),
   ``min(2 N^2, 2^18)`` rays (the pipeline's ``masking_samples``), a random subset beyond that;
-- ``new, global kernel``: :func:`ndf2hf.masking.masking_analysis` with ``method="global"`` (the
-  shared cast and default sampling, the previous kernel), isolating the kernel's share;
-- ``new``: :func:`ndf2hf.masking.masking_analysis` with its defaults (max-pyramid kernel).
+- ``new, global kernel``: :func:`ndf2hf.masking.masking_analysis` with ``curves="raycast"`` and
+  ``method="global"`` (the shared cast and default sampling, the previous kernel), isolating the
+  kernel's share;
+- ``new``: :func:`ndf2hf.masking.masking_analysis` with ``curves="raycast"`` (every curve
+  direction cast, max-pyramid kernel);
+- ``exact curves``: :func:`ndf2hf.masking.masking_analysis` with its defaults, as a run calls it
+  without G2: the curves from the exact identity, only the 6 orientation directions cast.
 
-``g1_sampling_rmse`` is the RMS over the curve directions of the ray-cast G1 minus the exact G1 of
-the surface's own facets (``smith_g1_heightfield``). Seconds are wall time after a warm-up (numba
+``g1_sampling_rmse`` is the RMS over the directions cast of the ray-cast G1 minus the exact G1 of
+the surface's own facets (``smith_g1_heightfield``): the curve directions in the first three rows,
+the orientation directions in the last. Seconds are wall time after a warm-up (numba
 compilation excluded), on however many cores the machine gives the kernel's threads.
 """
 
@@ -65,9 +70,9 @@ def old_path(old, h, target):
     return n_samples, curves["sampling_rmse"]
 
 
-def new_path(h, target, method):
+def new_path(h, target, method, curves="raycast"):
     a = masking_analysis(h, target, theta_deg=THETA, phi_deg=PHI, orientation_directions=ORIENT, rng=0,
-                         method=method)
+                         method=method, curves=curves)
     return a.n_rays, a.g1_sampling_rmse
 
 
@@ -100,6 +105,7 @@ def main():
         if not args.skip_global:
             rows.append(("new, global kernel", lambda: new_path(h, target, "global")))
         rows.append(("new", lambda: new_path(h, target, "tiled")))
+        rows.append(("exact curves", lambda: new_path(h, target, "tiled", "exact")))
         for name, fn in rows:
             sec, (n_rays, rmse) = timed(fn)
             print(f"| {n} | {name} | {sec:.2f} | {n_rays:,} | {rmse:.2e} |", flush=True)
