@@ -5,9 +5,10 @@ the evaluation metrics; :func:`analyse` adds masking, rendered appearance and th
 (``analysis.*``). The result's NDF is measured once here and shared by the files and metrics.
 :func:`write_artifacts` starts the masking cast and the render in background threads as soon as
 it has the heightfield (the cast's kernels release the GIL; Mitsuba's scene build holds it), writes
-the other files meanwhile, and :func:`analyse` collects them; the results
-are those of an in-line analysis. (Rendering in the background was slower while the cast was
-large: 62 directions then, 16 now that the curves are exact.)
+the other files meanwhile, and :func:`analyse` collects them; the results are those of an in-line
+analysis. (Rendering in the background was measured slower while the cast had 62 directions; with
+16, now that the curves are exact, it was no slower and about 1 s sooner in most interleaved
+1024^2 runs on a shared 2-core machine, see README.)
 
 To add a per-run analysis (two files): a function in the core (``ndf2hf/``) that measures it, and
 here an ``analysis.*`` key in :class:`AnalysisConf` plus a block in :func:`analyse` that writes its
@@ -38,8 +39,9 @@ class AnalysisConf:
     facet orientation (``g1_orientation_spread``) with ``masking_samples`` rays per direction (null:
     enough that ``g1_sampling_rmse``, the ray-cast G1 of the directions cast minus the exact one,
     stays below 2e-3 at every size); ``g2``: joint masking-shadowing G2 on
-    :func:`ndf2hf.g2.g2_pairs` from the same cast (``g2.csv``, ``g2.png``, ``g2_rmse_*``). ``render``: ``auto`` (if Mitsuba is installed), ``on``
-    (required) or ``off``; ``render_spp`` samples per pixel, ``render_pixels`` per side.
+    :func:`ndf2hf.g2.g2_pairs` from the same cast (``g2.csv``, ``g2.png``, ``g2_rmse_*``).
+    ``render``: ``auto`` (if Mitsuba is installed), ``on`` (required) or ``off``; ``render_spp``
+    samples per pixel, ``render_pixels`` per side.
     ``mesh``: export the heightfield as ``ply``, ``obj`` or ``none``, for heightfields of at most
     ``mesh_max_points`` points (512^2: a 10 MB PLY; a 1024^2 one is 52 MB, which ``heightfield.npy``,
     8 MB, determines exactly: ``ndf2hf.mesh.export_mesh`` writes it from there).
@@ -99,7 +101,7 @@ def write_artifacts(out: Path, job, result, details: dict | None = None) -> dict
     out.mkdir(parents=True, exist_ok=True)
     h = np.asarray(result.heightfield, dtype=np.float64)
     # the cast and the render run in the background while this thread writes (the cast's kernels
-    # release the GIL; Mitsuba's scene build holds it, the rest of the render shares it)
+    # release the GIL; the render competes for it, Mitsuba's scene build holds it)
     masking = _Background(_masking, job, h) if _masking_wanted(c) else None
     rendering = _Background(_render, job, h) if _render_wanted(job) else None
     np.save(out / "heightfield.npy", h)
@@ -142,9 +144,9 @@ def write_artifacts(out: Path, job, result, details: dict | None = None) -> dict
 
 class _Background:
     """``fn(*args)`` in a daemon thread, started at once; :meth:`get` waits and returns its result
-    (or raises its exception). The ray cast releases the GIL and the render does for part of its
-    time, so they run beside the single-threaded work of :func:`write_artifacts` (figures, PNG,
-    evaluation); their results do not depend on it."""
+    (or raises its exception). The ray cast's kernels release the GIL; the render competes for it
+    (Mitsuba's scene build holds it). Both run beside the single-threaded work of
+    :func:`write_artifacts` (figures, PNG, evaluation); their results do not depend on it."""
 
     def __init__(self, fn, *args):
         import threading

@@ -491,8 +491,8 @@ def test_exact_curves_equal_the_ray_cast_within_its_sampling_error():
 
     h = gaussian_heightfield(32, rng=6, alpha=0.5, correlation_length=3.0)
     tgt = GGXTarget(0.5)
-    kw = dict(theta_deg=PIPELINE_THETA, phi_deg=(0, 45, 90), orientation_directions=PIPELINE_ORIENT,
-              g2_pairs=g2_pairs(), n_samples=20000, rng=3)
+    kw = {"theta_deg": PIPELINE_THETA, "phi_deg": (0, 45, 90), "orientation_directions": PIPELINE_ORIENT,
+          "g2_pairs": g2_pairs(), "n_samples": 20000, "rng": 3}
     e = M.masking_analysis(h, tgt, **kw)
     r = M.masking_analysis(h, tgt, curves="raycast", **kw)
     assert e.curves["source"] == "exact" and r.curves["source"] == "raycast"
@@ -507,7 +507,8 @@ def test_exact_curves_equal_the_ray_cast_within_its_sampling_error():
     dirs = {(float(t), float(p)) for t, p in zip(e.sampling["theta"], e.sampling["phi"])}
     assert e.n_directions_cast == len(dirs) == 16 and r.n_directions_cast == 18 * 3 + 8
     assert dirs == {(t, p) for t in (30.0, 60.0, 75.0, 85.0) for p in (0.0, 90.0, 180.0, 270.0)}
-    np.testing.assert_array_equal(e.sampling["surface"], M.smith_g1_heightfield(h, e.sampling["theta"], e.sampling["phi"]))
+    exact = M.smith_g1_heightfield(h, e.sampling["theta"], e.sampling["phi"])
+    np.testing.assert_array_equal(e.sampling["surface"], exact)
     meas = M.masking_measured(h, np.stack([e.sampling["theta"], e.sampling["phi"]], axis=-1), n_samples=20000, rng=3)
     np.testing.assert_array_equal(e.sampling["raycast"], meas)
     assert e.g1_sampling_rmse == pytest.approx(float(np.sqrt(np.mean((meas - e.sampling["surface"]) ** 2))), rel=1e-12)
