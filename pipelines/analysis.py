@@ -3,10 +3,12 @@
 :func:`write_artifacts` writes the contract's files into a folder (the run recorder's) and returns
 the evaluation metrics; :func:`analyse` adds masking, rendered appearance and the mesh
 (``analysis.*``). The result's NDF is measured once here and shared by the files and metrics.
-:func:`write_artifacts` starts the masking cast in a background thread as soon as it has the
-heightfield (its kernels release the GIL), writes the other files and renders meanwhile, and
-:func:`analyse` collects it; the results are those of an in-line analysis. (Rendering in the
-background too was slower: Mitsuba's scene build holds the GIL, so the writing waited.)
+:func:`write_artifacts` starts the masking cast and the render in background threads as soon as
+it has the heightfield (the cast's kernels release the GIL; Mitsuba's scene build holds it), writes
+the other files meanwhile, and :func:`analyse` collects them; the results are those of an in-line
+analysis. (Rendering in the background was measured slower while the cast had 62 directions; with
+16, now that the curves are exact, it was no slower and about 1 s sooner in most interleaved
+1024^2 runs on a shared 2-core machine, see README.)
 
 To add a per-run analysis (two files): a function in the core (``ndf2hf/``) that measures it, and
 here an ``analysis.*`` key in :class:`AnalysisConf` plus a block in :func:`analyse` that writes its
@@ -30,12 +32,16 @@ class AnalysisConf:
     """What each run measures on its heightfield besides the NDF (``ndf2hf.masking``,
     ``pipelines.render``, ``ndf2hf.mesh``).
 
-    ``masking``: ray-cast masking against the target's Smith G1 (periodic runs only) on incidences
-    0..85 degrees every ``masking_theta_step`` at azimuths ``masking_phi``, with ``masking_samples``
-    points (null: enough that the sampling error ``g1_sampling_rmse`` stays below 2e-3 at every
-    size); ``g2``: joint masking-shadowing G2 on :func:`ndf2hf.g2.g2_pairs` from the same cast
-    (``g2.csv``, ``g2.png``, ``g2_rmse_*``). ``render``: ``auto`` (if Mitsuba is installed), ``on``
-    (required) or ``off``; ``render_spp`` samples per pixel, ``render_pixels`` per side.
+    ``masking`` (periodic runs only): the surface's masking G1 against the target's Smith G1 on
+    incidences 0..85 degrees every ``masking_theta_step`` at azimuths ``masking_phi``, from the
+    exact visible-area identity (Smith's formula on the surface's own facets, which the ray cast
+    converges to; ``g1_rmse``, ``masking.csv``, ``masking.png``), and ray-cast masking resolved by
+    facet orientation (``g1_orientation_spread``) with ``masking_samples`` rays per direction (null:
+    enough that ``g1_sampling_rmse``, the ray-cast G1 of the directions cast minus the exact one,
+    stays below 2e-3 at every size); ``g2``: joint masking-shadowing G2 on
+    :func:`ndf2hf.g2.g2_pairs` from the same cast (``g2.csv``, ``g2.png``, ``g2_rmse_*``).
+    ``render``: ``auto`` (if Mitsuba is installed), ``on`` (required) or ``off``; ``render_spp``
+    samples per pixel, ``render_pixels`` per side.
     ``mesh``: export the heightfield as ``ply``, ``obj`` or ``none``, for heightfields of at most
     ``mesh_max_points`` points (512^2: a 10 MB PLY; a 1024^2 one is 52 MB, which ``heightfield.npy``,
     8 MB, determines exactly: ``ndf2hf.mesh.export_mesh`` writes it from there).
@@ -97,8 +103,10 @@ def write_artifacts(out: Path, job, result, details: dict | None = None, *, draw
     c = job.conf
     out.mkdir(parents=True, exist_ok=True)
     h = np.asarray(result.heightfield, dtype=np.float64)
-    # the cast runs in the background while this thread writes and renders (its kernels release the GIL)
+    # the cast and the render run in the background while this thread writes (the cast's kernels
+    # release the GIL; the render competes for it, Mitsuba's scene build holds it)
     masking = _Background(_masking, job, h) if _masking_wanted(c) else None
+    rendering = _Background(_render, job, h) if _render_wanted(job) else None
     np.save(out / "heightfield.npy", h)
     from ndf2hf.geometry import facets
 
@@ -140,14 +148,15 @@ def write_artifacts(out: Path, job, result, details: dict | None = None, *, draw
         write_topography(out / "heightfield.nc", h, dx=job.dx, dy=job.dy, unit=job.target.unit, periodic=periodic)
         write_maps(out / "heightfield", h, dx=job.dx, dy=job.dy, unit=job.target.unit, periodic=periodic)
     metrics["height_min"], metrics["height_max"] = png_lo, png_hi
-    metrics.update(analyse(out, job, h, details, masking=masking))
+    metrics.update(analyse(out, job, h, details, masking=masking, rendering=rendering))
     return metrics
 
 
 class _Background:
     """``fn(*args)`` in a daemon thread, started at once; :meth:`get` waits and returns its result
-    (or raises its exception). The ray cast releases the GIL, so it runs beside the single-threaded
-    work of :func:`write_artifacts` (figures, PNG, evaluation); its result does not depend on it."""
+    (or raises its exception). The ray cast's kernels release the GIL; the render competes for it
+    (Mitsuba's scene build holds it). Both run beside the single-threaded work of
+    :func:`write_artifacts` (figures, PNG, evaluation); their results do not depend on it."""
 
     def __init__(self, fn, *args):
         import threading
@@ -174,6 +183,14 @@ def _masking_wanted(c) -> bool:
     return bool(c.analysis.masking) and c.boundary == "periodic"
 
 
+def _render_wanted(job) -> bool:
+    """Whether :func:`analyse` renders (``analysis.render`` not off, Mitsuba installed, a target
+    with a Mitsuba BSDF); :func:`analyse` says why not."""
+    from . import render
+
+    return job.conf.analysis.render != "off" and render.mitsuba_available() and job.target.bsdf() is not None
+
+
 def _render(job, h):
     """The heightfield beside its target's BRDF for the default light / view pairs (``analysis.render``)."""
     from . import render
@@ -185,8 +202,8 @@ def _render(job, h):
 
 
 def _masking(job, h):
-    """The run's masking analysis (``analysis.masking``): curves, orientation-resolved masking and
-    G2 from one cast (:func:`ndf2hf.masking.masking_analysis`)."""
+    """The run's masking analysis (``analysis.masking``, :func:`ndf2hf.masking.masking_analysis`):
+    exact curves, and orientation-resolved masking and G2 from one cast."""
     import numpy as np
 
     from ndf2hf.g2 import g2_pairs
@@ -243,14 +260,16 @@ def render_tiles(h) -> int:
     return 3 if 2 * 9 * h.size <= MAX_RENDER_TRIANGLES else 1
 
 
-def analyse(out: Path, job, h, details: dict | None = None, *, masking: _Background | None = None) -> dict[str, float]:
+def analyse(out: Path, job, h, details: dict | None = None, *, masking: _Background | None = None,
+            rendering: _Background | None = None) -> dict[str, float]:
     """Masking against Smith G1, rendered appearance and the mesh export (``analysis.*``); writes
     ``masking.csv``/``.png``, ``brdf.csv``, ``appearance.png`` and ``heightfield.<ply|obj>``.
 
     ``details``, if given, receives what was measured (``masking``: the masking curves,
     ``orientation``: masking by facet orientation, ``brdf``: the BRDF table) for callers that
     compare surfaces (:mod:`pipelines.ambiguity`). ``masking``: the masking analysis already
-    started in the background (:func:`write_artifacts`), else it is measured here."""
+    started in the background (:func:`write_artifacts`), else it is measured here; ``rendering``
+    likewise for the renders."""
     details = {} if details is None else details
     c = job.conf
     a = c.analysis
@@ -275,7 +294,7 @@ def analyse(out: Path, job, h, details: dict | None = None, *, masking: _Backgro
         else:
             from . import plotting
 
-            pairs = _render(job, h)
+            pairs = rendering.get() if rendering is not None else _render(job, h)
             table = render.brdf_table(pairs)
             table.to_csv(out / "brdf.csv", index=False)
             plotting.save(plotting.plot_appearance(render.appearance_figure_data(pairs=pairs)), out / "appearance.png")
@@ -289,7 +308,7 @@ def analyse(out: Path, job, h, details: dict | None = None, *, masking: _Backgro
 
         from . import plotting
 
-        # one cast: curves, orientation-resolved masking and G2 share every direction's rays
+        # exact curves; one cast for orientation-resolved masking and G2 (every direction's rays shared)
         m = masking.get() if masking is not None else _masking(job, h)
         masking_curves_to_csv(m.curves, out / "masking.csv")
         plotting.save(plotting.plot_masking(m.curves), out / "masking.png")
