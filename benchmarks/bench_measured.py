@@ -2,6 +2,7 @@
 
     python benchmarks/bench_measured.py [--dir ../shared/data/topography] [--resolution 256]
                                         [--iterations 60] [--quantile 0.99] [--phi-bins 1] [--native]
+                                        [--files NAME ...] [--strategies projection spectral]
 
 For every file: the measured target (plane detrended), loss on 9 theta bins over [0, theta_max]
 with theta_max the ``--quantile`` of the measured facets' theta_m (rounded up to 0.1 degree), a
@@ -89,6 +90,7 @@ def main(argv=None):
     ap.add_argument("--quantile", type=float, default=0.99)
     ap.add_argument("--phi-bins", type=int, default=1)
     ap.add_argument("--files", nargs="*", default=FILES, help="which of the shared files (default: all four)")
+    ap.add_argument("--strategies", nargs="*", default=["projection", "spectral"], choices=["projection", "spectral"])
     ap.add_argument("--limits", action="store_true",
                     help="print what a --resolution tile can hold (autocorrelation lengths) instead of solving")
     ap.add_argument("--native", action="store_true",
@@ -117,7 +119,7 @@ def main(argv=None):
         t = MeasuredTarget.from_file(path)
         tmax = t.theta_quantile(a.quantile)
         te, pe = uniform_edges(9, a.phi_bins, theta_max=tmax)
-        for strategy in ("projection", "spectral"):
+        for strategy in a.strategies:
             res = t.shape if a.native else a.resolution
             held, psd, psd_t, acf, sec = run(t, strategy, res, a.iterations, te, pe)
             out = f"{res[1]} x {res[0]}" if a.native else f"{res} x {res}"

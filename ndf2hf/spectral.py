@@ -62,12 +62,13 @@ from .options import CommonOptions, ProjectionOptions
 from .projection import edge_targets, fast_ndf, integrate, make_matcher
 from .threads import max_threads
 from .result import CallbackState, History, SynthesisResult
-from .statistics import autocorrelation_length, detrend, psd_log_rmse, radial_psd
+from .statistics import (METRIC_RINGS, METRIC_WINDOW, autocorrelation_length, detrend, metric_ring_edges,
+                         psd_log_rmse, radial_psd)
 from .lattice import lattice_for, snap_to_lattice
 
 logger = logging.getLogger(__name__)
 
-__all__ = ["SpectralOptions", "spectral", "target_psd"]
+__all__ = ["SpectralOptions", "match_rings", "spectral", "target_psd"]
 
 
 
@@ -92,6 +93,9 @@ class SpectralOptions:
         acl_rings: ``|k|`` (grid index units) below which the target spectrum's power is scaled to
             give the target's autocorrelation length (module docstring); 0: the spectrum as estimated.
         acl_max_scale: the largest factor that power may be raised by.
+        ring_match: rescale a measured target spectrum ring by ring so that the tile's radially
+            averaged PSD is the measurement's as :func:`ndf2hf.statistics.psd_log_rmse` takes it
+            (:func:`match_rings`); False: the spectrum as estimated.
         lattice_max_levels: put a periodic output on the target's height lattice (module docstring)
             when the target's RMS edge difference is at most this many height quanta; 0: never.
         lattice_sweeps: at most this many greedy one-quantum sweeps on the lattice.
@@ -112,6 +116,7 @@ class SpectralOptions:
     stretched_sectors: int = ProjectionOptions.stretched_sectors
     acl_rings: float = 3.0
     acl_max_scale: float = 20.0
+    ring_match: bool = True
     lattice_max_levels: float = ProjectionOptions.lattice_max_levels
     lattice_sweeps: int = ProjectionOptions.lattice_sweeps
 
@@ -122,6 +127,8 @@ class SpectralOptions:
             lo = 0 if name in ("alternations", "polish_steps", "lattice_sweeps") else 1
             if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < lo:
                 raise ValueError(f"{name} must be an integer >= {lo}, got {v!r}")
+        if not isinstance(self.ring_match, (bool, np.bool_)):
+            raise ValueError(f"ring_match must be true or false, got {self.ring_match!r}")
         if isinstance(self.acl_max_scale, bool) or not isinstance(self.acl_max_scale, (int, float, np.number)) or not (
                 math.isfinite(self.acl_max_scale) and self.acl_max_scale >= 1):
             raise ValueError(f"acl_max_scale must be a number >= 1, got {self.acl_max_scale!r}")
@@ -240,6 +247,59 @@ def _psd_measured(h_t: np.ndarray, shape, plain_rings: float) -> np.ndarray:
     return (1.0 - t) * raw + t * hann
 
 
+def match_rings(psd: np.ndarray, target, *, dx: float, dy: float, periodic: bool = True,
+                n_rings: int = METRIC_RINGS) -> tuple[np.ndarray, dict]:
+    """``psd`` (FFT order, on the output grid at ``dx``, ``dy``; any overall scale) with the modes
+    of each ring of :func:`ndf2hf.statistics.metric_ring_edges` (the rings
+    :func:`ndf2hf.statistics.psd_log_rmse` compares a tile of this shape with the target over)
+    multiplied by one factor per ring, so that a tile with ``|FFT|^2`` proportional to the result
+    has the target's radially averaged PSD (:func:`ndf2hf.statistics.radial_psd`, the target
+    windowed with :data:`~ndf2hf.statistics.METRIC_WINDOW` when it is not periodic) in every ring,
+    up to one overall factor. Within a ring the shape (anisotropy) is kept. Why: an anisotropic
+    spectrum (plu-1: 40-90 % of a ring's power on the ``k_y = 0`` line) has its power on a few
+    modes, and a grid of another size puts a different share of those modes into the same narrow
+    ring: a 256 tile's ring ``3.40 <= |k| < 3.85`` (grid units) holds no axis mode at all, the
+    768 x 576 file's holds two of its 68, so the tile's ring mean is 1.5 decades low there and
+    the next ring (with the axis mode ``|k| = 4``) 1.1 decades high, though the 2-D spectrum is
+    the file's own. Rings without a tile mode or without target power take the factor
+    interpolated (log) between their neighbours; modes below the band the lowest ring's factor,
+    above it the highest's (so the autocorrelation fit that follows starts from a continuous
+    spectrum). Returns ``(psd, info)``, info ``ring_factor_max``: the largest ring factor over the
+    smallest (1: nothing to correct); ``psd`` unchanged, info empty, when the target has no
+    heightfield or no common band."""
+    h_t = getattr(target, "heightfield", None)
+    if h_t is None:
+        return psd, {}
+    tdx = float(target.dx)
+    tdy = float(getattr(target, "dy", tdx))
+    t_periodic = getattr(target, "boundary", "open") == "periodic" and not np.isnan(h_t).any()
+    try:
+        edges = metric_ring_edges(psd.shape, dx, dy, h_t.shape, tdx, tdy, periodic=periodic,
+                                  target_periodic=t_periodic, n_rings=n_rings)
+    except ValueError:
+        return psd, {}
+    _, want = radial_psd(h_t, dx=tdx, dy=tdy, periodic=t_periodic, q_edges=edges, window=METRIC_WINDOW)
+    q = _wavenumbers(psd.shape, dx, dy)
+    ring = np.searchsorted(edges, q, side="right") - 1  # -1 below the band, n_rings above
+    inside = (ring >= 0) & (ring < n_rings) & (q > 0)
+    sums = np.bincount(ring[inside], weights=psd[inside], minlength=n_rings)
+    counts = np.bincount(ring[inside], minlength=n_rings)
+    ok = (counts > 0) & (sums > 0) & np.isfinite(want) & (want > 0)
+    if not ok.any():
+        return psd, {}
+    log_f = np.full(n_rings, np.nan)
+    log_f[ok] = np.log(want[ok]) - np.log(sums[ok] / counts[ok])
+    idx = np.arange(n_rings)
+    log_f = np.interp(idx, idx[ok], log_f[ok])  # constant beyond the first and last good rings
+    log_f -= log_f.max()  # one overall factor is free: only lowered, never above the estimate
+    factor = np.exp(log_f[np.clip(ring, 0, n_rings - 1)])
+    out = psd * factor
+    out[0, 0] = psd[0, 0]
+    ratio = float(np.exp(log_f.max() - log_f.min()))
+    logger.debug("ring factors span x %.4g over %d rings", ratio, n_rings)
+    return out, {"ring_factor_max": ratio}
+
+
 def spectrum_acl(psd: np.ndarray, dx: float, dy: float) -> float:
     """The periodic autocorrelation length of any tile whose ``|FFT|^2`` is ``psd`` (FFT order,
     symmetric): that of the zero-phase field ``ifft2(sqrt(psd))``."""
@@ -342,6 +402,7 @@ def spectral(
     stretched_sectors: int = _D.stretched_sectors,
     acl_rings: float = _D.acl_rings,
     acl_max_scale: float = _D.acl_max_scale,
+    ring_match: bool = _D.ring_match,
     lattice_max_levels: float = _D.lattice_max_levels,
     lattice_sweeps: int = _D.lattice_sweeps,
     tolerance: float = _C.tolerance,
@@ -362,7 +423,8 @@ def spectral(
         theta_bins, phi_bins, theta_max, theta_edges, phi_edges: the loss binning.
         alternations, correlation_length, hurst, ndf_steps, rtol, patience, empirical_sectors,
             psd_rings, plain_rings, theta_res_deg, phi_sectors_fine, stretched_sectors,
-            acl_rings, acl_max_scale, lattice_max_levels, lattice_sweeps: see :class:`SpectralOptions`.
+            acl_rings, acl_max_scale, ring_match, lattice_max_levels, lattice_sweeps: see
+            :class:`SpectralOptions`.
         tolerance: stop once the NDF loss (``mse``) is at most this.
         time_budget_s, record_points, rng, callback: as for the other solvers (``callback`` gets a
             :class:`~ndf2hf.result.CallbackState` after every alternation; True stops).
@@ -379,7 +441,7 @@ def spectral(
                            polish_steps=polish_steps,
                            theta_res_deg=theta_res_deg, phi_sectors_fine=phi_sectors_fine,
                            stretched_sectors=stretched_sectors, acl_rings=acl_rings, acl_max_scale=acl_max_scale,
-                           lattice_max_levels=lattice_max_levels,
+                           ring_match=ring_match, lattice_max_levels=lattice_max_levels,
                            lattice_sweeps=lattice_sweeps)
     boundary = check_boundary(boundary)
     dx, dy = resolve_spacing(target, dx, dy)
@@ -401,9 +463,13 @@ def spectral(
     psd, psd_source = target_psd(target, shape, dx=dx, dy=dy, correlation_length=opts.correlation_length,
                                  hurst=opts.hurst, psd_rings=opts.psd_rings, plain_rings=opts.plain_rings)
     acl_info = {}
+    if psd_source == "measured" and opts.ring_match:
+        psd, ring_info = match_rings(psd, target, dx=dx, dy=dy, periodic=boundary == "periodic")
+        acl_info.update(ring_info)
     if psd_source == "measured" and opts.acl_rings > 0:
-        psd, acl_info = fit_low_power(psd, target, dx=dx, dy=dy, acl_rings=opts.acl_rings,
+        psd, fit_info = fit_low_power(psd, target, dx=dx, dy=dy, acl_rings=opts.acl_rings,
                                       max_scale=opts.acl_max_scale)
+        acl_info.update(fit_info)
     amp = np.sqrt(psd)
     q2 = _wavenumbers(shape, dx, dy) ** 2
     if x0 is None:

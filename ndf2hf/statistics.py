@@ -23,11 +23,14 @@ from .geometry import check_dx, check_dy, check_heightfield
 
 __all__ = [
     "DETRENDS",
+    "METRIC_RINGS",
+    "METRIC_WINDOW",
     "PSD_WINDOWS",
     "acf_2d",
     "areal_parameters",
     "autocorrelation_length",
     "detrend",
+    "metric_ring_edges",
     "psd_2d",
     "psd_log_rmse",
     "radial_acf",
@@ -74,6 +77,8 @@ TUKEY_ALPHA = 0.25
 #: The window :func:`psd_log_rmse` compares a measurement's PSD with (see there why), and so
 #: whatever shows the PSDs that metric compares.
 METRIC_WINDOW = "tukey"
+#: The number of log-spaced rings :func:`psd_log_rmse` compares over (:func:`metric_ring_edges`).
+METRIC_RINGS = 30
 
 
 def _window_1d(n: int, window: str) -> np.ndarray:
@@ -153,9 +158,26 @@ def default_q_edges(shape, dx: float, dy: float, n: int = 40) -> np.ndarray:
     return np.geomspace(q_lo * 0.999, q_hi * 1.001, n + 1)
 
 
+def metric_ring_edges(shape, dx: float, dy: float, target_shape, target_dx: float, target_dy: float, *,
+                      periodic: bool, target_periodic: bool, n_rings: int = METRIC_RINGS) -> np.ndarray:
+    """The ``n_rings + 1`` ring edges (radians per unit) over which :func:`psd_log_rmse` compares a
+    surface of ``shape`` (spacing ``dx``, ``dy``) with a target of ``target_shape``: log-spaced
+    from the larger of the two lowest wavenumbers (times 3 when either is non-periodic, above the
+    window's main lobe) to the smaller of the two Nyquists. ValueError when there is no such band."""
+    ny, nx = shape
+    tny, tnx = target_shape
+    q_lo = max(2.0 * np.pi / max(nx * dx, ny * dy), 2.0 * np.pi / max(tnx * target_dx, tny * target_dy))
+    if not (periodic and target_periodic):
+        q_lo *= 3.0  # the window's main lobe blurs the two lowest wavenumbers
+    q_hi = min(np.pi / max(dx, dy), np.pi / max(target_dx, target_dy))
+    if not q_hi > q_lo:
+        raise ValueError("psd_log_rmse: the two surfaces resolve no common band of wavenumbers")
+    return np.geomspace(q_lo, q_hi, int(n_rings) + 1)
+
+
 def psd_log_rmse(h, target_h, dx: float = 1.0, dy: float | None = None, *, periodic: bool = True,
                  target_dx: float | None = None, target_dy: float | None = None,
-                 target_periodic: bool = False, n_rings: int = 30, window: str = METRIC_WINDOW) -> float:
+                 target_periodic: bool = False, n_rings: int = METRIC_RINGS, window: str = METRIC_WINDOW) -> float:
     """RMS over rings of ``log10(C_h / C_target)``, the radially averaged PSDs
     (:func:`radial_psd`), over the band both resolve: from the larger of the two lowest wavenumbers
     to the smaller of the two Nyquists, in ``n_rings`` log-spaced rings (those empty in either are
@@ -171,15 +193,8 @@ def psd_log_rmse(h, target_h, dx: float = 1.0, dy: float | None = None, *, perio
     dy = check_dy(dy, dx)
     tdx = dx if target_dx is None else check_dx(target_dx, name="target_dx")
     tdy = (tdx if target_dx is not None else dy) if target_dy is None else check_dy(target_dy, tdx)
-    ny, nx = np.shape(h)
-    tny, tnx = np.shape(target_h)
-    q_lo = max(2.0 * np.pi / max(nx * dx, ny * dy), 2.0 * np.pi / max(tnx * tdx, tny * tdy))
-    if not (periodic and target_periodic):
-        q_lo *= 3.0  # the window's main lobe blurs the two lowest wavenumbers
-    q_hi = min(np.pi / max(dx, dy), np.pi / max(tdx, tdy))
-    if not q_hi > q_lo:
-        raise ValueError("psd_log_rmse: the two surfaces resolve no common band of wavenumbers")
-    edges = np.geomspace(q_lo, q_hi, int(n_rings) + 1)
+    edges = metric_ring_edges(np.shape(h), dx, dy, np.shape(target_h), tdx, tdy, periodic=periodic,
+                              target_periodic=target_periodic, n_rings=n_rings)
     _, a = radial_psd(h, dx=dx, dy=dy, periodic=periodic, q_edges=edges, window=window)
     _, b = radial_psd(target_h, dx=tdx, dy=tdy, periodic=target_periodic, q_edges=edges, window=window)
     ok = np.isfinite(a) & np.isfinite(b) & (a > 0) & (b > 0)
