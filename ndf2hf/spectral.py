@@ -68,7 +68,7 @@ from .lattice import lattice_for, snap_to_lattice
 
 logger = logging.getLogger(__name__)
 
-__all__ = ["SpectralOptions", "match_rings", "spectral", "target_psd"]
+__all__ = ["SpectralOptions", "match_rings", "metric_rings", "ring_log_ratio", "spectral", "target_psd"]
 
 
 
@@ -95,7 +95,10 @@ class SpectralOptions:
         acl_max_scale: the largest factor that power may be raised by.
         ring_match: rescale a measured target spectrum ring by ring so that the tile's radially
             averaged PSD is the measurement's as :func:`ndf2hf.statistics.psd_log_rmse` takes it
-            (:func:`match_rings`); False: the spectrum as estimated.
+            (:func:`match_rings`); False: the spectrum as estimated (and no ring passes).
+        ring_passes: after the alternations and polish, passes that correct the imposed spectrum
+            by the result's own ring error (module docstring); 0: none.
+        ring_gain: the fraction (0, 1] of the result's log ring error each pass corrects.
         lattice_max_levels: put a periodic output on the target's height lattice (module docstring)
             when the target's RMS edge difference is at most this many height quanta; 0: never.
         lattice_sweeps: at most this many greedy one-quantum sweeps on the lattice.
@@ -117,18 +120,23 @@ class SpectralOptions:
     acl_rings: float = 3.0
     acl_max_scale: float = 20.0
     ring_match: bool = True
+    ring_passes: int = 3
+    ring_gain: float = 0.5
     lattice_max_levels: float = ProjectionOptions.lattice_max_levels
     lattice_sweeps: int = ProjectionOptions.lattice_sweeps
 
     def __post_init__(self):
         for name in ("alternations", "polish_steps", "ndf_steps", "patience", "empirical_sectors", "psd_rings",
-                     "phi_sectors_fine", "stretched_sectors", "lattice_sweeps"):
+                     "phi_sectors_fine", "stretched_sectors", "lattice_sweeps", "ring_passes"):
             v = getattr(self, name)
-            lo = 0 if name in ("alternations", "polish_steps", "lattice_sweeps") else 1
+            lo = 0 if name in ("alternations", "polish_steps", "lattice_sweeps", "ring_passes") else 1
             if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < lo:
                 raise ValueError(f"{name} must be an integer >= {lo}, got {v!r}")
         if not isinstance(self.ring_match, (bool, np.bool_)):
             raise ValueError(f"ring_match must be true or false, got {self.ring_match!r}")
+        if isinstance(self.ring_gain, bool) or not isinstance(self.ring_gain, (int, float, np.number)) or not (
+                0 < self.ring_gain <= 1):
+            raise ValueError(f"ring_gain must be a number in (0, 1], got {self.ring_gain!r}")
         if isinstance(self.acl_max_scale, bool) or not isinstance(self.acl_max_scale, (int, float, np.number)) or not (
                 math.isfinite(self.acl_max_scale) and self.acl_max_scale >= 1):
             raise ValueError(f"acl_max_scale must be a number >= 1, got {self.acl_max_scale!r}")
@@ -247,6 +255,48 @@ def _psd_measured(h_t: np.ndarray, shape, plain_rings: float) -> np.ndarray:
     return (1.0 - t) * raw + t * hann
 
 
+def metric_rings(shape, target, *, dx: float, dy: float, periodic: bool = True,
+                 n_rings: int = METRIC_RINGS) -> tuple[np.ndarray, np.ndarray] | None:
+    """The rings :func:`ndf2hf.statistics.psd_log_rmse` compares an output of ``shape`` (spacing
+    ``dx``, ``dy``) with the target over: ``(ring, want)``, ``ring`` an int array of ``shape`` (FFT
+    order) holding each mode's ring (-1 below the band and at ``k = 0``, ``n_rings`` above it), and
+    ``want`` the target's radially averaged PSD per ring, windowed as the metric does (NaN where a
+    ring is empty). None when the target has no heightfield or the two share no band."""
+    h_t = getattr(target, "heightfield", None)
+    if h_t is None:
+        return None
+    tdx = float(target.dx)
+    tdy = float(getattr(target, "dy", tdx))
+    t_periodic = getattr(target, "boundary", "open") == "periodic" and not np.isnan(h_t).any()
+    try:
+        edges = metric_ring_edges(shape, dx, dy, h_t.shape, tdx, tdy, periodic=periodic,
+                                  target_periodic=t_periodic, n_rings=n_rings)
+    except ValueError:
+        return None
+    _, want = radial_psd(h_t, dx=tdx, dy=tdy, periodic=t_periodic, q_edges=edges, window=METRIC_WINDOW)
+    q = _wavenumbers(shape, dx, dy)
+    ring = np.searchsorted(edges, q, side="right") - 1
+    ring[q == 0] = -1
+    return ring, want
+
+
+def ring_log_ratio(psd: np.ndarray, ring: np.ndarray, want: np.ndarray) -> np.ndarray | None:
+    """Per ring of :func:`metric_rings`, ``log(want / mean of psd over the ring's modes)``; rings
+    without a mode, power or target value take the value interpolated between their neighbours
+    (constant beyond the first and last that have one). None when no ring has one."""
+    n_rings = want.size
+    inside = (ring >= 0) & (ring < n_rings)
+    sums = np.bincount(ring[inside], weights=psd[inside], minlength=n_rings)
+    counts = np.bincount(ring[inside], minlength=n_rings)
+    ok = (counts > 0) & (sums > 0) & np.isfinite(want) & (want > 0)
+    if not ok.any():
+        return None
+    log_f = np.full(n_rings, np.nan)
+    log_f[ok] = np.log(want[ok]) - np.log(sums[ok] / counts[ok])
+    idx = np.arange(n_rings)
+    return np.interp(idx, idx[ok], log_f[ok])
+
+
 def match_rings(psd: np.ndarray, target, *, dx: float, dy: float, periodic: bool = True,
                 n_rings: int = METRIC_RINGS) -> tuple[np.ndarray, dict]:
     """``psd`` (FFT order, on the output grid at ``dx``, ``dy``; any overall scale) with the modes
@@ -267,30 +317,13 @@ def match_rings(psd: np.ndarray, target, *, dx: float, dy: float, periodic: bool
     spectrum). Returns ``(psd, info)``, info ``ring_factor_max``: the largest ring factor over the
     smallest (1: nothing to correct); ``psd`` unchanged, info empty, when the target has no
     heightfield or no common band."""
-    h_t = getattr(target, "heightfield", None)
-    if h_t is None:
+    rings = metric_rings(psd.shape, target, dx=dx, dy=dy, periodic=periodic, n_rings=n_rings)
+    if rings is None:
         return psd, {}
-    tdx = float(target.dx)
-    tdy = float(getattr(target, "dy", tdx))
-    t_periodic = getattr(target, "boundary", "open") == "periodic" and not np.isnan(h_t).any()
-    try:
-        edges = metric_ring_edges(psd.shape, dx, dy, h_t.shape, tdx, tdy, periodic=periodic,
-                                  target_periodic=t_periodic, n_rings=n_rings)
-    except ValueError:
+    ring, want = rings
+    log_f = ring_log_ratio(psd, ring, want)
+    if log_f is None:
         return psd, {}
-    _, want = radial_psd(h_t, dx=tdx, dy=tdy, periodic=t_periodic, q_edges=edges, window=METRIC_WINDOW)
-    q = _wavenumbers(psd.shape, dx, dy)
-    ring = np.searchsorted(edges, q, side="right") - 1  # -1 below the band, n_rings above
-    inside = (ring >= 0) & (ring < n_rings) & (q > 0)
-    sums = np.bincount(ring[inside], weights=psd[inside], minlength=n_rings)
-    counts = np.bincount(ring[inside], minlength=n_rings)
-    ok = (counts > 0) & (sums > 0) & np.isfinite(want) & (want > 0)
-    if not ok.any():
-        return psd, {}
-    log_f = np.full(n_rings, np.nan)
-    log_f[ok] = np.log(want[ok]) - np.log(sums[ok] / counts[ok])
-    idx = np.arange(n_rings)
-    log_f = np.interp(idx, idx[ok], log_f[ok])  # constant beyond the first and last good rings
     log_f -= log_f.max()  # one overall factor is free: only lowered, never above the estimate
     factor = np.exp(log_f[np.clip(ring, 0, n_rings - 1)])
     out = psd * factor
@@ -403,6 +436,8 @@ def spectral(
     acl_rings: float = _D.acl_rings,
     acl_max_scale: float = _D.acl_max_scale,
     ring_match: bool = _D.ring_match,
+    ring_passes: int = _D.ring_passes,
+    ring_gain: float = _D.ring_gain,
     lattice_max_levels: float = _D.lattice_max_levels,
     lattice_sweeps: int = _D.lattice_sweeps,
     tolerance: float = _C.tolerance,
@@ -423,7 +458,8 @@ def spectral(
         theta_bins, phi_bins, theta_max, theta_edges, phi_edges: the loss binning.
         alternations, correlation_length, hurst, ndf_steps, rtol, patience, empirical_sectors,
             psd_rings, plain_rings, theta_res_deg, phi_sectors_fine, stretched_sectors,
-            acl_rings, acl_max_scale, ring_match, lattice_max_levels, lattice_sweeps: see
+            acl_rings, acl_max_scale, ring_match, ring_passes, ring_gain, lattice_max_levels,
+            lattice_sweeps: see
             :class:`SpectralOptions`.
         tolerance: stop once the NDF loss (``mse``) is at most this.
         time_budget_s, record_points, rng, callback: as for the other solvers (``callback`` gets a
@@ -441,7 +477,8 @@ def spectral(
                            polish_steps=polish_steps,
                            theta_res_deg=theta_res_deg, phi_sectors_fine=phi_sectors_fine,
                            stretched_sectors=stretched_sectors, acl_rings=acl_rings, acl_max_scale=acl_max_scale,
-                           ring_match=ring_match, lattice_max_levels=lattice_max_levels,
+                           ring_match=ring_match, ring_passes=ring_passes, ring_gain=ring_gain,
+                           lattice_max_levels=lattice_max_levels,
                            lattice_sweeps=lattice_sweeps)
     boundary = check_boundary(boundary)
     dx, dy = resolve_spacing(target, dx, dy)
@@ -490,6 +527,7 @@ def spectral(
         return mse(fast_ndf(h, loss_ndf.theta_edges, loss_ndf.phi_edges, boundary, dx, dy), loss_ndf)
 
     lattice_info = {}
+    ring_info = {}
     t_start = time.perf_counter()
     h = ndf_step(h)
     loss = loss_of(h)
@@ -534,6 +572,37 @@ def spectral(
             its.append(k + j + 1)
             losses.append(loss)
             bests.append(best)
+        rings = (metric_rings(shape, target, dx=dx, dy=dy, periodic=boundary == "periodic")
+                 if psd_source == "measured" and opts.ring_match and opts.ring_passes > 0
+                 and status not in ("callback", "time_budget") else None)
+        if rings is not None:
+            ring, want = rings
+            band = (ring >= 0) & (ring < want.size)
+            ring_of = np.clip(ring, 0, want.size - 1)
+            c_scale = dx * dy / (shape[0] * shape[1])  # |FFT|^2 -> the tile's PSD (psd_2d, periodic)
+            log_c = np.zeros(want.size)
+            done = 0
+            for _ in range(opts.ring_passes):
+                err = ring_log_ratio(c_scale * np.abs(scipy.fft.fft2(best_h, workers=max_threads())) ** 2,
+                                     ring, want)
+                if err is None:
+                    break
+                log_c = log_c + opts.ring_gain * err
+                amp_p = np.sqrt(psd * np.where(band, np.exp(log_c[ring_of]), 1.0))
+                h = ndf_step(_impose_psd(best_h, amp_p, q2, rng))
+                pass_best, pass_h = loss_of(h), h.copy()
+                for _ in range(opts.polish_steps):
+                    h = ndf_step(h)
+                    loss = loss_of(h)
+                    if loss < pass_best:
+                        pass_best, pass_h = loss, h.copy()
+                best, best_h = pass_best, pass_h  # this pass's best, though its NDF loss may be higher
+                its.append(its[-1] + 1 + opts.polish_steps)
+                losses.append(best)
+                bests.append(best)
+                done += 1
+                logger.debug("ring pass %d: mse %.6g", done, best)
+            ring_info = {"ring_passes": done}
         lat = (lattice_for(target, max_levels=opts.lattice_max_levels, boundary=boundary, dx=dx, dy=dy)
                if status not in ("callback", "time_budget") else None)
         if lat is not None:
@@ -553,7 +622,7 @@ def spectral(
     sel = np.unique(np.concatenate([np.arange(0, n, step), [n - 1]]))
     hist = History(np.asarray(its)[sel], np.asarray(losses)[sel], np.asarray(bests)[sel],
                    np.zeros(sel.size), np.ones(sel.size))
-    info = {"matching": mode, "psd_source": psd_source, "dx": dx, "dy": dy, **acl_info, **lattice_info}
+    info = {"matching": mode, "psd_source": psd_source, "dx": dx, "dy": dy, **acl_info, **ring_info, **lattice_info}
     h_t = getattr(target, "heightfield", None)
     if h_t is not None:
         info["psd_log_rmse"] = _psd_error_or_nan(
