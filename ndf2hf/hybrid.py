@@ -48,6 +48,9 @@ def hybrid(
     empirical_sectors: int = _H.empirical_sectors,
     lattice_max_levels: float = _H.lattice_max_levels,
     lattice_sweeps: int = _H.lattice_sweeps,
+    lattice_anneal_sweeps: int = _H.lattice_anneal_sweeps,
+    lattice_t_start: float = _H.lattice_t_start,
+    lattice_t_end: float = _H.lattice_t_end,
     polish_strategy: str = _H.polish_strategy,
     polish_step: float | None = _H.polish_step,
     polish_schedule: Schedule | str | None = _H.polish_schedule,
@@ -98,7 +101,9 @@ def hybrid(
                    rtol=rtol, patience=patience, correlation_length=correlation_length,
                    relaxation=relaxation, theta_res_deg=theta_res_deg, phi_sectors_fine=phi_sectors_fine,
                    stretched_sectors=stretched_sectors, empirical_sectors=empirical_sectors,
-                   lattice_max_levels=lattice_max_levels, lattice_sweeps=lattice_sweeps)
+                   lattice_max_levels=lattice_max_levels, lattice_sweeps=lattice_sweeps,
+                   lattice_anneal_sweeps=lattice_anneal_sweeps, lattice_t_start=lattice_t_start,
+                   lattice_t_end=lattice_t_end)
     h0 = proj.heightfield
     fte, fpe = heldout_edges(loss_ndf.theta_edges, loss_ndf.phi_edges, heldout_factor)
     held_target = target.ndf(fte, fpe) if hasattr(target, "ndf") else None

@@ -35,7 +35,7 @@ from .geometry import facet_slopes
 logger = logging.getLogger(__name__)
 
 __all__ = ["Lattice", "heights", "lattice_for", "snap_to_lattice", "lattice_counts", "lattice_loss", "lattice_match", "lattice_of", "lattice_sweep",
-           "lattice_sweep_reference", "class_ends", "deviation", "pair_classes", "quantise", "tile_offsets"]
+           "lattice_sweep_reference", "anneal_temperatures", "class_ends", "deviation", "pair_classes", "quantise", "tile_offsets"]
 
 #: A value is on the lattice when it is within this fraction of a quantum of a lattice point.
 ON_LATTICE_TOL = 1e-4
@@ -275,13 +275,17 @@ def _move(dev, end, i, j, apply):
 
 
 @njit(cache=True)
-def lattice_sweep(k, wx, wy, cls, end, dev, a_min, c_min, n_a, n_c, order):
-    """One greedy sweep over the points in ``order`` (flat indices): each point moves by the one
-    quantum (+1 first, then -1) that lowers ``sum dev^2`` most, if any does (by more than 1e-9).
+def lattice_sweep(k, wx, wy, cls, end, dev, a_min, c_min, n_a, n_c, order, u, temperature, costs):
+    """One sweep over the points in ``order`` (flat indices): at each point the one-quantum move
+    (+1 or -1; +1 on a tie) that changes ``sum dev^2`` least is made if it lowers it (by more than
+    1e-9), or, at ``temperature`` T > 0, with the Metropolis probability: when ``u[j] < exp(-d / T)``
+    (``d`` its change, ``u`` uniforms in [0, 1), one per point of ``order``; not read at T = 0,
+    which is the greedy sweep).
     ``dev[k]`` is the tile's cumulative facet count minus the target's, over the classes of ``k``'s
     sector up to ``k`` (``end[k]``: one past the sector's last class); ``cls[p]`` is the class of
     flat pair ``p`` (the overflow slot ``n_a * n_c`` included). ``k`` and ``dev`` are updated in
-    place. Returns ``(moves, loss change)``."""
+    place; ``costs`` (length of ``order``) receives each point's best change ``d``.
+    Returns ``(moves, loss change)``."""
     ny, nx = k.shape
     old = np.empty(6, np.int64)
     new = np.empty(6, np.int64)
@@ -293,7 +297,7 @@ def lattice_sweep(k, wx, wy, cls, end, dev, a_min, c_min, n_a, n_c, order):
         _six(k, wx, wy, y, x, a_min, c_min, n_a, n_c, old)
         for i in range(6):
             old[i] = cls[old[i]]
-        best_d = -1e-9
+        best_d = np.inf
         best_s = 0
         for s in (1, -1):
             k[y, x] += s
@@ -308,6 +312,9 @@ def lattice_sweep(k, wx, wy, cls, end, dev, a_min, c_min, n_a, n_c, order):
             if d < best_d:
                 best_d = d
                 best_s = s
+        costs[j] = best_d
+        if not (best_d < -1e-9 or (temperature > 0.0 and u[j] < math.exp(-best_d / temperature))):
+            best_s = 0
         if best_s != 0:
             k[y, x] += best_s
             _six(k, wx, wy, y, x, a_min, c_min, n_a, n_c, new)
@@ -344,44 +351,73 @@ def lattice_loss(k: np.ndarray, lat: Lattice, cls: np.ndarray, target: np.ndarra
 
 
 def lattice_sweep_reference(k: np.ndarray, lat: Lattice, cls: np.ndarray, target: np.ndarray, end: np.ndarray,
-                            order: np.ndarray) -> int:
+                            order: np.ndarray, u: np.ndarray | None = None, temperature: float = 0.0) -> int:
     """:func:`lattice_sweep` in plain NumPy, recomputing the whole loss (:func:`lattice_loss`,
     from the contract's facet slopes) for every trial move. ``k`` is updated in place; returns the
     number of moves. For small tiles (tests)."""
     ny, nx = k.shape
     moves = 0
-    for idx in order:
+    for j, idx in enumerate(order):
         y, x = divmod(int(idx), nx)
         base = lattice_loss(k, lat, cls, target, end)
-        best_d, best_s = -1e-9, 0
+        best_d, best_s = math.inf, 0
         for s in (1, -1):
             k[y, x] += s
             d = lattice_loss(k, lat, cls, target, end) - base
             k[y, x] -= s
             if d < best_d:
                 best_d, best_s = d, s
+        if not (best_d < -1e-9 or (temperature > 0 and u[j] < math.exp(-best_d / temperature))):
+            best_s = 0
         if best_s:
             k[y, x] += best_s
             moves += 1
     return moves
 
 
+def anneal_temperatures(costs: np.ndarray, sweep: int, anneal_sweeps: int, t_start: float, t_end: float) -> float:
+    """The temperature of annealed sweep ``sweep`` (1 .. ``anneal_sweeps - 1``; sweep 0 is greedy):
+    the median positive move cost ``d`` of the sweep before (``costs``, :func:`lattice_sweep`)
+    times a factor falling geometrically from ``t_start`` (sweep 1) to ``t_end`` (the last), so
+    the schedule scales itself to the tile and the lattice; 0 when no move would cost anything."""
+    pos = costs[costs > 0]
+    if pos.size == 0:
+        return 0.0
+    f = t_start * (t_end / t_start) ** ((sweep - 1) / max(anneal_sweeps - 2, 1))
+    return float(f * np.median(pos))
+
+
 def lattice_match(k: np.ndarray, lat: Lattice, *, sweeps: int, rng: np.random.Generator, min_count: float,
-                  sectors: int = 1, dx: float = 1.0, dy: float = 1.0) -> tuple[np.ndarray, int]:
-    """Greedy one-quantum moves (:func:`lattice_sweep`) from integer field ``k`` (not changed) over
-    the classes of :func:`pair_classes`, at most ``sweeps`` sweeps, each over the points in an order
-    drawn from ``rng``, until a sweep moves nothing. Returns ``(k, total moves)``."""
+                  sectors: int = 1, dx: float = 1.0, dy: float = 1.0, anneal_sweeps: int = 0,
+                  t_start: float = 16.0, t_end: float = 0.05) -> tuple[np.ndarray, int]:
+    """One-quantum moves (:func:`lattice_sweep`) from integer field ``k`` (not changed) over the
+    classes of :func:`pair_classes`: first ``anneal_sweeps`` sweeps of simulated annealing (the
+    first greedy, then the temperatures of :func:`anneal_temperatures`), which get out of the
+    greedy moves' local minima (top-1: the greedy sweeps alone stop with the cumulative counts
+    off by up to 97 facets in waves 2-3 quanta long across the radii 3-13 quanta, where every single move
+    would shift some of its six facets the wrong way); then at most ``sweeps`` greedy sweeps, until one
+    moves nothing. Each sweep visits the points in an order drawn from ``rng`` (and, annealing, one
+    uniform per point), so a seed gives one result. Returns ``(k, total moves)``."""
     k = np.array(k, dtype=np.int64, copy=True)
     _, _, wx, wy = tile_offsets(lat, k.shape)
     cls, target, sector = pair_classes(lat, k.shape, min_count=min_count, sectors=sectors, dx=dx, dy=dy)
     end = class_ends(sector)
     dev = deviation(lattice_counts(k, lat, cls, target.size), target, end)
     n_a, n_c = lat.counts.shape
+    args = (np.int64(wx), np.int64(wy), cls, end, dev, np.int64(lat.a_min), np.int64(lat.c_min), np.int64(n_a),
+            np.int64(n_c))
     total = 0
+    costs = np.zeros(k.size)
+    for i in range(int(anneal_sweeps)):
+        order = rng.permutation(k.size).astype(np.int64)
+        u = rng.random(k.size)
+        temp = 0.0 if i == 0 else anneal_temperatures(costs, i, int(anneal_sweeps), t_start, t_end)
+        moves, d = lattice_sweep(k, *args, order, u, temp, costs)
+        total += int(moves)
+        logger.debug("lattice annealing sweep %d (T %.4g): %d moves, loss change %.6g", i, temp, moves, d)
     for i in range(int(sweeps)):
         order = rng.permutation(k.size).astype(np.int64)
-        moves, d = lattice_sweep(k, np.int64(wx), np.int64(wy), cls, end, dev, np.int64(lat.a_min),
-                                 np.int64(lat.c_min), np.int64(n_a), np.int64(n_c), order)
+        moves, d = lattice_sweep(k, *args, order, np.empty(0), 0.0, costs)
         total += int(moves)
         logger.debug("lattice sweep %d: %d moves, loss change %.6g", i, moves, d)
         if moves == 0:
@@ -413,10 +449,12 @@ def lattice_for(target, *, max_levels: float, boundary: str, dx: float, dy: floa
 
 
 def snap_to_lattice(h: np.ndarray, lat: Lattice, *, sweeps: int, rng: np.random.Generator, sectors: int,
-                    dx: float, dy: float) -> tuple[np.ndarray, dict]:
+                    dx: float, dy: float, anneal_sweeps: int = 0, t_start: float = 16.0,
+                    t_end: float = 0.05) -> tuple[np.ndarray, dict]:
     """``h`` put on the lattice (:func:`quantise`) and matched (:func:`lattice_match`, classes per
     slope pair within ``sectors`` azimuth sectors). Returns ``(heights, info)``, info
     ``lattice_quantum`` and ``lattice_moves``."""
     k, _ = quantise(h, lat)
-    k, moves = lattice_match(k, lat, sweeps=sweeps, rng=rng, min_count=0.0, sectors=sectors, dx=dx, dy=dy)
+    k, moves = lattice_match(k, lat, sweeps=sweeps, rng=rng, min_count=0.0, sectors=sectors, dx=dx, dy=dy,
+                             anneal_sweeps=anneal_sweeps, t_start=t_start, t_end=t_end)
     return heights(k, lat), {"lattice_quantum": lat.q, "lattice_moves": moves}

@@ -155,7 +155,12 @@ class ProjectionOptions:
         lattice_max_levels: put a periodic output on a measured target's height lattice
             (:mod:`ndf2hf.lattice`) when the target's RMS edge difference is at most this many height
             quanta (heights stored in coarse steps); 0: never.
-        lattice_sweeps: at most this many greedy one-quantum sweeps on the lattice.
+        lattice_sweeps: at most this many greedy one-quantum sweeps on the lattice (after the annealing).
+        lattice_anneal_sweeps: sweeps of simulated annealing on the lattice before the greedy ones
+            (:func:`ndf2hf.lattice.lattice_match`; 0: greedy only, as before).
+        lattice_t_start, lattice_t_end: the annealing temperature's factor on the first and the last
+            annealed sweep, in units of the sweep before's median positive move cost
+            (:func:`ndf2hf.lattice.anneal_temperatures`).
     """
 
     projection_iters: int = 100
@@ -169,11 +174,17 @@ class ProjectionOptions:
     empirical_sectors: int = 64
     lattice_max_levels: float = 32.0
     lattice_sweeps: int = 50
+    lattice_anneal_sweeps: int = 60
+    lattice_t_start: float = 16.0
+    lattice_t_end: float = 0.05
 
     def __post_init__(self):
         check_int("projection_iters", self.projection_iters, lo=0)
         check_float("lattice_max_levels", self.lattice_max_levels, lo=0)
         check_int("lattice_sweeps", self.lattice_sweeps, lo=0)
+        check_int("lattice_anneal_sweeps", self.lattice_anneal_sweeps, lo=0)
+        check_float("lattice_t_start", self.lattice_t_start, lo=0, lo_open=True)
+        check_float("lattice_t_end", self.lattice_t_end, lo=0, lo_open=True, hi=self.lattice_t_start)
         check_float("rtol", self.rtol, lo=0)
         check_int("patience", self.patience, lo=1)
         check_float("correlation_length", self.correlation_length, lo=0, lo_open=True,

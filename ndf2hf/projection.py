@@ -538,6 +538,9 @@ def project(
     empirical_sectors: int = _P.empirical_sectors,
     lattice_max_levels: float = _P.lattice_max_levels,
     lattice_sweeps: int = _P.lattice_sweeps,
+    lattice_anneal_sweeps: int = _P.lattice_anneal_sweeps,
+    lattice_t_start: float = _P.lattice_t_start,
+    lattice_t_end: float = _P.lattice_t_end,
     boundary: str = _C.boundary,
     dx: float | None = _C.dx,
     dy: float | None = _C.dy,
@@ -565,9 +568,11 @@ def project(
         empirical_sectors: azimuth runs of :func:`rank_match_empirical`, used when the target has
             its own facets (``target.facet_sample()``, a measured target) and ``phi_bins > 1``;
             with one phi bin the matching is by theta only (facets keep their azimuths).
-        lattice_max_levels, lattice_sweeps: a periodic output at a measured target's spacing is put
-            on the target's height lattice when its RMS edge difference is at most
-            ``lattice_max_levels`` quanta (:func:`ndf2hf.lattice.snap_to_lattice`; 0: never).
+        lattice_max_levels, lattice_sweeps, lattice_anneal_sweeps, lattice_t_start, lattice_t_end: a
+            periodic output at a measured target's spacing is put on the target's height lattice
+            when its RMS edge difference is at most ``lattice_max_levels`` quanta
+            (:func:`ndf2hf.lattice.snap_to_lattice`; 0: never), annealed, then greedy
+            (:class:`~ndf2hf.options.ProjectionOptions`).
         dx, dy: output spacing along x and y. ``dx`` None: the target's own ``dx`` and (``dy`` None)
             ``dy`` for a target with its own facets (a measured one), else 1; ``dy`` None otherwise: ``dx``.
         theta_max: the uniform theta bins (``theta_bins``) cover [0, theta_max] degrees; steeper
@@ -651,7 +656,8 @@ def project(
                if status not in ("callback", "time_budget") else None)
         if lat is not None:
             best_h, lattice_info = snap_to_lattice(
-                best_h, lat, sweeps=lattice_sweeps, rng=rng, dx=dx, dy=dy,
+                best_h, lat, sweeps=lattice_sweeps, rng=rng, dx=dx, dy=dy, anneal_sweeps=lattice_anneal_sweeps,
+                t_start=lattice_t_start, t_end=lattice_t_end,
                 sectors=1 if loss_ndf.phi_bins == 1 else phi_sectors_fine)
             best = _measure_loss(best_h, loss_ndf, boundary, dx, dy)
             its.append(its[-1] + 1)

@@ -58,7 +58,7 @@ from .annealing import normalize_rng, resolve_target
 from .geometry import check_boundary, check_heightfield, facet_slopes, resolve_spacing
 from .metrics import mse
 from .ndf import NDF, measure_ndf, uniform_edges
-from .options import CommonOptions, ProjectionOptions
+from .options import CommonOptions, ProjectionOptions, check_float
 from .projection import edge_targets, fast_ndf, integrate, make_matcher
 from .threads import max_threads
 from .result import CallbackState, History, SynthesisResult
@@ -102,6 +102,8 @@ class SpectralOptions:
         lattice_max_levels: put a periodic output on the target's height lattice (module docstring)
             when the target's RMS edge difference is at most this many height quanta; 0: never.
         lattice_sweeps: at most this many greedy one-quantum sweeps on the lattice.
+        lattice_anneal_sweeps, lattice_t_start, lattice_t_end: the annealed sweeps before them, as
+            for the projection solver (:class:`~ndf2hf.options.ProjectionOptions`).
     """
 
     alternations: int = 40
@@ -124,12 +126,17 @@ class SpectralOptions:
     ring_gain: float = 0.5
     lattice_max_levels: float = ProjectionOptions.lattice_max_levels
     lattice_sweeps: int = ProjectionOptions.lattice_sweeps
+    lattice_anneal_sweeps: int = ProjectionOptions.lattice_anneal_sweeps
+    lattice_t_start: float = ProjectionOptions.lattice_t_start
+    lattice_t_end: float = ProjectionOptions.lattice_t_end
 
     def __post_init__(self):
         for name in ("alternations", "polish_steps", "ndf_steps", "patience", "empirical_sectors", "psd_rings",
-                     "phi_sectors_fine", "stretched_sectors", "lattice_sweeps", "ring_passes"):
+                     "phi_sectors_fine", "stretched_sectors", "lattice_sweeps", "ring_passes",
+                     "lattice_anneal_sweeps"):
             v = getattr(self, name)
-            lo = 0 if name in ("alternations", "polish_steps", "lattice_sweeps", "ring_passes") else 1
+            lo = 0 if name in ("alternations", "polish_steps", "lattice_sweeps", "ring_passes",
+                               "lattice_anneal_sweeps") else 1
             if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < lo:
                 raise ValueError(f"{name} must be an integer >= {lo}, got {v!r}")
         if not isinstance(self.ring_match, (bool, np.bool_)):
@@ -149,6 +156,8 @@ class SpectralOptions:
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, float, np.number)) or not (math.isfinite(v) and v >= 0):
                 raise ValueError(f"{name} must be a number >= 0, got {v!r}")
+        check_float("lattice_t_start", self.lattice_t_start, lo=0, lo_open=True)
+        check_float("lattice_t_end", self.lattice_t_end, lo=0, lo_open=True, hi=self.lattice_t_start)
         if not (isinstance(self.rtol, (int, float)) and not isinstance(self.rtol, bool) and 0 <= self.rtol < 1):
             raise ValueError(f"rtol must be in [0, 1), got {self.rtol!r}")
         if self.hurst is not None and (isinstance(self.hurst, bool) or not isinstance(
@@ -440,6 +449,9 @@ def spectral(
     ring_gain: float = _D.ring_gain,
     lattice_max_levels: float = _D.lattice_max_levels,
     lattice_sweeps: int = _D.lattice_sweeps,
+    lattice_anneal_sweeps: int = _D.lattice_anneal_sweeps,
+    lattice_t_start: float = _D.lattice_t_start,
+    lattice_t_end: float = _D.lattice_t_end,
     tolerance: float = _C.tolerance,
     time_budget_s: float | None = _C.time_budget_s,
     record_points: int = _C.record_points,
@@ -459,7 +471,7 @@ def spectral(
         alternations, correlation_length, hurst, ndf_steps, rtol, patience, empirical_sectors,
             psd_rings, plain_rings, theta_res_deg, phi_sectors_fine, stretched_sectors,
             acl_rings, acl_max_scale, ring_match, ring_passes, ring_gain, lattice_max_levels,
-            lattice_sweeps: see
+            lattice_sweeps, lattice_anneal_sweeps, lattice_t_start, lattice_t_end: see
             :class:`SpectralOptions`.
         tolerance: stop once the NDF loss (``mse``) is at most this.
         time_budget_s, record_points, rng, callback: as for the other solvers (``callback`` gets a
@@ -479,7 +491,8 @@ def spectral(
                            stretched_sectors=stretched_sectors, acl_rings=acl_rings, acl_max_scale=acl_max_scale,
                            ring_match=ring_match, ring_passes=ring_passes, ring_gain=ring_gain,
                            lattice_max_levels=lattice_max_levels,
-                           lattice_sweeps=lattice_sweeps)
+                           lattice_sweeps=lattice_sweeps, lattice_anneal_sweeps=lattice_anneal_sweeps,
+                           lattice_t_start=lattice_t_start, lattice_t_end=lattice_t_end)
     boundary = check_boundary(boundary)
     dx, dy = resolve_spacing(target, dx, dy)
     rng = normalize_rng(rng)
@@ -608,6 +621,7 @@ def spectral(
         if lat is not None:
             best_h, lattice_info = snap_to_lattice(
                 best_h, lat, sweeps=opts.lattice_sweeps, rng=rng, dx=dx, dy=dy,
+                anneal_sweeps=opts.lattice_anneal_sweeps, t_start=opts.lattice_t_start, t_end=opts.lattice_t_end,
                 sectors=1 if loss_ndf.phi_bins == 1 else opts.phi_sectors_fine)
             best = loss_of(best_h)
             its.append(its[-1] + 1)

@@ -126,6 +126,9 @@ class ProjectionStrategyConf(StrategyConf):
     empirical_sectors: int = ProjectionOptions.empirical_sectors
     lattice_max_levels: float = ProjectionOptions.lattice_max_levels
     lattice_sweeps: int = ProjectionOptions.lattice_sweeps
+    lattice_anneal_sweeps: int = ProjectionOptions.lattice_anneal_sweeps
+    lattice_t_start: float = ProjectionOptions.lattice_t_start
+    lattice_t_end: float = ProjectionOptions.lattice_t_end
 
 
 @dataclass

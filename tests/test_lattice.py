@@ -72,7 +72,8 @@ def test_sweep_kernel_matches_numpy_reference():
         before = L.lattice_loss(k1, lat, cls, target, end)
         moves, change = L.lattice_sweep(k1, np.int64(wx), np.int64(wy), cls, end, dev, np.int64(lat.a_min),
                                         np.int64(lat.c_min), np.int64(lat.counts.shape[0]),
-                                        np.int64(lat.counts.shape[1]), order)
+                                        np.int64(lat.counts.shape[1]), order, np.empty(0), 0.0,
+                                        np.zeros(order.size))
         moves_ref = L.lattice_sweep_reference(k2, lat, cls, target, end, order)
         np.testing.assert_array_equal(k1, k2)
         assert moves == moves_ref > 0
