@@ -103,7 +103,10 @@ class SpectralOptions:
             when the target's RMS edge difference is at most this many height quanta; 0: never.
         lattice_sweeps: at most this many greedy one-quantum sweeps on the lattice.
         lattice_anneal_sweeps, lattice_t_start, lattice_t_end: the annealed sweeps before them, as
-            for the projection solver (:class:`~ndf2hf.options.ProjectionOptions`).
+            for the projection solver (:class:`~ndf2hf.options.ProjectionOptions`), but none by
+            default: they randomise heights by a quantum here and there, which on plu-1 (1.4 quanta
+            per RMS edge difference) is white roughness that took its PSD error from 0.07 to 0.32,
+            and the spectral solver's held-out errors meet their goal greedily.
     """
 
     alternations: int = 40
@@ -126,7 +129,7 @@ class SpectralOptions:
     ring_gain: float = 0.5
     lattice_max_levels: float = ProjectionOptions.lattice_max_levels
     lattice_sweeps: int = ProjectionOptions.lattice_sweeps
-    lattice_anneal_sweeps: int = ProjectionOptions.lattice_anneal_sweeps
+    lattice_anneal_sweeps: int = 0  # not projection's default (see above)
     lattice_t_start: float = ProjectionOptions.lattice_t_start
     lattice_t_end: float = ProjectionOptions.lattice_t_end
 

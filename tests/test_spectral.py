@@ -26,7 +26,9 @@ def test_options_have_one_default_each_and_are_checked():
         o.alternations = 3  # frozen
     for bad in ({"alternations": -1}, {"hurst": 1.5}, {"correlation_length": 0}, {"ndf_steps": 0},
                 {"rtol": 2}, {"patience": True}, {"acl_rings": -1}, {"acl_max_scale": 0.5},
-                {"lattice_max_levels": float("nan")}, {"lattice_sweeps": 1.5}):
+                {"lattice_max_levels": float("nan")}, {"lattice_sweeps": 1.5}, {"ring_match": "yes"},
+                {"ring_passes": -1}, {"ring_gain": 0.0}, {"ring_gain": 1.5}, {"lattice_anneal_sweeps": -1},
+                {"lattice_t_start": 0.0}, {"lattice_t_end": 100.0}):
         with pytest.raises(ValueError, match=next(iter(bad))):
             SpectralOptions(**bad)
     with pytest.raises(ValueError, match="hurst"):
@@ -104,3 +106,78 @@ def test_low_wavenumber_power_gives_the_measured_autocorrelation_length():
     ev = evaluate(r.heightfield, t, theta_edges=te, phi_edges=pe, boundary="periodic", dx=t.dx, dy=t.dy)
     assert ev["heldout_rel_error"] <= 1e-4  # on the file's height lattice (smooth output: 9e-4)
     assert "lattice_quantum" in r.info
+
+
+def _ring_means_reference(psd, dx, dy, edges):
+    """Plain loops: the mean of ``psd`` over the modes of each ring ``edges[i] <= |q| < edges[i+1]``."""
+    ny, nx = psd.shape
+    sums, counts = np.zeros(edges.size - 1), np.zeros(edges.size - 1)
+    for iy in range(ny):
+        qy = 2 * np.pi * (iy if iy < (ny + 1) // 2 else iy - ny) / (ny * dy)
+        for ix in range(nx):
+            qx = 2 * np.pi * (ix if ix < (nx + 1) // 2 else ix - nx) / (nx * dx)
+            q = (qx * qx + qy * qy) ** 0.5
+            for i in range(edges.size - 1):
+                if q > 0 and edges[i] <= q < edges[i + 1]:
+                    sums[i] += psd[iy, ix]
+                    counts[i] += 1
+    return np.where(counts > 0, sums / np.maximum(counts, 1), np.nan)
+
+
+def _striped_target(shape=(144, 192), rng=0):
+    """A measurement whose power is mostly on the k_y = 0 line (heights varying along x), as plu-1's."""
+    g = np.random.default_rng(rng)
+    ny, nx = shape
+    line = np.cumsum(g.normal(size=nx))
+    noise = np.cumsum(np.cumsum(g.normal(size=shape), axis=0), axis=1) * 0.002
+    return MeasuredTarget(np.broadcast_to(line, shape) + noise, dx=1.0)
+
+
+def test_match_rings_gives_the_measured_ring_means_on_another_grid():
+    """An anisotropic measurement (power on the k_y = 0 line) 3 x 2.25 times the tile: the tile's own
+    periodogram has its axis modes in other rings than the measurement's, so its ring means are off
+    ring by ring; after match_rings a tile with that spectrum has the measurement's radially averaged
+    PSD up to one factor (every ring), checked with plain loops and with psd_log_rmse itself."""
+    from ndf2hf.spectral import match_rings
+
+    t = _striped_target()
+    shape = (64, 64)
+    c, src = target_psd(t, shape, dx=1.0, dy=1.0)
+    assert src == "measured"
+    out, info = match_rings(c, t, dx=1.0, dy=1.0, periodic=True)
+    edges = S.metric_ring_edges(shape, 1.0, 1.0, t.heightfield.shape, 1.0, 1.0, periodic=True,
+                                target_periodic=False)
+    _, want = S.radial_psd(t.heightfield, dx=1.0, periodic=False, q_edges=edges, window=S.METRIC_WINDOW)
+    ok = np.isfinite(want) & np.isfinite(_ring_means_reference(c, 1.0, 1.0, edges))
+    before = np.log10(_ring_means_reference(c, 1.0, 1.0, edges)[ok] / want[ok])
+    after = np.log10(_ring_means_reference(out, 1.0, 1.0, edges)[ok] / want[ok])
+    assert np.std(before) > 0.2 and np.std(after) < 1e-9
+    assert info["ring_factor_max"] > 3.0
+    assert np.all(out <= c * (1 + 1e-12))  # only lowered: the largest ring factor is 1
+    np.testing.assert_array_equal(out, out[(-np.arange(64)) % 64][:, (-np.arange(64)) % 64])  # still symmetric
+    # a zero-phase tile with that spectrum (|FFT|^2 = out, PSD out / (64 * 64)): the metric sees
+    # only the overall factor, in every ring
+    tile = np.fft.ifft2(np.sqrt(out)).real
+    rmse = S.psd_log_rmse(tile, t.heightfield, 1.0, periodic=True, target_periodic=False)
+    assert rmse == pytest.approx(abs(np.mean(after) - np.log10(64 * 64)), abs=1e-9)
+    # a target without a heightfield, or without a common band, is left alone
+    assert match_rings(c, BeckmannTarget(0.3), dx=1.0, dy=1.0)[0] is c
+
+
+@pytest.mark.skipif(not os.path.exists(os.path.join(DATA, "plu-1.plu")), reason="shared data missing")
+def test_plu1_spectral_meets_the_three_goals():
+    """Issue 12, item 3 on plu-1 (768 x 576, power on the k_x axis) at 256^2 periodic: held-out
+    <= 1e-4, psd_log_rmse <= 0.1 (0.41 before the spectrum was matched ring by ring), ACF length
+    within 10 %."""
+    t = MeasuredTarget.from_file(os.path.join(DATA, "plu-1.plu"))
+    te, pe = uniform_edges(9, 1, theta_max=t.theta_quantile(0.99))
+    r = spectral(t, resolution=256, boundary="periodic", theta_edges=te, phi_edges=pe, alternations=60, rng=0)
+    h = r.heightfield
+    ev = evaluate(h, t, theta_edges=te, phi_edges=pe, boundary="periodic", dx=t.dx, dy=t.dy)
+    assert ev["heldout_rel_error"] <= 1e-4
+    assert r.info["psd_log_rmse"] == S.psd_log_rmse(h, t.heightfield, t.dx, t.dy, periodic=True,
+                                                    target_periodic=False) <= 0.1
+    assert r.info["ring_passes"] == SpectralOptions().ring_passes and r.info["ring_factor_max"] > 10
+    la = S.autocorrelation_length(h, dx=t.dx, dy=t.dy, periodic=True)
+    lt = S.autocorrelation_length(t.heightfield, dx=t.dx, dy=t.dy, periodic=False)
+    assert abs(la / lt - 1) <= 0.10
