@@ -84,6 +84,91 @@ def test_sweep_kernel_matches_numpy_reference():
                                    atol=1e-9)
 
 
+def _kernel_args(lat, k, cls, end, dev):
+    _, _, wx, wy = L.tile_offsets(lat, k.shape)
+    return (np.int64(wx), np.int64(wy), cls, end, dev, np.int64(lat.a_min), np.int64(lat.c_min),
+            np.int64(lat.counts.shape[0]), np.int64(lat.counts.shape[1]))
+
+
+def test_annealed_sweep_kernel_matches_numpy_reference():
+    """At a temperature the kernel makes the same Metropolis decisions as the plain-NumPy reference
+    (whole loss recomputed per trial) for the same uniforms; its costs are the reference's best
+    changes; at T = 0 it is the greedy sweep; at a huge T every point moves."""
+    t = _quantised_target()
+    lat = L.lattice_of(t)
+    rng = np.random.default_rng(4)
+    k0 = np.cumsum(rng.integers(-2, 3, (10, 12)), axis=1)
+    cls, target, sector = L.pair_classes(lat, k0.shape, min_count=0.0, sectors=1, dx=t.dx, dy=t.dy)
+    end = L.class_ends(sector)
+    for temp in (0.0, 3.0, 30.0, 1e12):
+        order = rng.permutation(k0.size).astype(np.int64)
+        u = rng.random(k0.size)
+        k1, k2 = k0.copy(), k0.copy()
+        dev = L.deviation(L.lattice_counts(k1, lat, cls, target.size), target, end)
+        costs = np.zeros(k0.size)
+        moves, change = L.lattice_sweep(k1, *_kernel_args(lat, k1, cls, end, dev), order, u, temp, costs)
+        moves_ref = L.lattice_sweep_reference(k2, lat, cls, target, end, order, u, temp)
+        np.testing.assert_array_equal(k1, k2)
+        assert moves == moves_ref
+        np.testing.assert_allclose(dev, L.deviation(L.lattice_counts(k1, lat, cls, target.size), target, end),
+                                   atol=1e-9)
+        if temp == 0.0:
+            k3 = k0.copy()
+            dev3 = L.deviation(L.lattice_counts(k3, lat, cls, target.size), target, end)
+            L.lattice_sweep(k3, *_kernel_args(lat, k3, cls, end, dev3), order, np.empty(0), 0.0, np.zeros(k0.size))
+            np.testing.assert_array_equal(k1, k3)
+        if temp == 1e12:
+            assert moves == k0.size
+    # costs: the best trial change at each point, from the state the sweep found there
+    k1 = k0.copy()
+    dev = L.deviation(L.lattice_counts(k1, lat, cls, target.size), target, end)
+    order = np.arange(k0.size, dtype=np.int64)[::7]
+    costs = np.zeros(order.size)
+    L.lattice_sweep(k1, *_kernel_args(lat, k1, cls, end, dev), order, np.ones(order.size), 0.0, costs)
+    k2 = k0.copy()
+    for j, idx in enumerate(order):
+        y, x = divmod(int(idx), k0.shape[1])
+        base = L.lattice_loss(k2, lat, cls, target, end)
+        d = []
+        for s in (1, -1):
+            k2[y, x] += s
+            d.append(L.lattice_loss(k2, lat, cls, target, end) - base)
+            k2[y, x] -= s
+        assert costs[j] == pytest.approx(min(d), abs=1e-6)
+        if min(d) < -1e-9:
+            k2[y, x] += 1 if d[0] <= d[1] else -1
+    np.testing.assert_array_equal(k1, k2)
+
+
+def test_anneal_temperatures_scale_with_the_move_costs():
+    costs = np.array([-5.0, 0.0, 2.0, 4.0, 6.0])
+    assert L.anneal_temperatures(costs, 1, 10, 16.0, 0.05) == pytest.approx(16.0 * 4.0)
+    assert L.anneal_temperatures(costs, 9, 10, 16.0, 0.05) == pytest.approx(0.05 * 4.0)
+    assert L.anneal_temperatures(10 * costs, 5, 10, 16.0, 0.05) == pytest.approx(
+        10 * L.anneal_temperatures(costs, 5, 10, 16.0, 0.05))
+    assert L.anneal_temperatures(np.array([-1.0, 0.0]), 3, 10, 16.0, 0.05) == 0.0
+
+
+def test_annealed_lattice_match_is_deterministic_and_ends_greedy():
+    """Same seed, same field; the result is a greedy local minimum (a further greedy sweep moves
+    nothing); no annealing is the greedy match of before."""
+    t = _quantised_target(shape=(48, 48))
+    lat = L.lattice_of(t)
+    h = np.random.default_rng(5).normal(scale=1.0, size=(24, 24))
+    k0, _ = L.quantise(h, lat)
+    kw = dict(sweeps=50, min_count=0.0, dx=t.dx, dy=t.dy)
+    a, ma = L.lattice_match(k0, lat, rng=np.random.default_rng(7), anneal_sweeps=20, **kw)
+    b, mb = L.lattice_match(k0, lat, rng=np.random.default_rng(7), anneal_sweeps=20, **kw)
+    np.testing.assert_array_equal(a, b)
+    assert ma == mb > 0
+    c, _ = L.lattice_match(a, lat, rng=np.random.default_rng(8), anneal_sweeps=0, sweeps=1, min_count=0.0,
+                           dx=t.dx, dy=t.dy)
+    np.testing.assert_array_equal(a, c)
+    g1, _ = L.lattice_match(k0, lat, rng=np.random.default_rng(7), anneal_sweeps=0, **kw)
+    g2, _ = L.lattice_match(k0, lat, rng=np.random.default_rng(7), **kw)  # the default: none
+    np.testing.assert_array_equal(g1, g2)
+
+
 def test_pair_classes_runs_by_radius_within_sectors():
     lat = L.lattice_of(_quantised_target())
     cls, target, sector = L.pair_classes(lat, (16, 16), min_count=5.0, sectors=3)
@@ -136,3 +221,19 @@ def test_projection_on_the_lattice_matches_the_measured_facets_at_finer_bins():
             ev_s = evaluate(smooth.heightfield, t, theta_edges=te, phi_edges=pe, boundary="periodic", dx=t.dx,
                             dy=t.dy)
             assert ev_s["heldout_rel_error"] > 1000 * ev["heldout_rel_error"]
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(not os.path.exists(os.path.join(DATA, "top-1.top")), reason="shared data missing")
+def test_projection_on_top1_meets_the_heldout_goal():
+    """Issue 12, item 2 on top-1 (14 quanta per RMS edge difference): the greedy lattice moves alone
+    stopped at 2.5e-5 (a local minimum: the cumulative counts off by up to 97 facets in waves over
+    the radii 3-13 quanta); annealed sweeps first reach <= 1e-5. About 10-20 s."""
+    from ndf2hf.projection import project
+
+    t = MeasuredTarget.from_file(os.path.join(DATA, "top-1.top"))
+    te, pe = uniform_edges(9, 1, theta_max=t.theta_quantile(0.99))
+    r = project(t, resolution=256, boundary="periodic", theta_edges=te, phi_edges=pe, projection_iters=60, rtol=0,
+                patience=61, rng=0)
+    ev = evaluate(r.heightfield, t, theta_edges=te, phi_edges=pe, boundary="periodic", dx=t.dx, dy=t.dy)
+    assert ev["heldout_rel_error"] <= 1e-5
