@@ -11,9 +11,10 @@ A surface on the same lattice can. :func:`lattice_of` finds ``q`` and the offset
 facets; a heightfield is put on the lattice by :func:`quantise` (``h = q (K + o_x x + o_y y)`` with
 ``K`` integer; for a periodic tile the offsets are rounded to multiples of ``1 / n``, so that the
 ramp wraps by a whole number of quanta: at most ``1 / (2 n)`` quantum off the measurement's);
-:func:`lattice_match` then moves single heights by one quantum, greedily, while that lowers
-``sum_p (N(p) - T(p))^2`` over the lattice pairs ``p = (a, c)`` (``N``: the tile's facet count per
-pair, ``T``: the measurement's, scaled to the tile's number of facets). Equal counts per pair mean
+:func:`lattice_match` then moves single heights by one quantum to lower the squared deviation of
+the tile's cumulative facet count (lattice pairs ``p = (a, c)`` sorted by slope radius) from the
+measurement's (scaled to the tile's number of facets): simulated annealing first (optional;
+:func:`anneal_temperatures`), then greedily, while a move lowers it. Equal counts per pair mean
 equal NDFs at every binning, since facets with one slope pair have one true area.
 
 The sweep is a numba kernel (:func:`lattice_sweep`); :func:`lattice_sweep_reference` is the plain

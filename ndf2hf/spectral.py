@@ -24,12 +24,23 @@ at its own size: a spectrum 50 % too long gives a tile 6 % short; lowered to the
 ``|k| = 1`` gives at most about 0.28 of the tile side, and well before that the spectrum is no
 longer the target's.
 
+**The radially averaged PSD** (``ring_match``, ``ring_passes``, ``ring_gain``): a measured
+target's spectrum is rescaled ring by ring over the rings :func:`ndf2hf.statistics.psd_log_rmse`
+compares (:func:`match_rings`), so that a tile with it has the measurement's ring means, its
+anisotropy kept within each ring (on another grid an anisotropic spectrum's few strong modes fall
+into other rings: plu-1). The NDF steps then reshape the spectrum again, the polish most (sur-2:
+PSD error 0.09 after the alternations, 0.15 after the polish); so after the polish,
+``ring_passes`` passes each multiply the imposed spectrum per ring by the result's own ring error
+(ratio of the measurement's ring mean to the result's) to the power ``ring_gain``, impose it on the
+result once and polish again; the result is the last pass's best iterate by NDF loss.
+
 **Measurements stored in coarse height steps** (:mod:`ndf2hf.lattice`): when the target's edge
 differences lie on a height lattice of quantum ``q`` and its RMS edge difference is at most
 ``lattice_max_levels`` quanta (a periodic output only), the best iterate is put on the same lattice
 (shifted by the removed plane's slope) and single heights are moved by one quantum while that
 brings the tile's facet count per lattice slope pair closer to the measurement's
-(``lattice_sweeps`` greedy sweeps). The measured NDF of such a file is a sum of spikes that no
+(``lattice_sweeps`` greedy sweeps, after ``lattice_anneal_sweeps`` annealed ones, none by default
+here). The measured NDF of such a file is a sum of spikes that no
 smooth surface follows at fine bins; on the lattice the tile has the same spikes.
 
 The target spectrum of a measured (or heightfield) target at its own spacing, at least as large as
