@@ -90,7 +90,8 @@ def main(argv=None):
     ap.add_argument("--quantile", type=float, default=0.99)
     ap.add_argument("--phi-bins", type=int, default=1)
     ap.add_argument("--files", nargs="*", default=FILES, help="which of the shared files (default: all four)")
-    ap.add_argument("--strategies", nargs="*", default=["projection", "spectral"], choices=["projection", "spectral"])
+    ap.add_argument("--strategies", nargs="*", default=["projection", "spectral"],
+                    choices=["projection", "spectral"])
     ap.add_argument("--limits", action="store_true",
                     help="print what a --resolution tile can hold (autocorrelation lengths) instead of solving")
     ap.add_argument("--native", action="store_true",

@@ -32,11 +32,15 @@ import numpy as np
 from numba import njit
 
 from .geometry import facet_slopes
+from .options import ProjectionOptions
+
+_P = ProjectionOptions  # the lattice options' defaults (one home)
 
 logger = logging.getLogger(__name__)
 
 __all__ = ["Lattice", "heights", "lattice_for", "snap_to_lattice", "lattice_counts", "lattice_loss", "lattice_match", "lattice_of", "lattice_sweep",
-           "lattice_sweep_reference", "anneal_temperatures", "class_ends", "deviation", "pair_classes", "quantise", "tile_offsets"]
+           "lattice_sweep_reference", "anneal_temperatures", "class_ends", "deviation", "pair_classes", "quantise",
+           "tile_offsets"]
 
 #: A value is on the lattice when it is within this fraction of a quantum of a lattice point.
 ON_LATTICE_TOL = 1e-4
@@ -390,7 +394,7 @@ def anneal_temperatures(costs: np.ndarray, sweep: int, anneal_sweeps: int, t_sta
 
 def lattice_match(k: np.ndarray, lat: Lattice, *, sweeps: int, rng: np.random.Generator, min_count: float,
                   sectors: int = 1, dx: float = 1.0, dy: float = 1.0, anneal_sweeps: int = 0,
-                  t_start: float = 16.0, t_end: float = 0.05) -> tuple[np.ndarray, int]:
+                  t_start: float = _P.lattice_t_start, t_end: float = _P.lattice_t_end) -> tuple[np.ndarray, int]:
     """One-quantum moves (:func:`lattice_sweep`) from integer field ``k`` (not changed) over the
     classes of :func:`pair_classes`: first ``anneal_sweeps`` sweeps of simulated annealing (the
     first greedy, then the temperatures of :func:`anneal_temperatures`), which get out of the
@@ -450,8 +454,8 @@ def lattice_for(target, *, max_levels: float, boundary: str, dx: float, dy: floa
 
 
 def snap_to_lattice(h: np.ndarray, lat: Lattice, *, sweeps: int, rng: np.random.Generator, sectors: int,
-                    dx: float, dy: float, anneal_sweeps: int = 0, t_start: float = 16.0,
-                    t_end: float = 0.05) -> tuple[np.ndarray, dict]:
+                    dx: float, dy: float, anneal_sweeps: int = 0, t_start: float = _P.lattice_t_start,
+                    t_end: float = _P.lattice_t_end) -> tuple[np.ndarray, dict]:
     """``h`` put on the lattice (:func:`quantise`) and matched (:func:`lattice_match`, classes per
     slope pair within ``sectors`` azimuth sectors). Returns ``(heights, info)``, info
     ``lattice_quantum`` and ``lattice_moves``."""

@@ -528,8 +528,8 @@ def spectral(
                                  hurst=opts.hurst, psd_rings=opts.psd_rings, plain_rings=opts.plain_rings)
     acl_info = {}
     if psd_source == "measured" and opts.ring_match:
-        psd, ring_info = match_rings(psd, target, dx=dx, dy=dy, periodic=boundary == "periodic")
-        acl_info.update(ring_info)
+        psd, match_info = match_rings(psd, target, dx=dx, dy=dy, periodic=boundary == "periodic")
+        acl_info.update(match_info)
     if psd_source == "measured" and opts.acl_rings > 0:
         psd, fit_info = fit_low_power(psd, target, dx=dx, dy=dy, acl_rings=opts.acl_rings,
                                       max_scale=opts.acl_max_scale)
