@@ -24,12 +24,23 @@ at its own size: a spectrum 50 % too long gives a tile 6 % short; lowered to the
 ``|k| = 1`` gives at most about 0.28 of the tile side, and well before that the spectrum is no
 longer the target's.
 
+**The radially averaged PSD** (``ring_match``, ``ring_passes``, ``ring_gain``): a measured
+target's spectrum is rescaled ring by ring over the rings :func:`ndf2hf.statistics.psd_log_rmse`
+compares (:func:`match_rings`), so that a tile with it has the measurement's ring means, its
+anisotropy kept within each ring (on another grid an anisotropic spectrum's few strong modes fall
+into other rings: plu-1). The NDF steps then reshape the spectrum again, the polish most (sur-2:
+PSD error 0.09 after the alternations, 0.15 after the polish); so after the polish,
+``ring_passes`` passes each multiply the imposed spectrum per ring by the result's own ring error
+(ratio of the measurement's ring mean to the result's) to the power ``ring_gain``, impose it on the
+result once and polish again; the result is the last pass's best iterate by NDF loss.
+
 **Measurements stored in coarse height steps** (:mod:`ndf2hf.lattice`): when the target's edge
 differences lie on a height lattice of quantum ``q`` and its RMS edge difference is at most
 ``lattice_max_levels`` quanta (a periodic output only), the best iterate is put on the same lattice
 (shifted by the removed plane's slope) and single heights are moved by one quantum while that
 brings the tile's facet count per lattice slope pair closer to the measurement's
-(``lattice_sweeps`` greedy sweeps). The measured NDF of such a file is a sum of spikes that no
+(``lattice_sweeps`` greedy sweeps, after ``lattice_anneal_sweeps`` annealed ones, none by default
+here). The measured NDF of such a file is a sum of spikes that no
 smooth surface follows at fine bins; on the lattice the tile has the same spikes.
 
 The target spectrum of a measured (or heightfield) target at its own spacing, at least as large as
@@ -58,16 +69,17 @@ from .annealing import normalize_rng, resolve_target
 from .geometry import check_boundary, check_heightfield, facet_slopes, resolve_spacing
 from .metrics import mse
 from .ndf import NDF, measure_ndf, uniform_edges
-from .options import CommonOptions, ProjectionOptions
+from .options import CommonOptions, ProjectionOptions, check_float
 from .projection import edge_targets, fast_ndf, integrate, make_matcher
 from .threads import max_threads
 from .result import CallbackState, History, SynthesisResult
-from .statistics import autocorrelation_length, detrend, psd_log_rmse, radial_psd
+from .statistics import (METRIC_RINGS, METRIC_WINDOW, autocorrelation_length, detrend, metric_ring_edges,
+                         psd_log_rmse, radial_psd)
 from .lattice import lattice_for, snap_to_lattice
 
 logger = logging.getLogger(__name__)
 
-__all__ = ["SpectralOptions", "spectral", "target_psd"]
+__all__ = ["SpectralOptions", "match_rings", "metric_rings", "ring_log_ratio", "spectral", "target_psd"]
 
 
 
@@ -92,9 +104,20 @@ class SpectralOptions:
         acl_rings: ``|k|`` (grid index units) below which the target spectrum's power is scaled to
             give the target's autocorrelation length (module docstring); 0: the spectrum as estimated.
         acl_max_scale: the largest factor that power may be raised by.
+        ring_match: rescale a measured target spectrum ring by ring so that the tile's radially
+            averaged PSD is the measurement's as :func:`ndf2hf.statistics.psd_log_rmse` takes it
+            (:func:`match_rings`); False: the spectrum as estimated (and no ring passes).
+        ring_passes: after the alternations and polish, passes that correct the imposed spectrum
+            by the result's own ring error (module docstring); 0: none.
+        ring_gain: the fraction (0, 1] of the result's log ring error each pass corrects.
         lattice_max_levels: put a periodic output on the target's height lattice (module docstring)
             when the target's RMS edge difference is at most this many height quanta; 0: never.
         lattice_sweeps: at most this many greedy one-quantum sweeps on the lattice.
+        lattice_anneal_sweeps, lattice_t_start, lattice_t_end: the annealed sweeps before them, as
+            for the projection solver (:class:`~ndf2hf.options.ProjectionOptions`), but none by
+            default: they randomise heights by a quantum here and there, which on plu-1 (1.4 quanta
+            per RMS edge difference) is white roughness that took its PSD error from 0.07 to 0.32,
+            and the spectral solver's held-out errors meet their goal greedily.
     """
 
     alternations: int = 40
@@ -112,16 +135,29 @@ class SpectralOptions:
     stretched_sectors: int = ProjectionOptions.stretched_sectors
     acl_rings: float = 3.0
     acl_max_scale: float = 20.0
+    ring_match: bool = True
+    ring_passes: int = 3
+    ring_gain: float = 0.5
     lattice_max_levels: float = ProjectionOptions.lattice_max_levels
     lattice_sweeps: int = ProjectionOptions.lattice_sweeps
+    lattice_anneal_sweeps: int = 0  # not projection's default (see above)
+    lattice_t_start: float = ProjectionOptions.lattice_t_start
+    lattice_t_end: float = ProjectionOptions.lattice_t_end
 
     def __post_init__(self):
         for name in ("alternations", "polish_steps", "ndf_steps", "patience", "empirical_sectors", "psd_rings",
-                     "phi_sectors_fine", "stretched_sectors", "lattice_sweeps"):
+                     "phi_sectors_fine", "stretched_sectors", "lattice_sweeps", "ring_passes",
+                     "lattice_anneal_sweeps"):
             v = getattr(self, name)
-            lo = 0 if name in ("alternations", "polish_steps", "lattice_sweeps") else 1
+            lo = 0 if name in ("alternations", "polish_steps", "lattice_sweeps", "ring_passes",
+                               "lattice_anneal_sweeps") else 1
             if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < lo:
                 raise ValueError(f"{name} must be an integer >= {lo}, got {v!r}")
+        if not isinstance(self.ring_match, (bool, np.bool_)):
+            raise ValueError(f"ring_match must be true or false, got {self.ring_match!r}")
+        if isinstance(self.ring_gain, bool) or not isinstance(self.ring_gain, (int, float, np.number)) or not (
+                0 < self.ring_gain <= 1):
+            raise ValueError(f"ring_gain must be a number in (0, 1], got {self.ring_gain!r}")
         if isinstance(self.acl_max_scale, bool) or not isinstance(self.acl_max_scale, (int, float, np.number)) or not (
                 math.isfinite(self.acl_max_scale) and self.acl_max_scale >= 1):
             raise ValueError(f"acl_max_scale must be a number >= 1, got {self.acl_max_scale!r}")
@@ -134,6 +170,8 @@ class SpectralOptions:
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, float, np.number)) or not (math.isfinite(v) and v >= 0):
                 raise ValueError(f"{name} must be a number >= 0, got {v!r}")
+        check_float("lattice_t_start", self.lattice_t_start, lo=0, lo_open=True)
+        check_float("lattice_t_end", self.lattice_t_end, lo=0, lo_open=True, hi=self.lattice_t_start)
         if not (isinstance(self.rtol, (int, float)) and not isinstance(self.rtol, bool) and 0 <= self.rtol < 1):
             raise ValueError(f"rtol must be in [0, 1), got {self.rtol!r}")
         if self.hurst is not None and (isinstance(self.hurst, bool) or not isinstance(
@@ -240,6 +278,84 @@ def _psd_measured(h_t: np.ndarray, shape, plain_rings: float) -> np.ndarray:
     return (1.0 - t) * raw + t * hann
 
 
+def metric_rings(shape, target, *, dx: float, dy: float, periodic: bool = True,
+                 n_rings: int = METRIC_RINGS) -> tuple[np.ndarray, np.ndarray] | None:
+    """The rings :func:`ndf2hf.statistics.psd_log_rmse` compares an output of ``shape`` (spacing
+    ``dx``, ``dy``) with the target over: ``(ring, want)``, ``ring`` an int array of ``shape`` (FFT
+    order) holding each mode's ring (-1 below the band and at ``k = 0``, ``n_rings`` above it), and
+    ``want`` the target's radially averaged PSD per ring, windowed as the metric does (NaN where a
+    ring is empty). None when the target has no heightfield or the two share no band."""
+    h_t = getattr(target, "heightfield", None)
+    if h_t is None:
+        return None
+    tdx = float(target.dx)
+    tdy = float(getattr(target, "dy", tdx))
+    t_periodic = getattr(target, "boundary", "open") == "periodic" and not np.isnan(h_t).any()
+    try:
+        edges = metric_ring_edges(shape, dx, dy, h_t.shape, tdx, tdy, periodic=periodic,
+                                  target_periodic=t_periodic, n_rings=n_rings)
+    except ValueError:
+        return None
+    _, want = radial_psd(h_t, dx=tdx, dy=tdy, periodic=t_periodic, q_edges=edges, window=METRIC_WINDOW)
+    q = _wavenumbers(shape, dx, dy)
+    ring = np.searchsorted(edges, q, side="right") - 1
+    ring[q == 0] = -1
+    return ring, want
+
+
+def ring_log_ratio(psd: np.ndarray, ring: np.ndarray, want: np.ndarray) -> np.ndarray | None:
+    """Per ring of :func:`metric_rings`, ``log(want / mean of psd over the ring's modes)``; rings
+    without a mode, power or target value take the value interpolated between their neighbours
+    (constant beyond the first and last that have one). None when no ring has one."""
+    n_rings = want.size
+    inside = (ring >= 0) & (ring < n_rings)
+    sums = np.bincount(ring[inside], weights=psd[inside], minlength=n_rings)
+    counts = np.bincount(ring[inside], minlength=n_rings)
+    ok = (counts > 0) & (sums > 0) & np.isfinite(want) & (want > 0)
+    if not ok.any():
+        return None
+    log_f = np.full(n_rings, np.nan)
+    log_f[ok] = np.log(want[ok]) - np.log(sums[ok] / counts[ok])
+    idx = np.arange(n_rings)
+    return np.interp(idx, idx[ok], log_f[ok])
+
+
+def match_rings(psd: np.ndarray, target, *, dx: float, dy: float, periodic: bool = True,
+                n_rings: int = METRIC_RINGS) -> tuple[np.ndarray, dict]:
+    """``psd`` (FFT order, on the output grid at ``dx``, ``dy``; any overall scale) with the modes
+    of each ring of :func:`ndf2hf.statistics.metric_ring_edges` (the rings
+    :func:`ndf2hf.statistics.psd_log_rmse` compares a tile of this shape with the target over)
+    multiplied by one factor per ring, so that a tile with ``|FFT|^2`` proportional to the result
+    has the target's radially averaged PSD (:func:`ndf2hf.statistics.radial_psd`, the target
+    windowed with :data:`~ndf2hf.statistics.METRIC_WINDOW` when it is not periodic) in every ring,
+    up to one overall factor. Within a ring the shape (anisotropy) is kept. Why: an anisotropic
+    spectrum (plu-1: 40-90 % of a ring's power on the ``k_y = 0`` line) has its power on a few
+    modes, and a grid of another size puts a different share of those modes into the same narrow
+    ring: a 256 tile's ring ``3.40 <= |k| < 3.85`` (grid units) holds no axis mode at all, the
+    768 x 576 file's holds two of its 68, so the tile's ring mean is 1.5 decades low there and
+    the next ring (with the axis mode ``|k| = 4``) 1.1 decades high, though the 2-D spectrum is
+    the file's own. Rings without a tile mode or without target power take the factor
+    interpolated (log) between their neighbours; modes below the band the lowest ring's factor,
+    above it the highest's (so the autocorrelation fit that follows starts from a continuous
+    spectrum). Returns ``(psd, info)``, info ``ring_factor_max``: the largest ring factor over the
+    smallest (1: nothing to correct); ``psd`` unchanged, info empty, when the target has no
+    heightfield or no common band."""
+    rings = metric_rings(psd.shape, target, dx=dx, dy=dy, periodic=periodic, n_rings=n_rings)
+    if rings is None:
+        return psd, {}
+    ring, want = rings
+    log_f = ring_log_ratio(psd, ring, want)
+    if log_f is None:
+        return psd, {}
+    log_f -= log_f.max()  # one overall factor is free: only lowered, never above the estimate
+    factor = np.exp(log_f[np.clip(ring, 0, n_rings - 1)])
+    out = psd * factor
+    out[0, 0] = psd[0, 0]
+    ratio = float(np.exp(log_f.max() - log_f.min()))
+    logger.debug("ring factors span x %.4g over %d rings", ratio, n_rings)
+    return out, {"ring_factor_max": ratio}
+
+
 def spectrum_acl(psd: np.ndarray, dx: float, dy: float) -> float:
     """The periodic autocorrelation length of any tile whose ``|FFT|^2`` is ``psd`` (FFT order,
     symmetric): that of the zero-phase field ``ifft2(sqrt(psd))``."""
@@ -342,8 +458,14 @@ def spectral(
     stretched_sectors: int = _D.stretched_sectors,
     acl_rings: float = _D.acl_rings,
     acl_max_scale: float = _D.acl_max_scale,
+    ring_match: bool = _D.ring_match,
+    ring_passes: int = _D.ring_passes,
+    ring_gain: float = _D.ring_gain,
     lattice_max_levels: float = _D.lattice_max_levels,
     lattice_sweeps: int = _D.lattice_sweeps,
+    lattice_anneal_sweeps: int = _D.lattice_anneal_sweeps,
+    lattice_t_start: float = _D.lattice_t_start,
+    lattice_t_end: float = _D.lattice_t_end,
     tolerance: float = _C.tolerance,
     time_budget_s: float | None = _C.time_budget_s,
     record_points: int = _C.record_points,
@@ -362,7 +484,9 @@ def spectral(
         theta_bins, phi_bins, theta_max, theta_edges, phi_edges: the loss binning.
         alternations, correlation_length, hurst, ndf_steps, rtol, patience, empirical_sectors,
             psd_rings, plain_rings, theta_res_deg, phi_sectors_fine, stretched_sectors,
-            acl_rings, acl_max_scale, lattice_max_levels, lattice_sweeps: see :class:`SpectralOptions`.
+            acl_rings, acl_max_scale, ring_match, ring_passes, ring_gain, lattice_max_levels,
+            lattice_sweeps, lattice_anneal_sweeps, lattice_t_start, lattice_t_end: see
+            :class:`SpectralOptions`.
         tolerance: stop once the NDF loss (``mse``) is at most this.
         time_budget_s, record_points, rng, callback: as for the other solvers (``callback`` gets a
             :class:`~ndf2hf.result.CallbackState` after every alternation; True stops).
@@ -379,8 +503,10 @@ def spectral(
                            polish_steps=polish_steps,
                            theta_res_deg=theta_res_deg, phi_sectors_fine=phi_sectors_fine,
                            stretched_sectors=stretched_sectors, acl_rings=acl_rings, acl_max_scale=acl_max_scale,
+                           ring_match=ring_match, ring_passes=ring_passes, ring_gain=ring_gain,
                            lattice_max_levels=lattice_max_levels,
-                           lattice_sweeps=lattice_sweeps)
+                           lattice_sweeps=lattice_sweeps, lattice_anneal_sweeps=lattice_anneal_sweeps,
+                           lattice_t_start=lattice_t_start, lattice_t_end=lattice_t_end)
     boundary = check_boundary(boundary)
     dx, dy = resolve_spacing(target, dx, dy)
     rng = normalize_rng(rng)
@@ -401,9 +527,13 @@ def spectral(
     psd, psd_source = target_psd(target, shape, dx=dx, dy=dy, correlation_length=opts.correlation_length,
                                  hurst=opts.hurst, psd_rings=opts.psd_rings, plain_rings=opts.plain_rings)
     acl_info = {}
+    if psd_source == "measured" and opts.ring_match:
+        psd, match_info = match_rings(psd, target, dx=dx, dy=dy, periodic=boundary == "periodic")
+        acl_info.update(match_info)
     if psd_source == "measured" and opts.acl_rings > 0:
-        psd, acl_info = fit_low_power(psd, target, dx=dx, dy=dy, acl_rings=opts.acl_rings,
+        psd, fit_info = fit_low_power(psd, target, dx=dx, dy=dy, acl_rings=opts.acl_rings,
                                       max_scale=opts.acl_max_scale)
+        acl_info.update(fit_info)
     amp = np.sqrt(psd)
     q2 = _wavenumbers(shape, dx, dy) ** 2
     if x0 is None:
@@ -424,6 +554,7 @@ def spectral(
         return mse(fast_ndf(h, loss_ndf.theta_edges, loss_ndf.phi_edges, boundary, dx, dy), loss_ndf)
 
     lattice_info = {}
+    ring_info = {}
     t_start = time.perf_counter()
     h = ndf_step(h)
     loss = loss_of(h)
@@ -468,11 +599,43 @@ def spectral(
             its.append(k + j + 1)
             losses.append(loss)
             bests.append(best)
+        rings = (metric_rings(shape, target, dx=dx, dy=dy, periodic=boundary == "periodic")
+                 if psd_source == "measured" and opts.ring_match and opts.ring_passes > 0
+                 and status not in ("callback", "time_budget") else None)
+        if rings is not None:
+            ring, want = rings
+            band = (ring >= 0) & (ring < want.size)
+            ring_of = np.clip(ring, 0, want.size - 1)
+            c_scale = dx * dy / (shape[0] * shape[1])  # |FFT|^2 -> the tile's PSD (psd_2d, periodic)
+            log_c = np.zeros(want.size)
+            done = 0
+            for _ in range(opts.ring_passes):
+                err = ring_log_ratio(c_scale * np.abs(scipy.fft.fft2(best_h, workers=max_threads())) ** 2,
+                                     ring, want)
+                if err is None:
+                    break
+                log_c = log_c + opts.ring_gain * err
+                amp_p = np.sqrt(psd * np.where(band, np.exp(log_c[ring_of]), 1.0))
+                h = ndf_step(_impose_psd(best_h, amp_p, q2, rng))
+                pass_best, pass_h = loss_of(h), h.copy()
+                for _ in range(opts.polish_steps):
+                    h = ndf_step(h)
+                    loss = loss_of(h)
+                    if loss < pass_best:
+                        pass_best, pass_h = loss, h.copy()
+                best, best_h = pass_best, pass_h  # this pass's best, though its NDF loss may be higher
+                its.append(its[-1] + 1 + opts.polish_steps)
+                losses.append(best)
+                bests.append(best)
+                done += 1
+                logger.debug("ring pass %d: mse %.6g", done, best)
+            ring_info = {"ring_passes": done}
         lat = (lattice_for(target, max_levels=opts.lattice_max_levels, boundary=boundary, dx=dx, dy=dy)
                if status not in ("callback", "time_budget") else None)
         if lat is not None:
             best_h, lattice_info = snap_to_lattice(
                 best_h, lat, sweeps=opts.lattice_sweeps, rng=rng, dx=dx, dy=dy,
+                anneal_sweeps=opts.lattice_anneal_sweeps, t_start=opts.lattice_t_start, t_end=opts.lattice_t_end,
                 sectors=1 if loss_ndf.phi_bins == 1 else opts.phi_sectors_fine)
             best = loss_of(best_h)
             its.append(its[-1] + 1)
@@ -487,7 +650,7 @@ def spectral(
     sel = np.unique(np.concatenate([np.arange(0, n, step), [n - 1]]))
     hist = History(np.asarray(its)[sel], np.asarray(losses)[sel], np.asarray(bests)[sel],
                    np.zeros(sel.size), np.ones(sel.size))
-    info = {"matching": mode, "psd_source": psd_source, "dx": dx, "dy": dy, **acl_info, **lattice_info}
+    info = {"matching": mode, "psd_source": psd_source, "dx": dx, "dy": dy, **acl_info, **ring_info, **lattice_info}
     h_t = getattr(target, "heightfield", None)
     if h_t is not None:
         info["psd_log_rmse"] = _psd_error_or_nan(
