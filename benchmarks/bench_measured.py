@@ -32,6 +32,8 @@ from ndf2hf.statistics import autocorrelation_length, detrend, psd_log_rmse
 from ndf2hf.targets import MeasuredTarget
 
 FILES = ["di-3.di", "top-1.top", "sur-2.sur", "plu-1.plu"]
+#: Ring counts for the PSD cross-check column (the worst of them): not the metric's 30.
+CROSS_CHECK_RINGS = (17, 23, 45)
 
 
 def run(target, strategy, n, iterations, te, pe):
@@ -43,11 +45,14 @@ def run(target, strategy, n, iterations, te, pe):
     h = r.heightfield
     ev = evaluate(h, target, theta_edges=te, phi_edges=pe, boundary="periodic", dx=target.dx, dy=target.dy)
     psd_t = psd_log_rmse(h, target.heightfield, target.dx, target.dy, periodic=True, target_periodic=False)
+    # the same metric on ring sets the solver does not match (spectral's ring_match uses the 30 rings)
+    psd_x = max(psd_log_rmse(h, target.heightfield, target.dx, target.dy, periodic=True, target_periodic=False,
+                             n_rings=n) for n in CROSS_CHECK_RINGS)
     psd = psd_log_rmse(h, target.heightfield, target.dx, target.dy, periodic=True, target_periodic=False,
                        window="hann")
     la = autocorrelation_length(h, dx=target.dx, dy=target.dy, periodic=True)
     lt = autocorrelation_length(target.heightfield, dx=target.dx, dy=target.dy, periodic=False)
-    return ev["heldout_rel_error"], psd, psd_t, la / lt - 1.0, r.wall_time_s
+    return ev["heldout_rel_error"], psd, psd_t, psd_x, la / lt - 1.0, r.wall_time_s
 
 
 def limits(target, n: int) -> str:
@@ -111,8 +116,8 @@ def main(argv=None):
     print(f"resolution {'native' if a.native else a.resolution} periodic, {a.iterations} iterations, 9 x {a.phi_bins} bins over "
           f"[0, theta_max], theta_max = {a.quantile} quantile of the measured theta_m\n")
     print("| file | size (nx x ny) -> tile | pixel | theta_max | strategy | NDF held-out | PSD log-RMSE (Hann) | "
-          "PSD log-RMSE (Tukey, logged) | ACF length error | seconds |")
-    print("|---|---|---|---|---|---|---|---|---|---|")
+          "PSD log-RMSE (Tukey, logged) | same, worst at 17/23/45 rings | ACF length error | seconds |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|")
     for name in a.files:
         path = os.path.join(a.dir, name)
         if not os.path.exists(path):
@@ -122,10 +127,10 @@ def main(argv=None):
         te, pe = uniform_edges(9, a.phi_bins, theta_max=tmax)
         for strategy in a.strategies:
             res = t.shape if a.native else a.resolution
-            held, psd, psd_t, acf, sec = run(t, strategy, res, a.iterations, te, pe)
+            held, psd, psd_t, psd_x, acf, sec = run(t, strategy, res, a.iterations, te, pe)
             out = f"{res[1]} x {res[0]}" if a.native else f"{res} x {res}"
             print(f"| {name} | {t.shape[1]} x {t.shape[0]} -> {out} | {t.dx:.4g} {t.unit} | {tmax:g} | {strategy} | "
-                  f"{held:.2e} | {psd:.3f} | {psd_t:.3f} | {acf:+.1%} | {sec:.1f} |", flush=True)
+                  f"{held:.2e} | {psd:.3f} | {psd_t:.3f} | {psd_x:.3f} | {acf:+.1%} | {sec:.1f} |", flush=True)
 
 
 if __name__ == "__main__":
