@@ -1,22 +1,18 @@
-"""The parallel launcher's workers, made ready while the parent process is still starting up.
+"""The parallel launcher's workers, started while the parent process is still starting up.
 
-``hydra/launcher=parallel`` (:mod:`hydra_plugins.ndf2hf_launcher.forkserver_joblib`) forks its
-workers from a multiprocessing forkserver that has imported and warmed the pipeline once
-(:data:`PRELOAD`: MLflow, numba's cached kernels, matplotlib's fonts). :func:`start`, called
-first thing by ``python -m pipelines.synthesize -m``, starts that server at once, so its imports
-run while the parent imports MLflow, checks the store, composes the config and creates the
-sweep's parent run; the launcher's workers are then forks of a warm process.
-
-``hydra/launcher=joblib`` is Hydra's own joblib launcher on loky, whose workers are fresh
-interpreters: :func:`start` asks joblib for the same workers at once (the same ``Parallel``
-arguments Hydra's launcher will pass, so joblib reuses the executor and its warm workers) and
-has each import the pipeline (:func:`warm`), in a background thread, while the parent goes on.
-Each warm loky worker also leaves without Python's teardown when the sweep ends
+``hydra/launcher=parallel`` (or ``joblib``) runs a sweep's jobs in joblib's loky worker
+processes, which Hydra starts only once the parent has imported MLflow, checked the store,
+composed the config and created the sweep's parent run; each worker then imports the pipeline
+(MLflow, numba, matplotlib: about 3 s) before its first job. :func:`start`, called first thing
+by ``python -m pipelines.synthesize -m``, asks joblib for the same workers at once (the same
+``Parallel`` arguments Hydra's launcher will pass, so joblib reuses the executor and its warm
+workers) and has each import the pipeline, in a background thread, while the parent goes on.
+Each warm worker also leaves without Python's teardown when the sweep ends
 (:func:`pipelines.cli.run_and_exit` does the same for the parent).
 
 Only speed depends on this: should the arguments differ in the end (say an override this does
-not see), joblib starts fresh workers (the forkserver imports on first use), as without it. A
-command line the guard refuses :func:`cancel`\\ s the warm-up, so it still fails in a second or so.
+not see), joblib starts fresh workers, as without it. A command line the guard refuses
+:func:`cancel`\\ s the warm-up, so it still fails in a second or so.
 """
 
 from __future__ import annotations
@@ -30,15 +26,12 @@ logger = logging.getLogger(__name__)
 
 _THREAD: threading.Thread | None = None
 _LAUNCHERS = {"parallel", "joblib"}
-#: What the forkserver imports before it forks a worker (its preload list): a module whose import
-#: runs :func:`preload`.
-PRELOAD = ("pipelines.worker_preload",)
 
 
 def joblib_arguments(overrides: list[str]) -> dict | None:
-    """The ``Parallel`` arguments the ``hydra/launcher=parallel|joblib`` launcher will use for this
-    command line (its choice and ``hydra.launcher.*`` values; ``backend`` "forkserver" or "loky",
-    as each launcher sets it), or None when the sweep does not use either."""
+    """The ``Parallel`` arguments Hydra's joblib launcher will use for this command line (its
+    ``hydra/launcher=parallel|joblib`` choice and ``hydra.launcher.*`` values), or None when the
+    sweep does not use it."""
     from omegaconf import OmegaConf
 
     from .config import CONF_DIR
@@ -59,14 +52,13 @@ def joblib_arguments(overrides: list[str]) -> dict | None:
         return None  # a sweep over launcher settings: nothing to guess
     cfg = OmegaConf.merge(cfg, OmegaConf.from_dotlist(values))
     args = {k: v for k, v in OmegaConf.to_container(cfg).items() if k != "_target_"}
-    args["backend"] = "forkserver" if choice == "parallel" else "loky"
+    args["backend"] = "loky"  # as the launcher sets it
     process_joblib_cfg(args)
     return args
 
 
 def start(argv: list[str]) -> None:
-    """Start the forkserver (``parallel``) or warming loky's workers (``joblib``) of a ``-m``
-    sweep, else nothing."""
+    """Start warming the workers of a ``-m`` sweep on the joblib launcher (else nothing)."""
     global _THREAD
     from .cli import split_argv
 
@@ -81,55 +73,8 @@ def start(argv: list[str]) -> None:
     if not args:
         return
     n = int(args["n_jobs"]) if int(args["n_jobs"]) > 0 else (os.cpu_count() or 1)
-    if args["backend"] == "forkserver":
-        if n > 1:  # else joblib runs the jobs in this process
-            start_forkserver()
-        return
     _THREAD = threading.Thread(target=_warm_up, args=(args, n), name="warm-workers", daemon=True)
     _THREAD.start()
-
-
-def forkserver_context():
-    """The multiprocessing context of the ``parallel`` launcher: workers forked from a server that
-    preloaded :data:`PRELOAD` (started here on first use, unless :func:`start_forkserver` did)."""
-    import multiprocessing
-
-    ctx = multiprocessing.get_context("forkserver")
-    ctx.set_forkserver_preload(list(PRELOAD))
-    return ctx
-
-
-def start_forkserver() -> None:
-    """Start the forkserver now; it imports while this process goes on. It is stopped (by its pid)
-    when this process exits, or by :func:`cancel`."""
-    import atexit
-    from multiprocessing import forkserver
-
-    forkserver_context()
-    try:
-        forkserver.ensure_running()
-    except Exception as e:  # noqa: BLE001 - the launcher starts it on first use then
-        logger.debug("could not start the forkserver: %s", e)
-        return
-    atexit.register(stop_forkserver)
-
-
-def stop_forkserver() -> None:
-    """End this process's forkserver (its pid only), reap it and forget it (so a second call
-    signals nothing). A refused command line must not wait for the server's imports: it holds the
-    standard streams until it exits, and it would notice this process gone only after them."""
-    import signal
-    from multiprocessing import forkserver
-
-    server = forkserver._forkserver
-    pid = getattr(server, "_forkserver_pid", None)
-    if not pid:
-        return
-    try:
-        os.kill(pid, signal.SIGTERM)
-        server._stop()  # closes its "alive" pipe, reaps it, removes its socket, forgets the pid
-    except (OSError, AttributeError) as e:
-        logger.debug("forkserver %s: %s", pid, e)
 
 
 def _warm_up(args: dict, n: int) -> None:
@@ -142,15 +87,13 @@ def _warm_up(args: dict, n: int) -> None:
 
 
 def wait() -> None:
-    """Wait for the loky warm-up (the launcher then finds every worker ready)."""
+    """Wait for the warm-up (the launcher then finds every worker ready)."""
     if _THREAD is not None:
         _THREAD.join()
 
 
 def cancel() -> None:
-    """Stop the forkserver or the warm workers (the command line was refused): their pids,
-    nothing else."""
-    stop_forkserver()
+    """Stop the warm workers (the command line was refused): their pids, nothing else."""
     if _THREAD is None:
         return
     try:
@@ -163,38 +106,21 @@ def cancel() -> None:
         logger.debug("could not stop the warm workers: %s", e)
 
 
-def preload() -> None:
-    """Import what a job imports, and load the annealing kernels from numba's cache and
-    matplotlib's fonts (a tiny solve and a figure drawn to memory). Starts no thread and does not
-    touch the tracking store (the parent may be creating it right now; a forked worker must open
-    its own), so the forkserver may run it before forking."""
-    import warnings
-
-    # A forked worker re-runs the parent's ``-m`` module as ``__mp_main__`` (multiprocessing's
-    # spawn.prepare), which runpy then finds imported here already: harmless, and not news.
-    warnings.filterwarnings("ignore", r".* found in sys\.modules after import of package", RuntimeWarning)
-    try:
-        import joblib.parallel  # noqa: F401  (a worker unpickles joblib's batches)
-        import mlflow  # noqa: F401
-        from hydra_plugins.hydra_joblib_launcher import _core  # noqa: F401  (execute_job)
-
-        import ndf2hf
-        from ndf2hf.targets import GGXTarget
-
-        from . import analysis, jobs, plotting, recorder, synthesize, tracking  # noqa: F401  (a job's modules)
-
-        r = ndf2hf.synthesize(GGXTarget(0.5), strategy="basic", resolution=4, iterations=10, rng=0)
-        ndf = ndf2hf.measure_ndf(r.heightfield)
-        plotting.to_png_bytes(plotting.plot_ndf(ndf, ndf))
-    except Exception as e:  # noqa: BLE001 - only speed is at stake: the job imports what it lacks
-        logger.debug("preload failed: %s", e)
-
-
 def warm() -> int:
-    """In a loky worker: :func:`preload`, and leave without teardown at the end."""
+    """In a worker: import what a job imports, load the annealing kernels from numba's cache and
+    matplotlib's fonts (a tiny solve and a figure drawn to memory), and leave without teardown at
+    the end. The tracking store is not touched: the parent may be creating it right now."""
     import atexit
 
-    preload()
+    import mlflow  # noqa: F401
+
+    import ndf2hf
+    from ndf2hf.targets import GGXTarget
+
+    from . import analysis, jobs, plotting, recorder, tracking  # noqa: F401  (what a job's module imports)
+
+    r = ndf2hf.synthesize(GGXTarget(0.5), strategy="basic", resolution=4, iterations=10, rng=0)
+    plotting.to_png_bytes(plotting.plot_ndf(ndf2hf.measure_ndf(r.heightfield), ndf2hf.measure_ndf(r.heightfield)))
     atexit.register(_leave)
     return os.getpid()
 

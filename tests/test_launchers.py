@@ -1,9 +1,9 @@
 """Launcher presets (conf/hydra/launcher/) and concurrent writers on one MLflow store.
 
-- `parallel` (joblib, 2 worker processes forked from a preloaded forkserver) and `slurm`
-  (submitit) compose; `ray_local` composes when the optional `ray` extra is installed.
+- `parallel` (joblib, 2 worker processes) and `slurm` (submitit) compose; `ray_local` composes
+  when the optional `ray` extra is installed.
 - A 4-job `hydra/launcher=parallel` sweep on a fresh sqlite store runs in 2 processes and leaves
-  4 complete runs under one parent; a refused `parallel` command line still exits 2 at once.
+  4 complete runs under one parent.
 - A 2-job `hydra/launcher=submitit_local` sweep (the Slurm launcher's code path, without Slurm).
 - 8 processes writing to one sqlite store at the same instant lose no run and no metric point.
 """
@@ -75,7 +75,7 @@ def _check_complete_sweep(store: Store, n: int, launcher: str):
 # --- the presets compose ------------------------------------------------------------------------
 def test_parallel_preset_extends_joblib_with_two_workers():
     launcher = compose_hydra("hydra/launcher=parallel").hydra.launcher
-    assert launcher._target_ == "hydra_plugins.ndf2hf_launcher.forkserver_joblib.ForkserverJoblibLauncher"
+    assert launcher._target_ == "hydra_plugins.hydra_joblib_launcher.joblib_launcher.JoblibLauncher"
     assert launcher.n_jobs == 2 and launcher.prefer == "processes"
     assert launcher.pre_dispatch == "2*n_jobs"  # a key only the plugin's config has
     assert compose_hydra("hydra/launcher=parallel", "hydra.launcher.n_jobs=-1").hydra.launcher.n_jobs == -1
@@ -113,39 +113,12 @@ def test_parallel_sweep_on_fresh_store(store):
     p = store.synthesize("hydra/launcher=parallel", "seed=0,1,2,3", "iterations=300", multirun=True)
     assert p.returncode == 0, p.stderr
     assert "Joblib.Parallel(n_jobs=2," in p.stderr + p.stdout
-    assert "backend=forkserver" in p.stderr + p.stdout
-    _, children = _check_complete_sweep(store, 4, "ForkserverJoblibLauncher")
+    _, children = _check_complete_sweep(store, 4, "JoblibLauncher")
     # two worker processes: at some instant two runs were open at once, never more than two
     events = sorted([(r.info.start_time, 1) for r in children] + [(r.info.end_time, -1) for r in children],
                     key=lambda e: (e[0], e[1]))
     open_runs = np.cumsum([d for _, d in events])
     assert open_runs.max() == 2, [(r.info.start_time, r.info.end_time) for r in children]
-
-
-def test_refused_parallel_command_line_exits_2_at_once(store):
-    """The forkserver started at process start is stopped by its pid when the guard refuses the
-    command line: the process does not wait for its imports (it holds the standard streams)."""
-    import time
-
-    t = time.monotonic()
-    p = store.synthesize("hydra/launcher=parallel", "seed=0,1", "step_size=-1", multirun=True)
-    elapsed = time.monotonic() - t
-    assert p.returncode == 2, p.stderr
-    assert len(p.stderr.strip().splitlines()) == 1 and "step_size" in p.stderr, p.stderr
-    assert elapsed < 30, elapsed  # a bound on a hang (the server's imports), not a speed claim
-    assert store.runs() == []
-
-
-def test_forkserver_launcher_keeps_the_joblib_keys_and_threads_per_job():
-    """The new target still names joblib (``tracking.threads_per_job``) and takes every key of the
-    plugin's config."""
-    from omegaconf import OmegaConf
-
-    cfg = compose_hydra("hydra/launcher=parallel", "hydra.launcher.timeout=600", "hydra.launcher.batch_size=1")
-    assert tracking.threads_per_job(cfg) == max(1, (__import__("os").cpu_count() or 1) // 2)
-    plugin = OmegaConf.to_container(compose_hydra("hydra/launcher=joblib").hydra.launcher)
-    assert set(OmegaConf.to_container(cfg.hydra.launcher)) == set(plugin)
-    assert cfg.hydra.launcher.timeout == 600 and cfg.hydra.launcher.batch_size == "1"
 
 
 @pytest.mark.slow
@@ -242,7 +215,7 @@ def test_warm_up_asks_joblib_for_the_launchers_own_workers(overrides):
         cfg = compose("config", overrides=plain, return_hydra_config=True)
     want = OmegaConf.to_container(cfg.hydra.launcher)
     want.pop("_target_")
-    want["backend"] = "forkserver" if "hydra/launcher=parallel" in overrides else "loky"
+    want["backend"] = "loky"
     process_joblib_cfg(want)
     assert joblib_arguments(overrides) == want
     assert joblib_arguments(["seed=1,2"]) is None  # the basic launcher: nothing to warm
