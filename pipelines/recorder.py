@@ -222,6 +222,13 @@ _DEFERRED: list[RunRecorder] = []
 MAX_DEFERRED = 2
 
 
+def _finish_all() -> None:
+    finish_deferred(block=True)
+
+
+tracking.BEFORE_SWEEP_END.append(_finish_all)  # a sweep's parent ends after its jobs' runs
+
+
 def _defer(rec: RunRecorder) -> None:
     import atexit
 

@@ -560,6 +560,12 @@ def _finish_open_sweeps_at_exit() -> None:
 atexit.register(_finish_open_sweeps_at_exit)
 
 
+#: Called (no arguments) when a sweep's jobs are done, before its parent run is finished; the
+#: recorder registers one (its runs still waiting for their last files), so this module needs
+#: not import it.
+BEFORE_SWEEP_END: list = []
+
+
 class TrackingCallback(Callback):
     """Hydra callback: the MLflow store and a parent run per multirun (see the module docstring).
 
@@ -597,9 +603,8 @@ class TrackingCallback(Callback):
         logger.info("sweep %s: parent run %s in %s (experiment %s)", sweep_id, run_id, uri, experiment)
 
     def on_multirun_end(self, config: DictConfig, **kwargs: Any) -> None:
-        from .recorder import finish_deferred
-
-        finish_deferred(block=True)  # the last jobs' runs, whose figures were drawn aside
+        for hook in BEFORE_SWEEP_END:
+            hook()  # e.g. the recorder ending the last jobs' runs once their figures are in
         info = read_sweep_info(Path(str(config.hydra.sweep.dir)))
         if info is not None and info.get("parent_run_id") in _OPEN_SWEEPS:
             if finish_sweep(_OPEN_SWEEPS[info["parent_run_id"]]) == "FAILED":

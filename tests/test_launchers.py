@@ -52,6 +52,7 @@ def _check_complete_sweep(store: Store, n: int, launcher: str):
     c = store.client()
     for r in children:
         assert r.info.status == "FINISHED"
+        assert r.info.end_time <= parent.info.end_time  # the parent ends after its jobs (figures drawn aside too)
         assert r.data.tags["mlflow.parentRunId"] == parent.info.run_id
         assert r.data.tags["sweep_id"] == parent.data.tags["sweep_id"]
         assert r.data.metrics["iterations_done"] == 300

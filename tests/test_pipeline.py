@@ -126,12 +126,18 @@ def test_sweep_groups_runs_under_one_parent(shared, sweep):
     assert sorted(r.data.tags["strategy"] for r in children) == ["basic", "phi", "theta"]
     for r in children:
         assert r.info.status == "FINISHED"
+        assert r.info.end_time <= parent.info.end_time  # its figures (drawn aside) were in before the parent ended
+        names = {a.path for a in shared.client().list_artifacts(r.info.run_id)}
+        assert {"ndf.png", "heightfield_3d.png"} <= names
         assert r.data.tags["mlflow.parentRunId"] == parent.info.run_id
         assert r.data.tags["sweep_id"] == sid
         assert r.data.metrics["iterations_done"] == 200
         assert f"strategy={r.data.tags['strategy']}" in r.data.tags["command"]
     info = json.loads((shared.tmp / "multi" / "mlflow_sweep.json").read_text())
     assert info["parent_run_id"] == parent.info.run_id and info["sweep_id"] == sid
+    from pipelines.figure_drawer import free_core
+
+    assert info["figures_aside"] == free_core()  # so on two cores this sweep drew its figures aside
 
 
 def test_report_names_every_run(shared, single, sweep):
