@@ -247,6 +247,18 @@ def _wrap(k, n):
 
 
 @njit(cache=True, inline="always")
+def _step(k, step, n):
+    """Wrapped index ``k`` (in ``[0, n)``) moved by ``step`` (-1, 0 or 1) on a periodic axis of
+    ``n`` cells, without a division (the walk's per-cell update; :func:`_wrap` for any ``k``)."""
+    k += step
+    if k == n:
+        return 0
+    if k < 0:
+        return n - 1
+    return k
+
+
+@njit(cache=True, inline="always")
 def _axis_start(c, k, w0, big):
     """Where a ray starts marching along one axis (a DDA): direction component ``c``, current cell
     ``k``, position ``w0`` (in cells). Returns ``(step, s to the next cell edge, s between
@@ -264,13 +276,7 @@ def _cell_height(h, i, j, a, b):
     ny, nx = h.shape
     ii = _wrap(i, nx)
     jj = _wrap(j, ny)
-    i1 = ii + 1
-    if i1 == nx:
-        i1 = 0
-    j1 = jj + 1
-    if j1 == ny:
-        j1 = 0
-    return _wrapped_height(h, ii, jj, i1, j1, a, b)
+    return _wrapped_height(h, ii, jj, _step(ii, 1, nx), _step(jj, 1, ny), a, b)
 
 
 @njit(cache=True, inline="always")
@@ -436,8 +442,8 @@ def _visibility_kernel_tiled(h, cell_x, cell_y, a0, b0, active, cx, cy, rise, hm
         # wrapped indices of the current cell and of its far corner, kept in step with (i, j)
         ii = _wrap(i, nx)
         jj = _wrap(j, ny)
-        i1 = ii + 1 if ii + 1 < nx else 0
-        j1 = jj + 1 if jj + 1 < ny else 0
+        i1 = _step(ii, 1, nx)
+        j1 = _step(jj, 1, ny)
         while z0 + s_in * rise <= top:
             z_in = z0 + s_in * rise
             jumped = False
@@ -487,8 +493,8 @@ def _visibility_kernel_tiled(h, cell_x, cell_y, a0, b0, active, cx, cy, rise, hm
                 _, tmax_y, _ = _axis_start(cy, j, v0, big)
                 ii = _wrap(i, nx)
                 jj = _wrap(j, ny)
-                i1 = ii + 1 if ii + 1 < nx else 0
-                j1 = jj + 1 if jj + 1 < ny else 0
+                i1 = _step(ii, 1, nx)
+                j1 = _step(jj, 1, ny)
                 jumped = True
                 break
             if jumped:
@@ -513,22 +519,14 @@ def _visibility_kernel_tiled(h, cell_x, cell_y, a0, b0, active, cx, cy, rise, hm
                 i += step_i
                 s_in = tmax_x
                 tmax_x += tdel_x
-                i1 = ii if step_i < 0 else (i1 + 1 if i1 + 1 < nx else 0)
-                ii += step_i
-                if ii == nx:
-                    ii = 0
-                elif ii < 0:
-                    ii = nx - 1
+                i1 = ii if step_i < 0 else _step(i1, 1, nx)
+                ii = _step(ii, step_i, nx)
             else:
                 j += step_j
                 s_in = tmax_y
                 tmax_y += tdel_y
-                j1 = jj if step_j < 0 else (j1 + 1 if j1 + 1 < ny else 0)
-                jj += step_j
-                if jj == ny:
-                    jj = 0
-                elif jj < 0:
-                    jj = ny - 1
+                j1 = jj if step_j < 0 else _step(j1, 1, ny)
+                jj = _step(jj, step_j, ny)
         out[n] = vis
 
 
