@@ -218,6 +218,7 @@ class RunRecorder:
 
 # --- runs whose last files are still being written (finish_later) -----------------------------------
 _DEFERRED: list[RunRecorder] = []
+_AT_EXIT = False  # finish_deferred registered with atexit
 #: At most this many runs wait for their files; the oldest is then waited for (back-pressure).
 MAX_DEFERRED = 2
 
@@ -230,11 +231,12 @@ tracking.BEFORE_SWEEP_END.append(_finish_all)  # a sweep's parent ends after its
 
 
 def _defer(rec: RunRecorder) -> None:
-    import atexit
+    global _AT_EXIT
+    if not _AT_EXIT:
+        import atexit
 
-    if not _DEFERRED and not getattr(_defer, "registered", False):
         atexit.register(finish_deferred, block=True)  # after a sweep's end, Ctrl-C or an error too
-        _defer.registered = True
+        _AT_EXIT = True
     _DEFERRED.append(rec)
     while len(_DEFERRED) > MAX_DEFERRED:
         _finish(_DEFERRED.pop(0))
