@@ -47,11 +47,13 @@ def _children_cpu() -> float:
     return r.ru_utime + r.ru_stime
 
 
-def _run(args, cwd) -> float:
-    """Wall seconds of ``python ARGS`` (its CPU seconds in :data:`LAST_CPU`)."""
+def _run(args, cwd, root: Path = ROOT) -> float:
+    """Wall seconds of ``python ARGS`` with the code of checkout ``root`` (its CPU seconds in
+    :data:`LAST_CPU`)."""
     c0 = _children_cpu()
     t = time.perf_counter()
-    p = subprocess.run([PY, *args], cwd=cwd, env=ENV, capture_output=True, text=True)
+    env = ENV if root == ROOT else {**ENV, "PYTHONPATH": str(root)}
+    p = subprocess.run([PY, *args], cwd=cwd, env=env, capture_output=True, text=True)
     dt = time.perf_counter() - t
     LAST_CPU[0] = _children_cpu() - c0
     if p.returncode != 0:
@@ -59,12 +61,12 @@ def _run(args, cwd) -> float:
     return dt
 
 
-def synth(tmp: Path, *overrides: str, multirun: bool = False) -> float:
+def synth(tmp: Path, *overrides: str, multirun: bool = False, root: Path = ROOT) -> float:
     uri = f"sqlite:///{tmp / 'store.db'}"
     args = ["-m", "pipelines.synthesize", *(["-m"] if multirun else []), *overrides,
             f"mlflow.tracking_uri={uri}", f"hydra.run.dir={tmp / 'out'}", f"hydra.sweep.dir={tmp / 'multi' / str(time.time_ns())}",
             "progress=false"]
-    return _run(args, tmp)
+    return _run(args, tmp, root)
 
 
 def job_phase(tmp: Path, seeds) -> float:

@@ -1,0 +1,66 @@
+"""Three rows of ``bench_pipeline.py`` for two checkouts, alternating, several rounds (a noisy
+machine moves single runs of either by more than the change between them).
+
+    git worktree add --detach /tmp/before f7035d7
+    python benchmarks/ab_pipeline.py steady|single|large --before /tmp/before [--rounds 3]
+
+- ``steady``: one more 8x8 ``experiment=paper_final`` job in a sequential sweep (a sweep of 22
+  jobs minus one of 2, divided by 20);
+- ``single``: one 8x8 run on an existing store, whole process (compare it with the
+  import-and-open floor of ``bench_pipeline.py``);
+- ``large``: the 1024^2 GGX 0.5 projection with the default analysis, whole process.
+
+Prints each round (wall and CPU seconds, children included, and the load average) and the
+medians per checkout. "after" is this checkout.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import statistics
+import tempfile
+from pathlib import Path
+
+from bench_pipeline import LAST_CPU, ROOT, synth
+
+LARGE = ("target=ggx", "target.alpha=0.5", "strategy=projection", "resolution=1024", "boundary=periodic")
+
+
+def one(what: str, rnd: int, tmp: Path, root: Path) -> tuple[float, float]:
+    if what == "steady":
+        seeds = [",".join(str(1000 * rnd + base + i) for i in range(n)) for base, n in ((100, 2), (200, 22))]
+        a = synth(tmp, "experiment=paper_final", f"seed={seeds[0]}", multirun=True, root=root), LAST_CPU[0]
+        b = synth(tmp, "experiment=paper_final", f"seed={seeds[1]}", multirun=True, root=root), LAST_CPU[0]
+        return (b[0] - a[0]) / 20, (b[1] - a[1]) / 20
+    if what == "single":
+        return synth(tmp, "experiment=paper_final", f"seed={5000 + rnd}", root=root), LAST_CPU[0]
+    return synth(tmp, *LARGE, f"seed={rnd}", root=root), LAST_CPU[0]
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("what", choices=["steady", "single", "large"])
+    ap.add_argument("--before", type=Path, required=True, help="the other checkout (e.g. a git worktree)")
+    ap.add_argument("--rounds", type=int, default=3)
+    a = ap.parse_args()
+    roots = {"before": a.before.resolve(), "after": ROOT}
+    res: dict[str, list] = {k: [] for k in roots}
+    with tempfile.TemporaryDirectory(prefix="ndf2hf-ab-") as d:
+        tmps = {k: Path(d) / k for k in roots}
+        for k, root in roots.items():
+            tmps[k].mkdir()
+            synth(tmps[k], "experiment=paper_final", "seed=0", root=root)  # the store exists, kernels cached
+        for rnd in range(a.rounds):
+            for k, root in roots.items():
+                res[k].append(one(a.what, rnd, tmps[k], root))
+                print(f"{a.what} round {rnd} {k}: wall {res[k][-1][0]:.3f} s, CPU {res[k][-1][1]:.3f} s, "
+                      f"load {os.getloadavg()[0]:.2f}", flush=True)
+    for k in roots:
+        w, c = [r[0] for r in res[k]], [r[1] for r in res[k]]
+        print(f"{a.what} {k}: wall median {statistics.median(w):.3f} s (min {min(w):.3f}, max {max(w):.3f}); "
+              f"CPU median {statistics.median(c):.3f} s")
+
+
+if __name__ == "__main__":
+    main()
