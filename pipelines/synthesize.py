@@ -392,7 +392,11 @@ def main() -> None:
     from . import figure_drawer, warm_workers
     from .cli import guard
 
-    warm_workers.start(sys.argv[1:])  # a parallel sweep's workers start importing now
+    try:
+        warm_workers.start(sys.argv[1:])  # a parallel sweep's workers start importing now
+    except ValueError as e:  # the parallel launcher's n_jobs out of range
+        sys.stderr.write(f"{PROG}: error: {e}\n")
+        sys.exit(EXIT_CONFIG)
     figure_drawer.start_early(sys.argv[1:])  # else the figure drawer, on the second core
     try:
         guard("config", PROG, check=check_job, store=check_stores)

@@ -638,11 +638,11 @@ def figures_aside(config: DictConfig) -> bool:
 
 def threads_per_job(config: DictConfig) -> int | None:
     """The cores one job of a sweep gets from its launcher's own resource key, so jobs that thread
-    inside do not oversubscribe: joblib (``parallel``) ``cores // n_jobs``; submitit (``slurm``)
+    inside do not oversubscribe: ``parallel`` and joblib ``cores // n_jobs``; submitit (``slurm``)
     ``cpus_per_task``; Ray ``ray.remote.num_cpus``; None (all cores) for the serial launcher."""
     target = str(OmegaConf.select(config, "hydra.launcher._target_") or "")
     cores = os.cpu_count() or 1
-    if "joblib" in target.lower():
+    if "joblib" in target.lower() or target.endswith(".ParallelLauncher"):
         n = int(OmegaConf.select(config, "hydra.launcher.n_jobs") or 1)
         n = cores if n < 0 else n
         return max(1, cores // max(1, n))

@@ -1,17 +1,19 @@
-"""The parallel launcher's workers, started while the parent process is still starting up.
+"""The parallel launchers' worker processes, started while the parent process is still starting up.
 
-``hydra/launcher=parallel`` (or ``joblib``) runs a sweep's jobs in joblib's loky worker
-processes, which Hydra starts only once the parent has imported MLflow, checked the store,
-composed the config and created the sweep's parent run; each worker then imports the pipeline
-(MLflow, numba, matplotlib: about 3 s) before its first job. :func:`start`, called first thing
-by ``python -m pipelines.synthesize -m``, asks joblib for the same workers at once (the same
-``Parallel`` arguments Hydra's launcher will pass, so joblib reuses the executor and its warm
-workers) and has each import the pipeline, in a background thread, while the parent goes on.
-Each warm worker also leaves without Python's teardown when the sweep ends
+``hydra/launcher=parallel`` (:mod:`hydra_plugins.ndf2hf_launcher.parallel_launcher`) runs jobs in
+the parent and in ``n_jobs - 1`` loky workers (:func:`executor`); ``hydra/launcher=joblib``
+(Hydra's own) in ``n_jobs`` loky workers, which Hydra starts only once the parent has imported
+MLflow, checked the store, composed the config and created the sweep's parent run. Each worker
+imports the pipeline (MLflow, numba, matplotlib: about 3.5 CPU-s) before its first job.
+:func:`start`, called first thing by ``python -m pipelines.synthesize -m``, starts those workers
+at once and has each import the pipeline and load the kernels (:func:`warm`) while the parent
+goes on: for ``parallel`` the launcher's own executor, for ``joblib`` the same ``Parallel``
+arguments Hydra's launcher will pass (so joblib reuses the executor and its warm workers), in a
+background thread. Each warm worker leaves without Python's teardown when the sweep ends
 (:func:`pipelines.cli.run_and_exit` does the same for the parent).
 
 Only speed depends on this: should the arguments differ in the end (say an override this does
-not see), joblib starts fresh workers, as without it. A command line the guard refuses
+not see), the launcher starts fresh workers, as without it. A command line the guard refuses
 :func:`cancel`\\ s the warm-up, so it still fails in a second or so.
 """
 
@@ -24,55 +26,105 @@ from pathlib import Path
 
 logger = logging.getLogger(__name__)
 
-_THREAD: threading.Thread | None = None
-_LAUNCHERS = {"parallel", "joblib"}
+_THREAD: threading.Thread | None = None  # the joblib warm-up
+_STARTED = False
+_PARALLEL = "parallel"
+_JOBLIB = "joblib"
+#: Seconds an idle worker of the ``parallel`` launcher waits for a next job before it leaves.
+IDLE_S = 300
 
 
-def joblib_arguments(overrides: list[str]) -> dict | None:
-    """The ``Parallel`` arguments Hydra's joblib launcher will use for this command line (its
-    ``hydra/launcher=parallel|joblib`` choice and ``hydra.launcher.*`` values), or None when the
-    sweep does not use it."""
+def _launcher_values(overrides: list[str], schema, preset: str | None) -> dict | None:
+    """The launcher's options for this command line (its schema, the preset file, the command
+    line's ``hydra.launcher.*`` values), or None when they cannot be known here."""
     from omegaconf import OmegaConf
 
     from .config import CONF_DIR
 
-    choice = next((o.split("=", 1)[1] for o in overrides if o.startswith("hydra/launcher=")), None)
-    if choice not in _LAUNCHERS:
-        return None
-    from hydra_plugins.hydra_joblib_launcher._core import process_joblib_cfg
-    from hydra_plugins.hydra_joblib_launcher.config import JobLibLauncherConf
-
-    cfg = OmegaConf.structured(JobLibLauncherConf)
-    if choice == "parallel":
-        preset = OmegaConf.load(Path(CONF_DIR) / "hydra" / "launcher" / "parallel.yaml")
-        preset.pop("defaults", None)
-        cfg = OmegaConf.merge(cfg, preset)
+    cfg = OmegaConf.structured(schema)
+    if preset is not None:
+        spec = OmegaConf.load(Path(CONF_DIR) / "hydra" / "launcher" / f"{preset}.yaml")
+        spec.pop("defaults", None)
+        cfg = OmegaConf.merge(cfg, spec)
     values = [o[len("hydra.launcher."):] for o in overrides if o.startswith("hydra.launcher.")]
     if any("," in v for v in values):
         return None  # a sweep over launcher settings: nothing to guess
     cfg = OmegaConf.merge(cfg, OmegaConf.from_dotlist(values))
-    args = {k: v for k, v in OmegaConf.to_container(cfg).items() if k != "_target_"}
+    return {k: v for k, v in OmegaConf.to_container(cfg).items() if k != "_target_"}
+
+
+def _choice(overrides: list[str]) -> str | None:
+    return next((o.split("=", 1)[1] for o in overrides if o.startswith("hydra/launcher=")), None)
+
+
+def joblib_arguments(overrides: list[str]) -> dict | None:
+    """The ``Parallel`` arguments Hydra's joblib launcher (``hydra/launcher=joblib``) will use for
+    this command line, or None when the sweep does not use it."""
+    if _choice(overrides) != _JOBLIB:
+        return None
+    from hydra_plugins.hydra_joblib_launcher._core import process_joblib_cfg
+    from hydra_plugins.hydra_joblib_launcher.config import JobLibLauncherConf
+
+    args = _launcher_values(overrides, JobLibLauncherConf, None)
+    if args is None:
+        return None
     args["backend"] = "loky"  # as the launcher sets it
     process_joblib_cfg(args)
     return args
 
 
+def parallel_workers(overrides: list[str]) -> int | None:
+    """The number of loky workers ``hydra/launcher=parallel`` will use for this command line
+    (``n_jobs - 1``: the parent runs jobs too), or None when the sweep does not use it."""
+    if _choice(overrides) != _PARALLEL:
+        return None
+    from hydra_plugins.ndf2hf_launcher.parallel_launcher import ParallelLauncherConf, resolve_n_jobs
+
+    args = _launcher_values(overrides, ParallelLauncherConf, _PARALLEL)
+    return None if args is None else resolve_n_jobs(args["n_jobs"]) - 1
+
+
+def executor(n_workers: int):
+    """The ``parallel`` launcher's ``n_workers`` loky workers (the warm ones when :func:`start`
+    started them): loky's reusable executor, each worker limited to the threads its job may use
+    (``cores // n_jobs``, as joblib limits its workers)."""
+    from joblib.externals.loky import get_reusable_executor
+
+    threads = str(max(1, (os.cpu_count() or 1) // (n_workers + 1)))
+    env = {k: threads for k in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")}
+    return get_reusable_executor(max_workers=n_workers, timeout=IDLE_S, env=env)
+
+
 def start(argv: list[str]) -> None:
-    """Start warming the workers of a ``-m`` sweep on the joblib launcher (else nothing)."""
-    global _THREAD
+    """Start the workers of a ``-m`` sweep on the ``parallel`` or ``joblib`` launcher, and have
+    them import the pipeline (else nothing). Raises ``LauncherOptionError`` (a ValueError, one
+    line) for a ``parallel`` ``n_jobs`` out of range, before anything starts."""
+    global _THREAD, _STARTED
     from .cli import split_argv
 
     multirun, overrides, leave = split_argv(argv)
-    if not multirun or leave or _THREAD is not None:
+    if not multirun or leave or _STARTED:
         return
+    from hydra_plugins.ndf2hf_launcher.parallel_launcher import LauncherOptionError
+
     try:
+        n_parallel = parallel_workers(overrides)
         args = joblib_arguments(overrides)
+    except LauncherOptionError:
+        raise  # hydra.launcher.n_jobs out of range: the caller refuses the command line
     except Exception as e:  # noqa: BLE001 - the guard will say what is wrong
         logger.debug("no worker warm-up: %s", e)
+        return
+    if n_parallel:
+        _STARTED = True
+        ex = executor(n_parallel)
+        for _ in range(n_parallel):
+            ex.submit(warm)
         return
     if not args:
         return
     n = int(args["n_jobs"]) if int(args["n_jobs"]) > 0 else (os.cpu_count() or 1)
+    _STARTED = True
     _THREAD = threading.Thread(target=_warm_up, args=(args, n), name="warm-workers", daemon=True)
     _THREAD.start()
 
@@ -87,14 +139,14 @@ def _warm_up(args: dict, n: int) -> None:
 
 
 def wait() -> None:
-    """Wait for the warm-up (the launcher then finds every worker ready)."""
+    """Wait for the ``joblib`` warm-up (Hydra's launcher then finds every worker ready)."""
     if _THREAD is not None:
         _THREAD.join()
 
 
 def cancel() -> None:
     """Stop the warm workers (the command line was refused): their pids, nothing else."""
-    if _THREAD is None:
+    if not _STARTED:
         return
     try:
         from joblib.externals.loky import reusable_executor
@@ -117,7 +169,9 @@ def warm() -> int:
     import ndf2hf
     from ndf2hf.targets import GGXTarget
 
-    from . import analysis, jobs, plotting, recorder, tracking  # noqa: F401  (what a job's module imports)
+    from hydra_plugins.hydra_joblib_launcher import _core  # noqa: F401  (execute_job)
+
+    from . import analysis, jobs, plotting, recorder, synthesize, tracking  # noqa: F401  (a job's modules)
 
     r = ndf2hf.synthesize(GGXTarget(0.5), strategy="basic", resolution=4, iterations=10, rng=0)
     plotting.to_png_bytes(plotting.plot_ndf(ndf2hf.measure_ndf(r.heightfield), ndf2hf.measure_ndf(r.heightfield)))

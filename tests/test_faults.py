@@ -1,6 +1,7 @@
 """Faults and bad input: failed, interrupted and terminated runs keep what they had; checkpoints
 resume to the uninterrupted result bit for bit; every bad input gets one clear message."""
 
+import os
 import signal
 import subprocess
 import sys
@@ -141,6 +142,67 @@ def test_ctrl_c_in_a_sequential_sweep_keeps_the_finished_jobs_whole(store):
     assert [r.info.status for r in kids] == ["FINISHED", "KILLED"], out
     assert set(ARTIFACTS) <= _artifacts(store, kids[0])
     assert {"heightfield.npy", "ndf.png", "heightfield_3d.png"} <= _artifacts(store, kids[1])
+
+
+def _group_alive(pgid: int) -> list[int]:
+    """Pids of the process group ``pgid`` still running (zombies aside)."""
+    from pathlib import Path
+
+    alive = []
+    for d in Path("/proc").iterdir():
+        if d.name.isdigit():
+            try:
+                fields = (d / "stat").read_text().rsplit(")", 1)[1].split()
+            except OSError:
+                continue
+            if int(fields[2]) == pgid and fields[0] != "Z":
+                alive.append(int(d.name))
+    return [p for p in alive if p != os.getpid()]
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("how", ["ctrl-c", "sigterm to the parent"])
+def test_interrupted_parallel_sweep_ends_every_job_killed_and_leaves_no_process(store, how):
+    """hydra/launcher=parallel, two jobs running (one in the parent, one in a worker): Ctrl-C (to
+    the whole group, as a terminal sends it) or a SIGTERM to the parent alone ends both runs
+    KILLED with their best heightfield, starts no further job, and leaves no process behind."""
+    args = [sys.executable, "-m", "pipelines.synthesize", "-m", "hydra/launcher=parallel", *LONG[:-1],
+            "iterations=2000000000", "seed=0,1,2,3", *store.cli_args(), "progress=false", "checkpoint_every_s=0.5"]
+    proc = subprocess.Popen(args, cwd=store.tmp, env=store.env(), stdout=subprocess.PIPE,
+                            stderr=subprocess.STDOUT, text=True, preexec_fn=ctrl_c_reaches_child,
+                            process_group=0)
+    try:
+        deadline = time.monotonic() + 120
+
+        def started():  # both running jobs have written their config.yaml
+            return len([p for p in (store.db.parent / "mlruns").rglob("config.yaml") if p.parent.name == "artifacts"]) >= 2
+
+        while time.monotonic() < deadline and not started():
+            time.sleep(0.2)
+        assert started()
+        time.sleep(1.5)
+        if how == "ctrl-c":
+            os.killpg(proc.pid, signal.SIGINT)
+        else:
+            proc.send_signal(signal.SIGTERM)
+        out, _ = proc.communicate(timeout=90)
+        time.sleep(0.5)
+        left = _group_alive(proc.pid)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        for pid in _group_alive(proc.pid):
+            os.kill(pid, signal.SIGKILL)
+    assert proc.returncode == 130, out
+    assert left == [], out
+    runs = store.runs()
+    kids = [r for r in runs if r.data.tags.get("ndf2hf.kind") == "synthesize"]
+    parent = [r for r in runs if r.data.tags.get("ndf2hf.kind") == "sweep"]
+    assert sorted(r.info.status for r in kids) == ["KILLED", "KILLED"], out
+    for r in kids:
+        assert {"heightfield.npy", "checkpoint.npz"} <= _artifacts(store, r)
+        assert r.data.metrics["iterations_done"] > 0
+    assert len(parent) == 1 and parent[0].info.status in ("KILLED", "FAILED"), parent
 
 
 # --- the table of bad inputs ---------------------------------------------------------------------

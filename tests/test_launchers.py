@@ -1,9 +1,9 @@
 """Launcher presets (conf/hydra/launcher/) and concurrent writers on one MLflow store.
 
-- `parallel` (joblib, 2 worker processes) and `slurm` (submitit) compose; `ray_local` composes
-  when the optional `ray` extra is installed.
-- A 4-job `hydra/launcher=parallel` sweep on a fresh sqlite store runs in 2 processes and leaves
-  4 complete runs under one parent.
+- `parallel` (2 jobs at once: the parent and one loky worker) and `slurm` (submitit) compose;
+  `ray_local` composes when the optional `ray` extra is installed.
+- A 4-job `hydra/launcher=parallel` sweep on a fresh sqlite store runs 2 jobs at once, in the
+  parent and in a worker, and leaves 4 complete runs under one parent.
 - A 2-job `hydra/launcher=submitit_local` sweep (the Slurm launcher's code path, without Slurm).
 - 8 processes writing to one sqlite store at the same instant lose no run and no metric point.
 """
@@ -74,12 +74,21 @@ def _check_complete_sweep(store: Store, n: int, launcher: str):
 
 
 # --- the presets compose ------------------------------------------------------------------------
-def test_parallel_preset_extends_joblib_with_two_workers():
+def test_parallel_preset_runs_two_jobs_at_once_and_checks_its_options():
     launcher = compose_hydra("hydra/launcher=parallel").hydra.launcher
-    assert launcher._target_ == "hydra_plugins.hydra_joblib_launcher.joblib_launcher.JoblibLauncher"
-    assert launcher.n_jobs == 2 and launcher.prefer == "processes"
-    assert launcher.pre_dispatch == "2*n_jobs"  # a key only the plugin's config has
+    assert launcher._target_ == "hydra_plugins.ndf2hf_launcher.parallel_launcher.ParallelLauncher"
+    assert launcher.n_jobs == 2 and launcher.verbose == 0
     assert compose_hydra("hydra/launcher=parallel", "hydra.launcher.n_jobs=-1").hydra.launcher.n_jobs == -1
+    with pytest.raises(Exception, match="n_jobs"):  # typed by the schema
+        compose_hydra("hydra/launcher=parallel", "hydra.launcher.n_jobs=two")
+    with pytest.raises(Exception, match="pre_dispatch"):  # joblib's options are hydra/launcher=joblib's
+        compose_hydra("hydra/launcher=parallel", "hydra.launcher.pre_dispatch=4")
+    from hydra_plugins.ndf2hf_launcher.parallel_launcher import resolve_n_jobs
+
+    assert resolve_n_jobs(3) == 3 and resolve_n_jobs(-1) == (__import__("os").cpu_count() or 1)
+    for bad in (0, -2):
+        with pytest.raises(ValueError, match="n_jobs"):
+            resolve_n_jobs(bad)
 
 
 def test_slurm_preset_composes(tmp_path):
@@ -113,9 +122,9 @@ def test_ray_preset_composes_when_the_extra_is_installed():
 def test_parallel_sweep_on_fresh_store(store):
     p = store.synthesize("hydra/launcher=parallel", "seed=0,1,2,3", "iterations=300", multirun=True)
     assert p.returncode == 0, p.stderr
-    assert "Joblib.Parallel(n_jobs=2," in p.stderr + p.stdout
-    _, children = _check_complete_sweep(store, 4, "JoblibLauncher")
-    # two worker processes: at some instant two runs were open at once, never more than two
+    assert "Parallel launcher (n_jobs=2) is launching 4 jobs: this process and 1 worker" in p.stderr + p.stdout
+    _, children = _check_complete_sweep(store, 4, "ParallelLauncher")
+    # two jobs at once: at some instant two runs were open at once, never more than two
     events = sorted([(r.info.start_time, 1) for r in children] + [(r.info.end_time, -1) for r in children],
                     key=lambda e: (e[0], e[1]))
     open_runs = np.cumsum([d for _, d in events])
@@ -198,9 +207,8 @@ def test_concurrent_writers_lose_nothing(store):
         assert r.data.metrics["mse"] == k * 1000 + N_POINTS - 1  # latest value = last step
 
 
-@pytest.mark.parametrize("overrides", [["hydra/launcher=parallel"], ["hydra/launcher=joblib"],
-                                       ["hydra/launcher=parallel", "hydra.launcher.n_jobs=3", "seed=1,2"],
-                                       ["hydra/launcher=joblib", "hydra.launcher.verbose=2"]])
+@pytest.mark.parametrize("overrides", [["hydra/launcher=joblib"], ["hydra/launcher=joblib", "hydra.launcher.n_jobs=3"],
+                                       ["hydra/launcher=joblib", "hydra.launcher.verbose=2", "seed=1,2"]])
 def test_warm_up_asks_joblib_for_the_launchers_own_workers(overrides):
     """The warm-up's Parallel arguments are those Hydra's joblib launcher passes for the same
     command line, so joblib reuses the warm workers."""
@@ -209,7 +217,7 @@ def test_warm_up_asks_joblib_for_the_launchers_own_workers(overrides):
     from omegaconf import OmegaConf
 
     from pipelines import config as C
-    from pipelines.warm_workers import joblib_arguments
+    from pipelines.warm_workers import joblib_arguments, parallel_workers
 
     plain = [o for o in overrides if "," not in o]
     with initialize_config_dir(config_dir=str(C.CONF_DIR), version_base="1.3"):
@@ -220,3 +228,28 @@ def test_warm_up_asks_joblib_for_the_launchers_own_workers(overrides):
     process_joblib_cfg(want)
     assert joblib_arguments(overrides) == want
     assert joblib_arguments(["seed=1,2"]) is None  # the basic launcher: nothing to warm
+    assert parallel_workers(overrides) is None
+
+
+@pytest.mark.parametrize("overrides,n_workers", [(["hydra/launcher=parallel"], 1),
+                                                 (["hydra/launcher=parallel", "hydra.launcher.n_jobs=3"], 2),
+                                                 (["hydra/launcher=parallel", "hydra.launcher.n_jobs=1"], 0),
+                                                 (["hydra/launcher=parallel", "hydra.launcher.n_jobs=2,3"], None),
+                                                 (["seed=1,2"], None)])
+def test_warm_up_starts_the_parallel_launchers_workers(overrides, n_workers):
+    """The parallel launcher runs n_jobs - 1 workers beside the parent: the warm-up starts as many
+    (none when the command line sweeps the launcher's own options)."""
+    from pipelines.warm_workers import joblib_arguments, parallel_workers
+
+    assert parallel_workers(overrides) == n_workers
+    assert joblib_arguments(overrides) is None
+
+
+@pytest.mark.parametrize("value,says", [("0", "n_jobs must be a positive number of jobs or -1"),
+                                        ("two", "hydra.launcher.n_jobs")])
+def test_parallel_n_jobs_out_of_range_is_refused_before_work_starts(store, value, says):
+    p = store.synthesize("hydra/launcher=parallel", f"hydra.launcher.n_jobs={value}", "seed=0,1", multirun=True)
+    assert p.returncode == 2, p.stderr
+    lines = [ln for ln in p.stderr.splitlines() if ln.strip()]
+    assert len(lines) == 1 and says in lines[0], p.stderr
+    assert not store.db.exists()  # nothing was started

@@ -152,6 +152,8 @@ def test_threads_per_job_follow_the_launchers_resource_key():
     cores = __import__("os").cpu_count() or 1
     assert threads_per_job(cfg(_target_="hydra_plugins.hydra_joblib_launcher.joblib_launcher.JoblibLauncher",
                                n_jobs=2)) == max(1, cores // 2)
+    assert threads_per_job(cfg(_target_="hydra_plugins.ndf2hf_launcher.parallel_launcher.ParallelLauncher",
+                               n_jobs=-1)) == 1
     assert threads_per_job(cfg(_target_="x.submitit_launcher.SlurmLauncher", cpus_per_task=3)) == 3
     assert threads_per_job(cfg(_target_="hydra._internal.core_plugins.basic_launcher.BasicLauncher")) is None
     threads.set_max_threads(1)
