@@ -8,7 +8,10 @@ machine moves single runs of either by more than the change between them).
   jobs minus one of 2, divided by 20);
 - ``single``: one 8x8 run on an existing store, whole process (compare it with the
   import-and-open floor of ``bench_pipeline.py``);
-- ``large``: the 1024^2 GGX 0.5 projection with the default analysis, whole process.
+- ``large``: the 1024^2 GGX 0.5 projection with the default analysis, whole process;
+- ``parallel-long`` / ``parallel-short``: ``hydra/launcher=parallel`` against serial, whole
+  command, for 16 annealing jobs with a 1.5 s budget / 8 short ``paper_final`` jobs (the parallel
+  rows of ``bench_pipeline.py``): each round prints both walls and their ratio.
 
 Prints each round (wall and CPU seconds, children included, and the load average) and the
 medians per checkout. "after" is this checkout.
@@ -22,7 +25,7 @@ import statistics
 import tempfile
 from pathlib import Path
 
-from bench_pipeline import LAST_CPU, ROOT, synth
+from bench_pipeline import LAST_CPU, PARALLEL_ROWS, ROOT, synth
 
 LARGE = ("target=ggx", "target.alpha=0.5", "strategy=projection", "resolution=1024", "boundary=periodic")
 
@@ -33,6 +36,12 @@ def one(what: str, rnd: int, tmp: Path, root: Path) -> tuple[float, float]:
         a = synth(tmp, "experiment=paper_final", f"seed={seeds[0]}", multirun=True, root=root), LAST_CPU[0]
         b = synth(tmp, "experiment=paper_final", f"seed={seeds[1]}", multirun=True, root=root), LAST_CPU[0]
         return (b[0] - a[0]) / 20, (b[1] - a[1]) / 20
+    if what.startswith("parallel"):
+        ov, budget, jobs = PARALLEL_ROWS["long" if what == "parallel-long" else "short"]
+        seeds = [f"seed={','.join(str(10000 * rnd + base + i) for i in range(jobs))}" for base in (1000, 5000)]
+        serial = synth(tmp, *ov, budget, seeds[0], multirun=True, root=root)
+        par = synth(tmp, *ov, budget, seeds[1], "hydra/launcher=parallel", multirun=True, root=root)
+        return serial, par
     if what == "single":
         return synth(tmp, "experiment=paper_final", f"seed={5000 + rnd}", root=root), LAST_CPU[0]
     return synth(tmp, *LARGE, f"seed={rnd}", root=root), LAST_CPU[0]
@@ -40,7 +49,7 @@ def one(what: str, rnd: int, tmp: Path, root: Path) -> tuple[float, float]:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("what", choices=["steady", "single", "large"])
+    ap.add_argument("what", choices=["steady", "single", "large", "parallel-long", "parallel-short"])
     ap.add_argument("--before", type=Path, required=True, help="the other checkout (e.g. a git worktree)")
     ap.add_argument("--rounds", type=int, default=3)
     a = ap.parse_args()
@@ -54,9 +63,19 @@ def main() -> None:
         for rnd in range(a.rounds):
             for k, root in roots.items():
                 res[k].append(one(a.what, rnd, tmps[k], root))
+                if a.what.startswith("parallel"):
+                    s, p = res[k][-1]
+                    print(f"{a.what} round {rnd} {k}: serial {s:.2f} s, parallel {p:.2f} s, {s / p:.2f}x, "
+                          f"load {os.getloadavg()[0]:.2f}", flush=True)
+                    continue
                 print(f"{a.what} round {rnd} {k}: wall {res[k][-1][0]:.3f} s, CPU {res[k][-1][1]:.3f} s, "
                       f"load {os.getloadavg()[0]:.2f}", flush=True)
     for k in roots:
+        if a.what.startswith("parallel"):
+            x = [r[0] / r[1] for r in res[k]]
+            print(f"{a.what} {k}: parallel against serial median {statistics.median(x):.2f}x "
+                  f"(min {min(x):.2f}, max {max(x):.2f})")
+            continue
         w, c = [r[0] for r in res[k]], [r[1] for r in res[k]]
         print(f"{a.what} {k}: wall median {statistics.median(w):.3f} s (min {min(w):.3f}, max {max(w):.3f}); "
               f"CPU median {statistics.median(c):.3f} s")

@@ -38,6 +38,13 @@ PY = sys.executable
 ENV = {**os.environ, "MLFLOW_DISABLE_TELEMETRY": "true", "PYTHONPATH": str(ROOT)}
 
 
+#: The parallel launcher's rows: (overrides, budget, number of jobs).
+PARALLEL_ROWS = {
+    "long": (["strategy=theta", "resolution=64", "boundary=periodic", "iterations=1000000000",
+              "analysis.masking=false", "analysis.render=off"], "time_budget_s=1.5", 16),
+    "short": (["experiment=paper_final"], "time_budget_s=null", 8),
+}
+
 #: CPU seconds (user + system) of the last command :func:`_run` ran, its children included.
 LAST_CPU = [0.0]
 
@@ -341,11 +348,8 @@ def main() -> None:
 
         if not a.skip_parallel:
             rows = []
-            long = ["strategy=theta", "resolution=64", "boundary=periodic", "iterations=1000000000",
-                    "analysis.masking=false", "analysis.render=off"]
-            for label, ov, budget, jobs in (
-                    ("16 annealing jobs, 1.5 s budget each", long, "time_budget_s=1.5", 16),
-                    ("8 short jobs (paper_final)", ["experiment=paper_final"], "time_budget_s=null", 8)):
+            for label, (ov, budget, jobs) in (("16 annealing jobs, 1.5 s budget each", PARALLEL_ROWS["long"]),
+                                              ("8 short jobs (paper_final)", PARALLEL_ROWS["short"])):
                 seeds = "seed=" + ",".join(map(str, range(1000, 1000 + jobs)))
                 p = tmp / f"par-{jobs}"
                 p.mkdir()

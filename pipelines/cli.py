@@ -297,6 +297,36 @@ def guard(config_name: str, prog: str, check: Callable[[DictConfig], object] | N
         sys.exit(EXIT_USAGE)
 
 
+_GC_HELD = False
+
+
+def hold_gc() -> None:
+    """Hold Python's cyclic garbage collector while a process starts up, until :func:`release_gc`.
+
+    Importing MLflow, SQLAlchemy, Hydra, numba and matplotlib creates about two million objects,
+    and Python 3.11 walks all of them in each full collection it triggers on the way: 7 such passes,
+    1.0 CPU-s, in one 8x8 run of about 5 s (measured with ``gc.callbacks``). Objects made while
+    starting up live as long as the process, so nothing is lost by not collecting them."""
+    import gc
+
+    global _GC_HELD
+    if gc.isenabled():
+        gc.disable()
+        _GC_HELD = True
+
+
+def release_gc() -> None:
+    """End :func:`hold_gc`: what exists now moves to the collector's permanent generation
+    (``gc.freeze``: later collections skip it), and collection resumes. Nothing if not held."""
+    import gc
+
+    global _GC_HELD
+    if _GC_HELD:
+        _GC_HELD = False
+        gc.freeze()
+        gc.enable()
+
+
 def run_and_exit(main: Callable[[], object]) -> None:
     """Run a console entry point, then leave without Python's interpreter teardown.
 

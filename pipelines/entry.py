@@ -8,6 +8,9 @@ from .cli import run_and_exit
 
 
 def synthesize() -> None:
+    from .cli import hold_gc
+
+    hold_gc()  # released once the first job is recorded, as python -m pipelines.synthesize does
     from pipelines.synthesize import main  # by the package name: joblib pickles the task by reference
 
     run_and_exit(main)

@@ -215,6 +215,9 @@ def serve(stdin=None, stdout=None) -> int:
     stdin = sys.stdin if stdin is None else stdin
     stdout = sys.stdout if stdout is None else stdout
     from . import plotting
+    from .cli import release_gc
+
+    release_gc()  # matplotlib is in (held since this process began, see __main__)
 
     for line in stdin:  # until the parent closes it (or stops this process)
         if not line.strip():
@@ -233,5 +236,8 @@ def serve(stdin=None, stdout=None) -> int:
 
 
 if __name__ == "__main__":
+    from pipelines.cli import hold_gc
+
+    hold_gc()
     logging.basicConfig(level=logging.WARNING, format="[figure drawer] %(levelname)s %(message)s")
     sys.exit(serve())

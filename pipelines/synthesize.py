@@ -29,6 +29,11 @@ import logging
 import math
 import sys
 import time
+
+if __name__ == "__main__":  # python -m pipelines.synthesize: no full collections while starting up
+    from pipelines.cli import hold_gc
+
+    hold_gc()  # released once the first job is recorded (task)
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -356,6 +361,8 @@ def context_from_hydra() -> JobContext:
 @hydra.main(config_path=str(_config.CONF_DIR), config_name="config", version_base="1.3")
 def task(cfg: DictConfig) -> float:
     """The Hydra task: the typed config and the job's context, then :func:`run_job`."""
+    from .cli import release_gc
+
     ctx = context_from_hydra()
     try:
         return run_job(load_config(cfg), ctx)
@@ -365,6 +372,8 @@ def task(cfg: DictConfig) -> float:
         sys.stderr.write(f"{PROG}: error: {e}\n")
         sys.stderr.flush()
         sys.exit(EXIT_CONFIG)
+    finally:
+        release_gc()  # the process has imported what its jobs need (pipelines.cli.hold_gc)
 
 
 def check_job(cfg: DictConfig) -> None:

@@ -92,7 +92,9 @@ def executor(n_workers: int):
 
     threads = str(max(1, (os.cpu_count() or 1) // (n_workers + 1)))
     env = {k: threads for k in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")}
-    return get_reusable_executor(max_workers=n_workers, timeout=IDLE_S, env=env)
+    from .cli import hold_gc
+
+    return get_reusable_executor(max_workers=n_workers, timeout=IDLE_S, env=env, initializer=hold_gc)
 
 
 def start(argv: list[str]) -> None:
@@ -173,8 +175,11 @@ def warm() -> int:
 
     from . import analysis, jobs, plotting, recorder, synthesize, tracking  # noqa: F401  (a job's modules)
 
+    from .cli import release_gc
+
     r = ndf2hf.synthesize(GGXTarget(0.5), strategy="basic", resolution=4, iterations=10, rng=0)
     plotting.to_png_bytes(plotting.plot_ndf(ndf2hf.measure_ndf(r.heightfield), ndf2hf.measure_ndf(r.heightfield)))
+    release_gc()  # held since the worker began (the parallel launcher's initializer)
     atexit.register(_leave)
     return os.getpid()
 

@@ -148,3 +148,28 @@ def test_sweep_jobs_composed_the_short_way_equal_whole_compositions():
         assert len(composer.bases) == 3  # paper_final's two jobs shared one composition
         with pytest.raises(UsageError, match="itertions"):
             composer(["experiment=paper_final", "itertions=5"])
+
+
+def test_gc_is_held_while_starting_and_released_once():
+    """hold_gc/release_gc: no full collections while a process starts up, then the start-up's
+    objects in the permanent generation and collection back on; a release without a hold does
+    nothing (a test calling run_job in-process keeps its collector as it was)."""
+    import gc
+
+    from pipelines import cli
+
+    assert gc.isenabled()
+    frozen = gc.get_freeze_count()
+    cli.release_gc()
+    assert gc.isenabled() and gc.get_freeze_count() == frozen  # nothing held: nothing done
+    try:
+        cli.hold_gc()
+        assert not gc.isenabled()
+        keep = [[i] for i in range(1000)]  # objects made while held
+        cli.release_gc()
+        assert gc.isenabled() and gc.get_freeze_count() >= frozen + len(keep)
+        cli.release_gc()  # a second release changes nothing
+        assert gc.isenabled()
+    finally:
+        gc.unfreeze()
+        gc.enable()
