@@ -19,11 +19,13 @@ run: venv
 	$(PY) -m pipelines.synthesize -m experiment=paper_basic,paper_theta,paper_phi,paper_final,tuned
 	$(PY) -m pipelines.report report.out=report
 
+# Two pytest workers (pytest-xdist), a test file each at a time (module fixtures are built once):
+# most tests wait on a subprocess, a store or a server, so the 2-core machine runs two at once.
 test: venv
-	$(PY) -m pytest -q --durations=20
+	$(PY) -m pytest -q -n 2 --dist loadfile --durations=20
 
 test-fast: venv
-	$(PY) -m pytest -q -m "not slow"
+	$(PY) -m pytest -q -n 2 --dist loadfile -m "not slow"
 
 ui: venv
 	$(VENV)/bin/mlflow ui --backend-store-uri sqlite:///$(CURDIR)/mlflow.db --host 127.0.0.1 --port 5000 --workers 1
