@@ -133,10 +133,13 @@ def floor(tmp: Path, n: int) -> dict[str, float]:
         t = time.perf_counter()
         np.save(tmp / "h.npy", np.zeros((8, 8)))
         saves.append(time.perf_counter() - t)
-    open_store = min(_run(["-c", f"import mlflow; mlflow.MlflowClient({uri!r}).search_experiments()"], tmp)
-                     for _ in range(3))
+    code = f"import mlflow; mlflow.MlflowClient({uri!r}).search_experiments()"
+    open_store = min(_run(["-c", code], tmp) for _ in range(3))
+    # the same with Python's collector held while importing, as our processes start (pipelines.cli.hold_gc)
+    open_store_held = min(_run(["-c", "import gc; gc.disable(); " + code], tmp) for _ in range(3))
     return {"bare_run": statistics.median(runs), "figure": statistics.median(figs),
-            "np_save": statistics.median(saves), "import_and_open_store": open_store}
+            "np_save": statistics.median(saves), "import_and_open_store": open_store,
+            "import_and_open_store_gc_held": open_store_held}
 
 
 def in_process_jobs(tmp: Path, n: int) -> float:
@@ -262,21 +265,36 @@ def large(tmp: Path, *, phases: bool = False) -> None:
                                            "progress=false"])
     from pipelines import tracking
 
+    from pipelines import figure_drawer
+
     tracking.ensure_store(uri, "ndf2hf")  # an existing store, as for every run but a store's first
+    # as `python -m pipelines.synthesize` does at process start: the figure drawer, if a core is free
+    figure_drawer.start_early([])
+    if figure_drawer.started():  # ready, as it is by the time a command line's job has imported
+        import numpy as np
+
+        from ndf2hf import measure_ndf
+        from pipelines.figure_requests import ndf_png_request
+
+        n = measure_ndf(np.zeros((4, 4)))
+        figure_drawer.shared().submit([ndf_png_request(tmp / "warm-up.png", n, n)]).wait()
     timers = _Timers() if phases else None
     t = time.perf_counter()
     cpu = time.process_time()
     try:
-        run_job(load_config(cfg), JobContext(out_dir=tmp / "large"))
+        run_job(load_config(cfg), JobContext(out_dir=tmp / "large", figures_aside=figure_drawer.started()))
     finally:
         if timers is not None:
             timers.restore()
     whole = time.perf_counter() - t
     cpu = time.process_time() - cpu
+    aside = figure_drawer.started()
+    figure_drawer.close_shared()
     c = MlflowClient(uri)
     (run,) = c.search_runs([c.get_experiment_by_name("ndf2hf").experiment_id])
     solver = run.data.metrics["wall_time_s"]
     print("## 1024x1024 GGX 0.5 projection, default analysis\n")
+    print(f"As a single run from the command line: figures drawn {'aside (the figure drawer)' if aside else 'in-process'}.\n")
     table([["whole job (solve, analysis, recording)", whole, solver, whole / solver]],
           ["what", "seconds", "solver's own wall_time_s", "x solver"])
     if timers is not None:
@@ -320,7 +338,8 @@ def main() -> None:
         print("## Floor (this run)\n")
         table([["bare MLflow run (tags, params, metrics, 8 artifacts)", f["bare_run"]],
                ["one Agg figure, dpi 110", f["figure"]], ["np.save 8x8", f["np_save"]],
-               ["import mlflow + open an existing sqlite store (new process)", f["import_and_open_store"]]],
+               ["import mlflow + open an existing sqlite store (new process)", f["import_and_open_store"]],
+               ["the same, the garbage collector held while importing (as ours)", f["import_and_open_store_gc_held"]]],
               ["what", "seconds"])
 
         s = tmp / "sweep"
@@ -342,9 +361,11 @@ def main() -> None:
 
         single = min(synth(s, "experiment=paper_final", f"seed={k}") for k in (300, 301, 302))
         print("## One 8x8 run on an existing store (whole process)\n")
+        held = f["import_and_open_store_gc_held"]
         table([["python -m pipelines.synthesize experiment=paper_final", single, f["import_and_open_store"],
-                single - f["import_and_open_store"]]],
-              ["what", "seconds", "floor: import + open store", "above the floor"])
+                single - f["import_and_open_store"], held, single - held]],
+              ["what", "seconds", "floor: import + open store", "above the floor",
+               "floor, collector held", "above that floor"])
 
         if not a.skip_parallel:
             rows = []
@@ -361,7 +382,7 @@ def main() -> None:
                 par = synth(p, *ov, seeds2, "hydra/launcher=parallel", multirun=True)
                 par_jobs = job_phase(p, range(2000, 2000 + jobs))
                 rows.append([label, serial, par, serial / par, serial_jobs, par_jobs, serial_jobs / par_jobs])
-            print("## Parallel launcher (2 workers) against serial\n")
+            print("## Parallel launcher (n_jobs=2: the parent and one worker) against serial\n")
             table(rows, ["jobs", "serial (s)", "parallel (s)", "speed-up, whole command",
                          "serial, first job start to last job end (s)", "parallel, same (s)", "speed-up, jobs"])
 
