@@ -148,7 +148,7 @@ def write_artifacts(out: Path, job, result, details: dict | None = None, *, draw
         write_topography(out / "heightfield.nc", h, dx=job.dx, dy=job.dy, unit=job.target.unit, periodic=periodic)
         write_maps(out / "heightfield", h, dx=job.dx, dy=job.dy, unit=job.target.unit, periodic=periodic)
     metrics["height_min"], metrics["height_max"] = png_lo, png_hi
-    metrics.update(analyse(out, job, h, details, masking=masking, rendering=rendering))
+    metrics.update(analyse(out, job, h, details, masking=masking, rendering=rendering, draw=draw))
     return metrics
 
 
@@ -260,8 +260,20 @@ def render_tiles(h) -> int:
     return 3 if 2 * 9 * h.size <= MAX_RENDER_TRIANGLES else 1
 
 
+def _plot(path: Path, plot: str, data: dict, draw) -> None:
+    """``plotting.plot_<plot>(data)`` to ``path``: drawn here, or by ``draw`` (as :func:`write_artifacts`)."""
+    if draw is not None:
+        from .figure_requests import plot_request
+
+        draw([plot_request(path, plot, data)])
+        return
+    from . import plotting  # matplotlib, only where figures are drawn
+
+    plotting.save(getattr(plotting, f"plot_{plot}")(data), path)
+
+
 def analyse(out: Path, job, h, details: dict | None = None, *, masking: _Background | None = None,
-            rendering: _Background | None = None) -> dict[str, float]:
+            rendering: _Background | None = None, draw=None) -> dict[str, float]:
     """Masking against Smith G1, rendered appearance and the mesh export (``analysis.*``); writes
     ``masking.csv``/``.png``, ``brdf.csv``, ``appearance.png`` and ``heightfield.<ply|obj>``.
 
@@ -269,7 +281,7 @@ def analyse(out: Path, job, h, details: dict | None = None, *, masking: _Backgro
     ``orientation``: masking by facet orientation, ``brdf``: the BRDF table) for callers that
     compare surfaces (:mod:`pipelines.ambiguity`). ``masking``: the masking analysis already
     started in the background (:func:`write_artifacts`), else it is measured here; ``rendering``
-    likewise for the renders."""
+    likewise for the renders. ``draw``: as for :func:`write_artifacts` (the figures drawn elsewhere)."""
     details = {} if details is None else details
     c = job.conf
     a = c.analysis
@@ -292,12 +304,10 @@ def analyse(out: Path, job, h, details: dict | None = None, *, masking: _Backgro
         elif job.target.bsdf() is None:  # Mitsuba is not imported for targets it cannot render
             _say_once("render-target", "rendered appearance needs a target with a Mitsuba BSDF (beckmann, ggx): skipped")
         else:
-            from . import plotting
-
             pairs = rendering.get() if rendering is not None else _render(job, h)
             table = render.brdf_table(pairs)
             table.to_csv(out / "brdf.csv", index=False)
-            plotting.save(plotting.plot_appearance(render.appearance_figure_data(pairs=pairs)), out / "appearance.png")
+            _plot(out / "appearance.png", "appearance", render.appearance_figure_data(pairs=pairs), draw)
             metrics["brdf_rel_error"] = render.brdf_rel_error(table)
             details["brdf"] = table
     if a.masking and c.boundary != "periodic":
@@ -306,15 +316,13 @@ def analyse(out: Path, job, h, details: dict | None = None, *, masking: _Backgro
         from ndf2hf.g2 import g2_to_csv
         from ndf2hf.masking import masking_curves_to_csv
 
-        from . import plotting
-
         # exact curves; one cast for orientation-resolved masking and G2 (every direction's rays shared)
         m = masking.get() if masking is not None else _masking(job, h)
         masking_curves_to_csv(m.curves, out / "masking.csv")
-        plotting.save(plotting.plot_masking(m.curves), out / "masking.png")
+        _plot(out / "masking.png", "masking", m.curves, draw)
         metrics.update(m.metrics())  # g1_rmse, g1_max_abs, g1_sampling_rmse, n_rays, g1_orientation_spread, g2_*
         if m.g2 is not None:
             g2_to_csv(m.g2, out / "g2.csv")
-            plotting.save(plotting.plot_g2(m.g2.table), out / "g2.png")
+            _plot(out / "g2.png", "g2", m.g2.table, draw)
         details.update(masking=m.curves, orientation=m.orientation, g2=m.g2)
     return metrics

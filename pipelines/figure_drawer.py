@@ -40,6 +40,12 @@ class Batch:
         self._drawer, self._ids, self._requests = drawer, ids, requests
         self.drawn_here: int | None = None  # after wait(): how many the parent had to draw
 
+    def joined(self, other: "Batch") -> "Batch":
+        """One batch of this one's figures and ``other``'s (the same drawer's, neither waited for)."""
+        if other._drawer is not self._drawer or self.drawn_here is not None or other.drawn_here is not None:
+            raise ValueError("only batches of one drawer, neither waited for, can be joined")
+        return Batch(self._drawer, self._ids + other._ids, self._requests + other._requests)
+
     def done(self) -> bool:
         """Whether the child has answered every figure of the batch (written or refused)."""
         return self.drawn_here is not None or self._drawer._answered(self._ids)

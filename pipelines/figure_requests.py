@@ -3,7 +3,9 @@
 A job builds its ``ndf.png`` and ``heightfield_3d.png`` as requests (no matplotlib needed here),
 and :func:`pipelines.plotting.draw_request` draws them, in the job's process or in the figure
 drawer's (:mod:`pipelines.figure_drawer`); either way the picture is the same. A request holds
-the surfaces as drawn (:func:`crop`), so it stays small at any resolution.
+the surfaces as drawn (:func:`crop`), so it stays small at any resolution. The analysis figures
+(``masking.png``, ``g2.png``, ``appearance.png``) go the same way as :func:`plot_request`: the
+data their ``pipelines.plotting.plot_*`` function takes, arrays carried exactly (:func:`encode`).
 """
 
 from __future__ import annotations
@@ -14,7 +16,43 @@ from dataclasses import dataclass
 import numpy as np
 
 #: The kinds of :func:`pipelines.plotting.draw_request`.
-REQUEST_KINDS = ("ndf", "heightfield_3d")
+REQUEST_KINDS = ("ndf", "heightfield_3d", "plot")
+#: The figures of :func:`plot_request`: ``pipelines.plotting.plot_<name>(data)``.
+PLOTS = ("masking", "g2", "appearance")
+
+
+def encode(v):
+    """``v`` (dicts, lists, tuples, strings, numbers, NumPy arrays and scalars, nested) as JSON-able
+    values; :func:`decode` gives it back with every array's dtype, shape and value (JSON writes a
+    float as its shortest repr, which reads back to the same double; NaN and inf included)."""
+    if isinstance(v, np.ndarray):
+        return {"__array__": v.tolist(), "dtype": v.dtype.str}
+    if isinstance(v, np.generic):
+        return v.item()
+    if isinstance(v, dict):
+        return {str(k): encode(x) for k, x in v.items()}
+    if isinstance(v, (list, tuple)):
+        return [encode(x) for x in v]
+    return v
+
+
+def decode(v):
+    """The inverse of :func:`encode` (tuples come back as lists)."""
+    if isinstance(v, dict):
+        if "__array__" in v:
+            return np.asarray(v["__array__"], dtype=np.dtype(v["dtype"]))
+        return {k: decode(x) for k, x in v.items()}
+    if isinstance(v, list):
+        return [decode(x) for x in v]
+    return v
+
+
+def plot_request(path, plot: str, data: dict, *, dpi: int = 110) -> dict:
+    """What ``pipelines.plotting.save(pipelines.plotting.plot_<plot>(data), path)`` draws, as plain
+    values (``plot`` one of :data:`PLOTS`)."""
+    if plot not in PLOTS:
+        raise ValueError(f"plot must be one of {list(PLOTS)}, got {plot!r}")
+    return {"kind": "plot", "path": os.path.abspath(path), "plot": plot, "data": encode(data), "dpi": int(dpi)}
 
 #: Larger heightfields are drawn as their corner of this many points per side (a crop keeps the
 #: real facets; striding would alias them), which also keeps plot_surface fast at 1024^2.

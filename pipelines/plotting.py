@@ -139,8 +139,9 @@ def write_heightfield_3d_png(path: os.PathLike | str, h, *, reference=None, titl
 # --- the per-run figures drawn from requests (pipelines.figure_requests), here or in a second process
 def draw_request(req: Mapping) -> None:
     """Draw one request of :func:`pipelines.figure_requests.ndf_png_request` /
-    :func:`~pipelines.figure_requests.heightfield_3d_png_request` to its ``path``, written under a
-    temporary name and renamed, so the file is whole or absent."""
+    :func:`~pipelines.figure_requests.heightfield_3d_png_request` /
+    :func:`~pipelines.figure_requests.plot_request` to its ``path``, written under a temporary
+    name and renamed, so the file is whole or absent."""
     from .figure_requests import BinnedNDF
 
     kind = req.get("kind")
@@ -151,6 +152,12 @@ def draw_request(req: Mapping) -> None:
     if kind == "ndf":
         write_ndf_png(part, BinnedNDF.from_request(req["target"]), BinnedNDF.from_request(req["measured"]),
                       mse=req["mse"], title=req["title"], caption=req["caption"], dpi=req["dpi"])
+    elif kind == "plot":
+        from .figure_requests import PLOTS, decode
+
+        if req["plot"] not in PLOTS:
+            raise ValueError(f"plot must be one of {list(PLOTS)}, got {req['plot']!r}")
+        save(globals()[f"plot_{req['plot']}"](decode(req["data"])), part, dpi=req["dpi"])
     else:
         ref = req["reference"]
         write_heightfield_3d_png(part, np.asarray(req["h"], dtype=np.float64),

@@ -128,8 +128,9 @@ class RunRecorder:
     def finish_later(self, batch) -> None:
         """Files still being written elsewhere (a :class:`pipelines.figure_drawer.Batch`: its
         ``done()`` and ``wait() -> paths``): the run ends FINISHED only once they are recorded.
-        Leaving the block before they are written hands the run to :func:`finish_deferred`."""
-        self._later = batch
+        Leaving the block before they are written hands the run to :func:`finish_deferred`. A
+        second batch joins the first."""
+        self._later = batch if self._later is None else self._later.joined(batch)
 
     def _finish_later_files(self) -> None:
         batch, self._later = self._later, None

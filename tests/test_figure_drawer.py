@@ -146,3 +146,95 @@ def test_deferred_runs_are_bounded_and_a_block_waits_for_all(tmp_path):
     assert status == ["FINISHED"] * 2 + ["RUNNING"] * recorder.MAX_DEFERRED  # the oldest were waited for
     assert recorder.finish_deferred(block=True) == 0
     assert all(client.get_run(r.run_id).info.status == "FINISHED" for r in recs)
+
+
+def test_encode_gives_every_array_back_exactly():
+    rng = np.random.default_rng(5)
+    v = {"a": rng.normal(size=(3, 4)), "f32": rng.random((2, 2)).astype(np.float32),
+         "i": np.arange(6, dtype=np.int64).reshape(2, 3), "special": np.array([np.nan, np.inf, -np.inf, 1e-300, 0.1]),
+         "nested": [rng.random(5), (np.float64(0.3), np.int32(7)), "text"], "shape": (9, 3), "none": None}
+    import json
+
+    back = figure_requests.decode(json.loads(json.dumps(figure_requests.encode(v))))
+    for k in ("a", "f32", "i", "special"):
+        assert back[k].dtype == v[k].dtype and back[k].shape == v[k].shape
+        assert np.array_equal(back[k], v[k], equal_nan=True)
+    assert np.array_equal(back["nested"][0], v["nested"][0]) and back["nested"][1] == [0.3, 7]
+    assert back["nested"][2] == "text" and back["shape"] == [9, 3] and back["none"] is None
+    with pytest.raises(ValueError, match="plot must be one of"):
+        figure_requests.plot_request("x.png", "histogram", {})
+
+
+def _analysis_data(seed=2):
+    """The masking curves and G2 table of a small periodic surface, and appearance data of the
+    shape pipelines.render.appearance_figure_data returns (random images: no Mitsuba needed)."""
+    from ndf2hf.masking import masking_analysis
+    from ndf2hf.targets import GGXTarget
+
+    rng = np.random.default_rng(seed)
+    h = rng.normal(scale=0.4, size=(16, 16))
+    m = masking_analysis(h, GGXTarget(0.5), theta_deg=np.arange(0.0, 81.0, 20.0), phi_deg=(0.0, 90.0),
+                         g2_pairs=[(20.0, 0.0, 40.0, 180.0), (60.0, 90.0, 30.0, 0.0)], rng=1)
+    imgs = [rng.random((8, 8)).astype(np.float32) for _ in range(4)]
+    appearance = {"heightfield": imgs[:2], "reference": imgs[2:], "labels": ["pair a", "pair b"],
+                  "heightfield_mean": [float(i.mean()) for i in imgs[:2]],
+                  "reference_mean": [float(i.mean()) for i in imgs[2:]], "rel_diff": [0.01, -0.02], "vmax": 0.9}
+    return {"masking": m.curves, "g2": m.g2.table, "appearance": appearance}
+
+
+def test_the_analysis_figures_drawn_by_the_child_are_the_ones_drawn_here(tmp_path):
+    """masking.png, g2.png and appearance.png as requests (pipelines.analysis with a draw):
+    the child's PNGs are pixel for pixel those of plotting.save in this process."""
+    data = _analysis_data()
+    for plot, d in data.items():
+        plotting.save(getattr(plotting, f"plot_{plot}")(d), tmp_path / f"{plot}_here.png")
+    drawer = FigureDrawer()
+    try:
+        batch = drawer.submit([figure_requests.plot_request(tmp_path / f"{plot}_child.png", plot, d)
+                               for plot, d in data.items()])
+        batch.wait()
+        assert batch.drawn_here == 0
+    finally:
+        drawer.close()
+    for plot in data:
+        assert _same_pixels(tmp_path / f"{plot}_here.png", tmp_path / f"{plot}_child.png"), plot
+
+
+def test_joined_batches_wait_for_both(tmp_path):
+    drawer = FigureDrawer()
+    try:
+        a = drawer.submit(_requests(tmp_path, "a"))
+        b = drawer.submit([figure_requests.plot_request(tmp_path / "m.png", "masking", _analysis_data()["masking"])])
+        both = a.joined(b)
+        assert [p.name for p in both.wait()] == ["ndf_a.png", "h3d_a.png", "m.png"]
+        assert both.done() and all((tmp_path / n).is_file() for n in ("ndf_a.png", "h3d_a.png", "m.png"))
+        with pytest.raises(ValueError, match="joined"):
+            both.joined(a)
+    finally:
+        drawer.close()
+
+
+JOB_PROCESS = """
+import sys
+from pipelines import synthesize
+sys.argv = ["pipelines.synthesize", *sys.argv[1:]]
+synthesize.main()
+print("matplotlib imported:", "matplotlib" in sys.modules)
+"""
+
+
+@pytest.mark.slow
+def test_a_single_run_draws_every_figure_aside_and_never_imports_matplotlib(tmp_path):
+    """A periodic run with masking: ndf.png, heightfield_3d.png, masking.png and g2.png all come
+    from the figure drawer; the job's process never imports matplotlib, and the run has them all."""
+    from pipeline_support import Store
+
+    store = Store(tmp_path)
+    p = store.run_code(JOB_PROCESS, "strategy=projection", "resolution=16", "boundary=periodic",
+                       "analysis.render=off", *store.cli_args(), "progress=false")
+    assert p.returncode == 0, p.stderr
+    assert "matplotlib imported: False" in p.stdout, p.stdout + p.stderr
+    (run,) = store.runs()
+    names = {a.path for a in store.client().list_artifacts(run.info.run_id)}
+    assert {"ndf.png", "heightfield_3d.png", "masking.png", "g2.png", "masking.csv"} <= names
+    assert run.info.status == "FINISHED"
