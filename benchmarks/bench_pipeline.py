@@ -278,18 +278,22 @@ def large(tmp: Path, *, phases: bool = False) -> None:
 
         n = measure_ndf(np.zeros((4, 4)))
         figure_drawer.shared().submit([ndf_png_request(tmp / "warm-up.png", n, n)]).wait()
+    from pipelines.cli import hold_gc, release_gc
+
+    hold_gc()
+    release_gc()  # what this process imported frozen, as a command line's task does before its job
+    aside = figure_drawer.started()
     timers = _Timers() if phases else None
     t = time.perf_counter()
     cpu = time.process_time()
     try:
-        run_job(load_config(cfg), JobContext(out_dir=tmp / "large", figures_aside=figure_drawer.started()))
+        run_job(load_config(cfg), JobContext(out_dir=tmp / "large", figures_aside=aside))
     finally:
         if timers is not None:
             timers.restore()
+        figure_drawer.close_shared()
     whole = time.perf_counter() - t
     cpu = time.process_time() - cpu
-    aside = figure_drawer.started()
-    figure_drawer.close_shared()
     c = MlflowClient(uri)
     (run,) = c.search_runs([c.get_experiment_by_name("ndf2hf").experiment_id])
     solver = run.data.metrics["wall_time_s"]

@@ -306,7 +306,9 @@ def hold_gc() -> None:
     Importing MLflow, SQLAlchemy, Hydra, numba and matplotlib creates about two million objects,
     and Python 3.11 walks all of them in each full collection it triggers on the way: 7 such passes,
     1.0 CPU-s, in one 8x8 run of about 5 s (measured with ``gc.callbacks``). Objects made while
-    starting up live as long as the process, so nothing is lost by not collecting them."""
+    starting up live as long as the process, so nothing is lost by not collecting them. Released
+    when a sweep begins (its tracking callback, whatever the sweeper and launcher) or a job's task begins, in
+    the figure drawer once matplotlib is in, and in a warm worker once warm."""
     import gc
 
     global _GC_HELD

@@ -10,7 +10,7 @@ from .cli import run_and_exit
 def synthesize() -> None:
     from .cli import hold_gc
 
-    hold_gc()  # released once the first job is recorded, as python -m pipelines.synthesize does
+    hold_gc()  # released when the sweep or the task begins, as for python -m pipelines.synthesize
     from pipelines.synthesize import main  # by the package name: joblib pickles the task by reference
 
     run_and_exit(main)

@@ -33,7 +33,7 @@ import time
 if __name__ == "__main__":  # python -m pipelines.synthesize: no full collections while starting up
     from pipelines.cli import hold_gc
 
-    hold_gc()  # released once the first job is recorded (task)
+    hold_gc()  # released when the sweep or the single run's task begins
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -317,8 +317,11 @@ def _install_sigterm():
 
     if threading.current_thread() is not threading.main_thread():
         return None
+    old = signal.getsignal(signal.SIGTERM)
 
     def handler(signum, frame):
+        if getattr(old, "ndf2hf_chain", False):
+            old(signum, frame)  # the parallel launcher's, which notes it (and raises as we do)
         raise KeyboardInterrupt("SIGTERM")
 
     return signal.signal(signal.SIGTERM, handler)
@@ -363,6 +366,7 @@ def task(cfg: DictConfig) -> float:
     """The Hydra task: the typed config and the job's context, then :func:`run_job`."""
     from .cli import release_gc
 
+    release_gc()  # started up: Hydra, MLflow and the pipeline are in (pipelines.cli.hold_gc)
     ctx = context_from_hydra()
     try:
         return run_job(load_config(cfg), ctx)
@@ -372,8 +376,6 @@ def task(cfg: DictConfig) -> float:
         sys.stderr.write(f"{PROG}: error: {e}\n")
         sys.stderr.flush()
         sys.exit(EXIT_CONFIG)
-    finally:
-        release_gc()  # the process has imported what its jobs need (pipelines.cli.hold_gc)
 
 
 def check_job(cfg: DictConfig) -> None:

@@ -574,6 +574,9 @@ class TrackingCallback(Callback):
     """
 
     def on_multirun_start(self, config: DictConfig, **kwargs: Any) -> None:
+        from .cli import release_gc
+
+        release_gc()  # the sweep's process has started up, whatever sweeper and launcher (cli.hold_gc)
         uri = resolve_tracking_uri(OmegaConf.select(config, "mlflow.tracking_uri"))
         experiment = OmegaConf.select(config, "mlflow.experiment") or "ndf2hf"
         exp_id = ensure_store(uri, experiment)

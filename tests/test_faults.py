@@ -161,13 +161,16 @@ def _group_alive(pgid: int) -> list[int]:
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("how", ["ctrl-c", "sigterm to the parent"])
+@pytest.mark.parametrize("how", ["ctrl-c", "sigterm to the parent", "sigterm to the parent between jobs"])
 def test_interrupted_parallel_sweep_ends_every_job_killed_and_leaves_no_process(store, how):
     """hydra/launcher=parallel, two jobs running (one in the parent, one in a worker): Ctrl-C (to
     the whole group, as a terminal sends it) or a SIGTERM to the parent alone ends both runs
-    KILLED with their best heightfield, starts no further job, and leaves no process behind."""
+    KILLED with their best heightfield, starts no further job, and leaves no process behind.
+    "Between jobs": the parent's job (the first) is short and done, it waits for the worker's."""
+    between = how.endswith("between jobs")
+    sweep = ["iterations=1000,2000000000", "seed=0"] if between else ["iterations=2000000000", "seed=0,1,2,3"]
     args = [sys.executable, "-m", "pipelines.synthesize", "-m", "hydra/launcher=parallel", *LONG[:-1],
-            "iterations=2000000000", "seed=0,1,2,3", *store.cli_args(), "progress=false", "checkpoint_every_s=0.5"]
+            *sweep, *store.cli_args(), "progress=false", "checkpoint_every_s=0.5"]
     proc = subprocess.Popen(args, cwd=store.tmp, env=store.env(), stdout=subprocess.PIPE,
                             stderr=subprocess.STDOUT, text=True, preexec_fn=ctrl_c_reaches_child,
                             process_group=0)
@@ -198,10 +201,13 @@ def test_interrupted_parallel_sweep_ends_every_job_killed_and_leaves_no_process(
     runs = store.runs()
     kids = [r for r in runs if r.data.tags.get("ndf2hf.kind") == "synthesize"]
     parent = [r for r in runs if r.data.tags.get("ndf2hf.kind") == "sweep"]
-    assert sorted(r.info.status for r in kids) == ["KILLED", "KILLED"], out
+    assert sorted(r.info.status for r in kids) == (["FINISHED", "KILLED"] if between else ["KILLED", "KILLED"]), out
     for r in kids:
-        assert {"heightfield.npy", "checkpoint.npz"} <= _artifacts(store, r)
-        assert r.data.metrics["iterations_done"] > 0
+        if r.info.status == "KILLED":
+            assert {"heightfield.npy", "checkpoint.npz"} <= _artifacts(store, r)
+            assert r.data.metrics["iterations_done"] > 0
+        else:
+            assert r.data.params["iterations"] == "1000" and r.data.metrics["iterations_done"] == 1000
     assert len(parent) == 1 and parent[0].info.status in ("KILLED", "FAILED"), parent
 
 

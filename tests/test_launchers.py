@@ -120,9 +120,12 @@ def test_ray_preset_composes_when_the_extra_is_installed():
 # --- real sweeps on a fresh store ---------------------------------------------------------------
 @pytest.mark.slow
 def test_parallel_sweep_on_fresh_store(store):
-    p = store.synthesize("hydra/launcher=parallel", "seed=0,1,2,3", "iterations=300", multirun=True)
+    p = store.synthesize("hydra/launcher=parallel", "hydra.launcher.verbose=1", "seed=0,1,2,3", "iterations=300",
+                         multirun=True)
     assert p.returncode == 0, p.stderr
-    assert "Parallel launcher (n_jobs=2) is launching 4 jobs: this process and 1 worker" in p.stderr + p.stdout
+    log = p.stderr + p.stdout
+    assert "Parallel launcher (n_jobs=2) is launching 4 jobs: this process and 1 worker" in log
+    assert "job #0 done in this process" in log and "job #1 done in a worker" in log  # both slots ran jobs
     _, children = _check_complete_sweep(store, 4, "ParallelLauncher")
     # two jobs at once: at some instant two runs were open at once, never more than two
     events = sorted([(r.info.start_time, 1) for r in children] + [(r.info.end_time, -1) for r in children],

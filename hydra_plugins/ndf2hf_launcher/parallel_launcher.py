@@ -5,8 +5,9 @@ whole pipeline (MLflow, numba, matplotlib: about 3.5 CPU-s) beside the parent's 
 two cores, 10 CPU-s before the first job. Here the parent is one of the ``n_jobs`` slots and runs
 jobs in-process (it has imported everything already); ``n_jobs - 1`` loky workers, started and
 warmed at process start by :mod:`pipelines.warm_workers`, run the others. On two cores one worker
-imports on the second core while the parent starts up on the first. Jobs are handed out one at a
-time, in order, to whichever slot is free, so the slots finish together.
+imports on the second core while the parent starts up on the first. The first job is the
+parent's, the next ``n_jobs - 1`` the workers'; then jobs go one at a time, in order, to
+whichever slot is free, so the slots finish together.
 
 A job runs as under Hydra's joblib launcher, through the plugin's ``execute_job`` (the job's
 config composed from the sweep's, ``hydra.job.id`` and ``num`` set, Hydra's ``run_job``), in the
@@ -15,9 +16,9 @@ Hydra's singletons) is cloudpickled once, before the first job runs, and unpickl
 
 Ctrl-C reaches the whole process group: the parent's job and the workers' jobs end KILLED with
 their best heightfield, and no further job starts. The parent then waits for its workers' runs to
-be recorded (a worker still busy after :data:`GRACE_S` gets a SIGTERM, by its pid: a SIGTERM sent
-to the parent alone ends the workers' jobs the same way) and ends them, and the interrupt goes on
-to Hydra and the sweep's end (its parent run KILLED).
+be recorded (up to :data:`RECORD_S`; then a SIGTERM, by pid) and ends the workers, and the
+interrupt goes on to Hydra and the sweep's end. A SIGTERM to the parent alone, during a job or
+between jobs, is passed on to the workers at once and ends their jobs the same way.
 
 Options (:class:`ParallelLauncherConf`): ``n_jobs`` (concurrent jobs, the parent's included; -1 =
 every core) and ``verbose`` (> 0: a line as each job ends).
@@ -42,10 +43,12 @@ from hydra.plugins.launcher import Launcher
 
 log = logging.getLogger(__name__)
 
-#: Seconds the parent gives its busy workers, after an interrupt, to record their runs on their
-#: own (Ctrl-C reached them too) before it sends them a SIGTERM; then :data:`RECORD_S` more.
-GRACE_S = 3.0
+#: Seconds the parent gives its busy workers, after an interrupt, to record their runs (Ctrl-C
+#: reached them too), before it sends them a SIGTERM; then :data:`GRACE_S` more.
 RECORD_S = 60.0
+GRACE_S = 10.0
+#: The exit status of an interrupted sweep, as of an interrupted job (128 + SIGINT).
+EXIT_INTERRUPTED = 130
 
 
 @dataclass
@@ -78,20 +81,49 @@ def resolve_n_jobs(n_jobs: int) -> int:
     return n
 
 
-#: In a worker: the sweep's shared state, unpickled once per sweep (token -> tuple).
+#: In a worker: the sweep's shared state, unpickled (and Hydra's singletons set) once per sweep.
 _SHARED: dict[str, tuple] = {}
+#: Set (in the parent) when a SIGTERM arrived during :meth:`ParallelLauncher.launch`.
+_GOT_SIGTERM = threading.Event()
+
+
+def _execute(idx: int, overrides: Sequence[str], hydra_context, config, task_function) -> JobReturn:
+    """One job as the joblib plugin's ``execute_job`` runs it, without its ``Singleton.set_state``:
+    that state has no plugin registry, so setting it per job has Hydra rescan and re-import every
+    ``hydra_plugins`` module, emptying the sweeper's composition cache each time."""
+    from hydra.core.hydra_config import HydraConfig
+    from hydra.core.utils import run_job
+    from omegaconf import open_dict
+
+    setup_globals()
+    sweep_config = hydra_context.config_loader.load_sweep_config(config, list(overrides))
+    with open_dict(sweep_config):
+        sweep_config.hydra.job.id = f"{sweep_config.hydra.job.name}_{idx}"
+        sweep_config.hydra.job.num = idx
+    HydraConfig.instance().set_config(sweep_config)
+    return run_job(hydra_context=hydra_context, config=sweep_config, task_function=task_function,
+                   job_dir_key="hydra.sweep.dir", job_subdir_key="hydra.sweep.subdir")
 
 
 def run_in_worker(idx: int, overrides: Sequence[str], token: str, shared: bytes) -> JobReturn:
-    """In a worker: job ``idx`` through the joblib plugin's ``execute_job``."""
-    from hydra_plugins.hydra_joblib_launcher._core import execute_job
+    """In a worker: job ``idx`` (the sweep's shared state taken in on its first job)."""
     import cloudpickle
 
     if token not in _SHARED:
         _SHARED.clear()
-        _SHARED[token] = cloudpickle.loads(shared)
-    hydra_context, config, task_function, singleton_state = _SHARED[token]
-    return execute_job(idx, overrides, hydra_context, config, task_function, singleton_state)
+        hydra_context, config, task_function, singleton_state = cloudpickle.loads(shared)
+        Singleton.set_state(singleton_state)
+        _SHARED[token] = (hydra_context, config, task_function)
+    return _execute(idx, overrides, *_SHARED[token])
+
+
+def _on_sigterm(signum, frame):
+    """The parent's SIGTERM between jobs (a job installs its own): noted, then as Ctrl-C."""
+    _GOT_SIGTERM.set()
+    raise KeyboardInterrupt("SIGTERM")
+
+
+_on_sigterm.ndf2hf_chain = True  # a job's own SIGTERM handler calls it first (pipelines.synthesize)
 
 
 class ParallelLauncher(Launcher):
@@ -110,7 +142,6 @@ class ParallelLauncher(Launcher):
         self.hydra_context = hydra_context
 
     def launch(self, job_overrides: Sequence[Sequence[str]], initial_job_idx: int) -> Sequence[JobReturn]:
-        from hydra_plugins.hydra_joblib_launcher._core import execute_job
         import cloudpickle
 
         from pipelines import warm_workers
@@ -128,10 +159,9 @@ class ParallelLauncher(Launcher):
         for idx, overrides in enumerate(jobs):
             log.info("\t#%d : %s", initial_job_idx + idx, " ".join(filter_overrides(overrides)))
 
-        state = Singleton.get_state()
-        common = (self.hydra_context, self.config, self.task_function, state)
+        common = (self.hydra_context, self.config, self.task_function)
         # pickled now, before a job in this process changes Hydra's singletons and caches
-        shared = cloudpickle.dumps(common) if n_workers else b""
+        shared = cloudpickle.dumps((*common, Singleton.get_state())) if n_workers else b""
         token = uuid.uuid4().hex
         results: list[JobReturn | None] = [None] * len(jobs)
         errors: list[BaseException] = []
@@ -150,48 +180,74 @@ class ParallelLauncher(Launcher):
                 log.info("job #%d done in %s (%d of %d, %.1f s)", initial_job_idx + i, where, n_done, len(jobs),
                          time.monotonic() - t0)
 
-        executor = warm_workers.executor(n_workers) if n_workers else None
+        # the warm workers' executor whatever this batch's size (another size would replace them)
+        executor = warm_workers.executor(self.n_jobs - 1) if n_workers else None
 
-        def worker_slot() -> None:
-            while (i := take()) is not None:
-                future = executor.submit(run_in_worker, initial_job_idx + i, jobs[i], token, shared)
-                try:
-                    results[i] = future.result()
-                except BaseException as e:  # noqa: BLE001 - the job's interrupt, or a worker that died
-                    errors.append(e)
-                    stop.set()
-                    return
-                done(i, "a worker")
+        def worker_slot(finished: threading.Event) -> None:
+            try:
+                while (i := take()) is not None:
+                    try:
+                        results[i] = executor.submit(run_in_worker, initial_job_idx + i, jobs[i], token,
+                                                     shared).result()
+                    except BaseException as e:  # noqa: BLE001 - the job's interrupt, or a worker that died
+                        errors.append(e)
+                        stop.set()
+                        return
+                    done(i, "a worker")
+            finally:
+                finished.set()
 
-        slots = [threading.Thread(target=worker_slot, name=f"parallel-slot-{k + 1}", daemon=True)
-                 for k in range(n_workers)]
-        for t in slots:
-            t.start()
+        # waited for through events: in Python 3.11 a Thread.join() interrupted by a signal's
+        # exception marks the thread stopped while it still runs (and later joins return at once)
+        slots = [threading.Event() for _ in range(n_workers)]
+        threads = [threading.Thread(target=worker_slot, args=(e,), name=f"parallel-slot-{k + 1}", daemon=True)
+                   for k, e in enumerate(slots)]
+        _GOT_SIGTERM.clear()
+        old_term = signal.signal(signal.SIGTERM, _on_sigterm) if threading.current_thread() is threading.main_thread() else None
         try:
-            while (i := take()) is not None:
-                results[i] = execute_job(initial_job_idx + i, jobs[i], *common)
+            i = take()  # the first job is this process's, the next ones the workers' (then whoever is free)
+            for t in threads:
+                t.start()
+            while i is not None:
+                results[i] = _execute(initial_job_idx + i, jobs[i], *common)
+                configure_log(self.config.hydra.hydra_logging, self.config.hydra.verbose)  # as Hydra's launchers do
                 done(i, "this process")
-            for t in slots:
-                t.join()
+                i = take()
+            for e in slots:
+                e.wait()
+        except KeyboardInterrupt:  # between jobs (a job's own ends as SystemExit(130)): the same way out
+            stop.set()
+            _end_workers(executor, slots, sigterm=_GOT_SIGTERM.is_set())
+            raise SystemExit(EXIT_INTERRUPTED) from None
         except BaseException:
             stop.set()
-            _end_workers(executor, slots)
+            _end_workers(executor, slots, sigterm=_GOT_SIGTERM.is_set())
             raise
+        finally:
+            if old_term is not None:
+                signal.signal(signal.SIGTERM, old_term)
         if errors:
             raise errors[0]
         assert all(isinstance(r, JobReturn) for r in results)
         return results
 
 
-def _end_workers(executor, slots: list[threading.Thread]) -> None:
-    """After an interrupt in this process: let the workers' jobs record their runs (KILLED), a
-    SIGTERM for any still busy after :data:`GRACE_S`, then end the workers (their pids)."""
+def _end_workers(executor, slots: list[threading.Event], *, sigterm: bool) -> None:
+    """After an interrupt in this process: the workers' running jobs end KILLED and are recorded,
+    then the workers end (by their pids). Ctrl-C reached them too: they get :data:`RECORD_S` to
+    record on their own, a SIGTERM only after that. A SIGTERM this process got is passed on at once."""
     if executor is None:
         return
-    deadline = time.monotonic() + GRACE_S
-    for t in slots:
-        t.join(max(0.0, deadline - time.monotonic()))
-    if any(t.is_alive() for t in slots):
+
+    def busy() -> bool:
+        return not all(e.is_set() for e in slots)
+
+    def wait(seconds: float) -> None:
+        deadline = time.monotonic() + seconds
+        for e in slots:
+            e.wait(max(0.0, deadline - time.monotonic()))
+
+    def terminate() -> None:
         pids = list(getattr(executor, "_processes", {}) or {})
         log.warning("interrupted: ending the workers' jobs (SIGTERM to %s)", pids)
         for pid in pids:
@@ -199,7 +255,11 @@ def _end_workers(executor, slots: list[threading.Thread]) -> None:
                 os.kill(pid, signal.SIGTERM)
             except OSError:
                 pass
-        deadline = time.monotonic() + RECORD_S
-        for t in slots:
-            t.join(max(0.0, deadline - time.monotonic()))
+
+    if sigterm:
+        terminate()
+    wait(RECORD_S)
+    if busy() and not sigterm:
+        terminate()
+        wait(GRACE_S)
     executor.shutdown(wait=False, kill_workers=True)
