@@ -1,7 +1,7 @@
 """The parallel launchers' worker processes, started while the parent process is still starting up.
 
 ``hydra/launcher=parallel`` (:mod:`hydra_plugins.ndf2hf_launcher.parallel_launcher`) runs jobs in
-the parent and in ``n_jobs - 1`` loky workers (:func:`executor`); ``hydra/launcher=joblib``
+the parent and in ``n_jobs - 1`` loky workers (its ``executor``); ``hydra/launcher=joblib``
 (Hydra's own) in ``n_jobs`` loky workers, which Hydra starts only once the parent has imported
 MLflow, checked the store, composed the config and created the sweep's parent run. Each worker
 imports the pipeline (MLflow, numba, matplotlib: about 3.5 CPU-s) before its first job.
@@ -30,8 +30,6 @@ _THREAD: threading.Thread | None = None  # the joblib warm-up
 _STARTED = False
 _PARALLEL = "parallel"
 _JOBLIB = "joblib"
-#: Seconds an idle worker of the ``parallel`` launcher waits for a next job before it leaves.
-IDLE_S = 300
 
 
 def _launcher_values(overrides: list[str], schema, preset: str | None) -> dict | None:
@@ -84,19 +82,6 @@ def parallel_workers(overrides: list[str]) -> int | None:
     return None if args is None else resolve_n_jobs(args["n_jobs"]) - 1
 
 
-def executor(n_workers: int):
-    """The ``parallel`` launcher's ``n_workers`` loky workers (the warm ones when :func:`start`
-    started them): loky's reusable executor, each worker limited to the threads its job may use
-    (``cores // n_jobs``, as joblib limits its workers)."""
-    from joblib.externals.loky import get_reusable_executor
-
-    threads = str(max(1, (os.cpu_count() or 1) // (n_workers + 1)))
-    env = {k: threads for k in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")}
-    from .cli import hold_gc
-
-    return get_reusable_executor(max_workers=n_workers, timeout=IDLE_S, env=env, initializer=hold_gc)
-
-
 def start(argv: list[str]) -> None:
     """Start the workers of a ``-m`` sweep on the ``parallel`` or ``joblib`` launcher, and have
     them import the pipeline (else nothing). Raises ``LauncherOptionError`` (a ValueError, one
@@ -118,6 +103,8 @@ def start(argv: list[str]) -> None:
         logger.debug("no worker warm-up: %s", e)
         return
     if n_parallel:
+        from hydra_plugins.ndf2hf_launcher.parallel_launcher import executor
+
         _STARTED = True
         ex = executor(n_parallel)
         for _ in range(n_parallel):
@@ -173,7 +160,7 @@ def warm() -> int:
 
     from hydra_plugins.hydra_joblib_launcher import _core  # noqa: F401  (execute_job)
 
-    from . import analysis, jobs, plotting, recorder, synthesize, tracking  # noqa: F401  (a job's modules)
+    from . import analysis, jobs, plotting, recorder, tracking  # noqa: F401  (what a job's module imports)
 
     from .cli import release_gc
 

@@ -81,6 +81,24 @@ def resolve_n_jobs(n_jobs: int) -> int:
     return n
 
 
+#: Seconds an idle worker waits for a next job before it leaves.
+IDLE_S = 300
+
+
+def executor(n_workers: int):
+    """The launcher's ``n_workers`` loky workers (the warm ones when :mod:`pipelines.warm_workers`
+    started them at process start): loky's reusable executor, each worker limited to the threads
+    its job may use (``cores // n_jobs``, as joblib limits its workers), Python's collector held
+    in it until it is warm (:func:`pipelines.cli.hold_gc`)."""
+    from joblib.externals.loky import get_reusable_executor
+
+    from pipelines.cli import hold_gc
+
+    threads = str(max(1, (os.cpu_count() or 1) // (n_workers + 1)))
+    env = {k: threads for k in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")}
+    return get_reusable_executor(max_workers=n_workers, timeout=IDLE_S, env=env, initializer=hold_gc)
+
+
 #: In a worker: the sweep's shared state, unpickled (and Hydra's singletons set) once per sweep.
 _SHARED: dict[str, tuple] = {}
 #: Set (in the parent) when a SIGTERM arrived during :meth:`ParallelLauncher.launch`.
@@ -144,8 +162,6 @@ class ParallelLauncher(Launcher):
     def launch(self, job_overrides: Sequence[Sequence[str]], initial_job_idx: int) -> Sequence[JobReturn]:
         import cloudpickle
 
-        from pipelines import warm_workers
-
         setup_globals()
         assert self.config is not None and self.task_function is not None and self.hydra_context is not None
         configure_log(self.config.hydra.hydra_logging, self.config.hydra.verbose)
@@ -181,13 +197,13 @@ class ParallelLauncher(Launcher):
                          time.monotonic() - t0)
 
         # the warm workers' executor whatever this batch's size (another size would replace them)
-        executor = warm_workers.executor(self.n_jobs - 1) if n_workers else None
+        pool = executor(self.n_jobs - 1) if n_workers else None
 
         def worker_slot(finished: threading.Event) -> None:
             try:
                 while (i := take()) is not None:
                     try:
-                        results[i] = executor.submit(run_in_worker, initial_job_idx + i, jobs[i], token,
+                        results[i] = pool.submit(run_in_worker, initial_job_idx + i, jobs[i], token,
                                                      shared).result()
                     except BaseException as e:  # noqa: BLE001 - the job's interrupt, or a worker that died
                         errors.append(e)
@@ -217,11 +233,11 @@ class ParallelLauncher(Launcher):
                 e.wait()
         except KeyboardInterrupt:  # between jobs (a job's own ends as SystemExit(130)): the same way out
             stop.set()
-            _end_workers(executor, slots, sigterm=_GOT_SIGTERM.is_set())
+            _end_workers(pool, slots, sigterm=_GOT_SIGTERM.is_set())
             raise SystemExit(EXIT_INTERRUPTED) from None
         except BaseException:
             stop.set()
-            _end_workers(executor, slots, sigterm=_GOT_SIGTERM.is_set())
+            _end_workers(pool, slots, sigterm=_GOT_SIGTERM.is_set())
             raise
         finally:
             if old_term is not None:
