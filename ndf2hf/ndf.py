@@ -258,7 +258,27 @@ def histogram(
     theta_m: np.ndarray, phi_m: np.ndarray, weights: np.ndarray, theta_edges: np.ndarray, phi_edges: np.ndarray
 ) -> np.ndarray:
     """Weighted theta x phi histogram, shape ``(T, P)``, with :func:`numpy.histogram` edge rules;
-    theta values above the last edge (``theta_max``) count in the last bin."""
+    theta values above the last edge (``theta_max``) count in the last bin. Values outside the
+    edges raise ``ValueError``. The numba kernel :func:`ndf2hf.histogram_kernels.weighted_histogram`;
+    bit for bit :func:`histogram_reference`."""
+    from .histogram_kernels import weighted_histogram
+
+    theta_edges = np.asarray(theta_edges, dtype=np.float64)
+    phi_edges = np.asarray(phi_edges, dtype=np.float64)
+    out = np.zeros((theta_edges.size - 1, phi_edges.size - 1))
+    bad = weighted_histogram(np.ascontiguousarray(theta_m, dtype=np.float64).ravel(),
+                             np.ascontiguousarray(phi_m, dtype=np.float64).ravel(),
+                             np.ascontiguousarray(weights, dtype=np.float64).ravel(),
+                             extended_theta_edges(theta_edges), phi_edges, out)
+    if bad >= 0:
+        raise ValueError("values outside the bin edges")
+    return out
+
+
+def histogram_reference(
+    theta_m: np.ndarray, phi_m: np.ndarray, weights: np.ndarray, theta_edges: np.ndarray, phi_edges: np.ndarray
+) -> np.ndarray:
+    """:func:`histogram` in plain NumPy (``searchsorted`` bins, ``np.add.at``): the tests' reference."""
     ti = bin_index(theta_m, extended_theta_edges(theta_edges))
     pi = bin_index(phi_m, phi_edges)
     out = np.zeros((theta_edges.size - 1, phi_edges.size - 1))

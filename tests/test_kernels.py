@@ -184,3 +184,33 @@ def test_incremental_loss_drift_over_ten_million_moves():
     assert err <= 1e-12 * a  # what rounding does in practice
     exact = ann.exact_loss(st.h)
     assert abs(ann.current_loss - exact) <= 1e-9 * max(1.0, exact)
+
+
+@pytest.mark.parametrize("phi_bins", [1, 4, 36])
+def test_the_histogram_kernel_is_bit_for_bit_the_numpy_reference(phi_bins):
+    """ndf2hf.ndf.histogram (numba) against histogram_reference (searchsorted + np.add.at):
+    random facets, values exactly on every edge, the last edges, and theta beyond theta_max."""
+    from ndf2hf.ndf import histogram, histogram_reference
+
+    rng = np.random.default_rng(phi_bins)
+    te = np.linspace(0.0, 60.0, 13)
+    pe = np.linspace(0.0, 360.0, phi_bins + 1)
+    n = 20000
+    theta = rng.random(n) * 90.0
+    phi = rng.random(n) * 360.0
+    theta[:13], phi[:phi_bins + 1] = te, pe  # on the edges (the last theta edge is theta_max: counted in the last bin)
+    theta[13:20] = [60.0, 75.0, 89.999, 90.0, 0.0, 30.0, 45.0]
+    w = rng.random(n)
+    got, want = histogram(theta, phi, w, te, pe), histogram_reference(theta, phi, w, te, pe)
+    assert got.shape == (12, phi_bins) and np.array_equal(got, want)
+    for bad in (np.nan, 90.5, -1e-12):
+        t = theta.copy()
+        t[n // 2] = bad
+        with pytest.raises(ValueError, match="outside the bin edges"):
+            histogram(t, phi, w, te, pe)
+        with pytest.raises(ValueError, match="outside the bin edges"):
+            histogram_reference(t, phi, w, te, pe)
+    p = phi.copy()
+    p[7] = 360.5
+    with pytest.raises(ValueError, match="outside the bin edges"):
+        histogram(theta, p, w, te, pe)
