@@ -263,9 +263,7 @@ def large(tmp: Path, *, phases: bool = False) -> None:
         cfg = compose("config", overrides=["strategy=projection", "target=ggx", "target.alpha=0.5",
                                            "resolution=1024", "boundary=periodic", f"mlflow.tracking_uri={uri}",
                                            "progress=false"])
-    from pipelines import tracking
-
-    from pipelines import figure_drawer
+    from pipelines import figure_drawer, tracking
 
     tracking.ensure_store(uri, "ndf2hf")  # an existing store, as for every run but a store's first
     # as `python -m pipelines.synthesize` does at process start: the figure drawer, if a core is free
@@ -278,10 +276,9 @@ def large(tmp: Path, *, phases: bool = False) -> None:
 
         n = measure_ndf(np.zeros((4, 4)))
         figure_drawer.shared().submit([ndf_png_request(tmp / "warm-up.png", n, n)]).wait()
-    from pipelines.cli import hold_gc, release_gc
+    import gc
 
-    hold_gc()
-    release_gc()  # what this process imported frozen, as a command line's task does before its job
+    gc.freeze()  # what this process imported, frozen as a command line's task does before its job (cli.release_gc)
     aside = figure_drawer.started()
     timers = _Timers() if phases else None
     t = time.perf_counter()

@@ -119,13 +119,7 @@ def write_artifacts(out: Path, job, result, details: dict | None = None, *, draw
     figures = [ndf_png_request(out / "ndf.png", job.target_ndf, measured, mse=result.loss,
                                title=f"{job.strategy}: target beside measured NDF"),
                heightfield_3d_png_request(out / "heightfield_3d.png", h, reference=job.target_heightfield, dx=job.dx)]
-    if draw is not None:
-        draw(figures)
-    else:
-        from . import plotting  # matplotlib, only where figures are drawn
-
-        for req in figures:
-            plotting.draw_request(req)
+    _draw(figures, draw)
     if job.target_heightfield is not None:
         np.save(out / "target_heightfield.npy", job.target_heightfield)
     hist = result.history
@@ -260,16 +254,23 @@ def render_tiles(h) -> int:
     return 3 if 2 * 9 * h.size <= MAX_RENDER_TRIANGLES else 1
 
 
-def _plot(path: Path, plot: str, data: dict, draw) -> None:
-    """``plotting.plot_<plot>(data)`` to ``path``: drawn here, or by ``draw`` (as :func:`write_artifacts`)."""
+def _draw(requests: list[dict], draw) -> None:
+    """Figure requests (:mod:`pipelines.figure_requests`) drawn by ``draw`` (elsewhere, as
+    :func:`write_artifacts` takes it), or here when it is None."""
     if draw is not None:
-        from .figure_requests import plot_request
-
-        draw([plot_request(path, plot, data)])
+        draw(requests)
         return
     from . import plotting  # matplotlib, only where figures are drawn
 
-    plotting.save(getattr(plotting, f"plot_{plot}")(data), path)
+    for req in requests:
+        plotting.draw_request(req)
+
+
+def _plot(path: Path, plot: str, data: dict, draw) -> None:
+    """``plotting.plot_<plot>(data)`` to ``path`` (:func:`pipelines.figure_requests.plot_request`), by :func:`_draw`."""
+    from .figure_requests import plot_request
+
+    _draw([plot_request(path, plot, data)], draw)
 
 
 def analyse(out: Path, job, h, details: dict | None = None, *, masking: _Background | None = None,

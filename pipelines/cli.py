@@ -28,6 +28,8 @@ from omegaconf import DictConfig, OmegaConf
 from .config import CONF_DIR
 
 EXIT_USAGE = 2
+#: A run or sweep interrupted by Ctrl-C or SIGTERM (128 + SIGINT), its best so far recorded.
+EXIT_INTERRUPTED = 130
 
 #: Flags after which Hydra prints something instead of running: leave those to Hydra.
 _INFO_FLAGS = ("-h", "--help", "--hydra-help", "-i", "--info", "-c", "--cfg", "--shell-completion",
@@ -42,6 +44,11 @@ class UsageError(ValueError):
 
 def one_line(msg) -> str:
     return " ".join(str(msg).split())
+
+
+def launcher_choice(overrides: list[str], default: str | None = None) -> str | None:
+    """The ``hydra/launcher=`` choice among a command line's overrides, else ``default``."""
+    return next((o.split("=", 1)[1] for o in overrides if o.startswith("hydra/launcher=")), default)
 
 
 def split_argv(argv: Iterable[str]) -> tuple[bool, list[str], bool]:

@@ -191,10 +191,10 @@ def start_early(argv: list[str]) -> None:
     """At process start: start the drawer when this command line's jobs will draw aside (a single
     run, or a sweep on the basic launcher) and a second core is free, so its imports overlap the
     parent's. Jobs use it when it is running (:func:`started`)."""
-    from .cli import split_argv
+    from .cli import launcher_choice, split_argv
 
     multirun, overrides, leave = split_argv(argv)
-    launcher = next((o.split("=", 1)[1] for o in overrides if o.startswith("hydra/launcher=")), "basic")
+    launcher = launcher_choice(overrides, "basic")
     if leave or launcher != "basic" or not free_core():
         return
     shared().start()

@@ -47,11 +47,17 @@ def decode(v):
     return v
 
 
+def check_plot(plot: str) -> str:
+    """``plot`` if it is one of :data:`PLOTS`, else ValueError (one line)."""
+    if plot not in PLOTS:
+        raise ValueError(f"plot must be one of {list(PLOTS)}, got {plot!r}")
+    return plot
+
+
 def plot_request(path, plot: str, data: dict, *, dpi: int = 110) -> dict:
     """What ``pipelines.plotting.save(pipelines.plotting.plot_<plot>(data), path)`` draws, as plain
     values (``plot`` one of :data:`PLOTS`)."""
-    if plot not in PLOTS:
-        raise ValueError(f"plot must be one of {list(PLOTS)}, got {plot!r}")
+    check_plot(plot)
     return {"kind": "plot", "path": os.path.abspath(path), "plot": plot, "data": encode(data), "dpi": int(dpi)}
 
 #: Larger heightfields are drawn as their corner of this many points per side (a crop keeps the

@@ -153,11 +153,9 @@ def draw_request(req: Mapping) -> None:
         write_ndf_png(part, BinnedNDF.from_request(req["target"]), BinnedNDF.from_request(req["measured"]),
                       mse=req["mse"], title=req["title"], caption=req["caption"], dpi=req["dpi"])
     elif kind == "plot":
-        from .figure_requests import PLOTS, decode
+        from .figure_requests import check_plot, decode
 
-        if req["plot"] not in PLOTS:
-            raise ValueError(f"plot must be one of {list(PLOTS)}, got {req['plot']!r}")
-        save(globals()[f"plot_{req['plot']}"](decode(req["data"])), part, dpi=req["dpi"])
+        save(globals()[f"plot_{check_plot(req['plot'])}"](decode(req["data"])), part, dpi=req["dpi"])
     else:
         ref = req["reference"]
         write_heightfield_3d_png(part, np.asarray(req["h"], dtype=np.float64),

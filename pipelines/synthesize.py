@@ -42,6 +42,7 @@ from omegaconf import DictConfig
 
 from . import config as _config  # noqa: F401 - registers the schemas
 from .config import SynthesizeConfig
+from .cli import EXIT_INTERRUPTED
 from .jobs import PROG, ConfigError, Job, load_config, prepare, run_params
 
 logger = logging.getLogger(__name__)
@@ -52,7 +53,6 @@ ARTIFACTS = ("heightfield.npy", "target_ndf.csv", "measured_ndf.csv", "ndf.png",
              "heightfield_3d.png", "config.yaml", "history.csv")
 EXIT_CONFIG = 2
 EXIT_RECORDING = 1
-EXIT_INTERRUPTED = 130
 #: Curves that mean something for annealing only (projection has no temperature or acceptance).
 ANNEAL_CURVES = ("mse", "temperature", "acceptance_rate")
 

@@ -51,14 +51,12 @@ def _launcher_values(overrides: list[str], schema, preset: str | None) -> dict |
     return {k: v for k, v in OmegaConf.to_container(cfg).items() if k != "_target_"}
 
 
-def _choice(overrides: list[str]) -> str | None:
-    return next((o.split("=", 1)[1] for o in overrides if o.startswith("hydra/launcher=")), None)
-
-
 def joblib_arguments(overrides: list[str]) -> dict | None:
     """The ``Parallel`` arguments Hydra's joblib launcher (``hydra/launcher=joblib``) will use for
     this command line, or None when the sweep does not use it."""
-    if _choice(overrides) != _JOBLIB:
+    from .cli import launcher_choice
+
+    if launcher_choice(overrides) != _JOBLIB:
         return None
     from hydra_plugins.hydra_joblib_launcher._core import process_joblib_cfg
     from hydra_plugins.hydra_joblib_launcher.config import JobLibLauncherConf
@@ -74,7 +72,9 @@ def joblib_arguments(overrides: list[str]) -> dict | None:
 def parallel_workers(overrides: list[str]) -> int | None:
     """The number of loky workers ``hydra/launcher=parallel`` will use for this command line
     (``n_jobs - 1``: the parent runs jobs too), or None when the sweep does not use it."""
-    if _choice(overrides) != _PARALLEL:
+    from .cli import launcher_choice
+
+    if launcher_choice(overrides) != _PARALLEL:
         return None
     from hydra_plugins.ndf2hf_launcher.parallel_launcher import ParallelLauncherConf, resolve_n_jobs
 
@@ -158,7 +158,7 @@ def warm() -> int:
     import ndf2hf
     from ndf2hf.targets import GGXTarget
 
-    from hydra_plugins.hydra_joblib_launcher import _core  # noqa: F401  (execute_job)
+    from hydra_plugins.hydra_joblib_launcher import _core  # noqa: F401  (the joblib launcher's execute_job)
 
     from . import analysis, jobs, plotting, recorder, tracking  # noqa: F401  (what a job's module imports)
 

@@ -47,8 +47,6 @@ log = logging.getLogger(__name__)
 #: reached them too), before it sends them a SIGTERM; then :data:`GRACE_S` more.
 RECORD_S = 60.0
 GRACE_S = 10.0
-#: The exit status of an interrupted sweep, as of an interrupted job (128 + SIGINT).
-EXIT_INTERRUPTED = 130
 
 
 @dataclass
@@ -231,13 +229,13 @@ class ParallelLauncher(Launcher):
                 i = take()
             for e in slots:
                 e.wait()
-        except KeyboardInterrupt:  # between jobs (a job's own ends as SystemExit(130)): the same way out
+        except BaseException as e:
             stop.set()
             _end_workers(pool, slots, sigterm=_GOT_SIGTERM.is_set())
-            raise SystemExit(EXIT_INTERRUPTED) from None
-        except BaseException:
-            stop.set()
-            _end_workers(pool, slots, sigterm=_GOT_SIGTERM.is_set())
+            if isinstance(e, KeyboardInterrupt):  # between jobs: out as an interrupted job goes
+                from pipelines.cli import EXIT_INTERRUPTED
+
+                raise SystemExit(EXIT_INTERRUPTED) from None
             raise
         finally:
             if old_term is not None:
@@ -248,11 +246,11 @@ class ParallelLauncher(Launcher):
         return results
 
 
-def _end_workers(executor, slots: list[threading.Event], *, sigterm: bool) -> None:
+def _end_workers(pool, slots: list[threading.Event], *, sigterm: bool) -> None:
     """After an interrupt in this process: the workers' running jobs end KILLED and are recorded,
     then the workers end (by their pids). Ctrl-C reached them too: they get :data:`RECORD_S` to
     record on their own, a SIGTERM only after that. A SIGTERM this process got is passed on at once."""
-    if executor is None:
+    if pool is None:
         return
 
     def busy() -> bool:
@@ -264,7 +262,7 @@ def _end_workers(executor, slots: list[threading.Event], *, sigterm: bool) -> No
             e.wait(max(0.0, deadline - time.monotonic()))
 
     def terminate() -> None:
-        pids = list(getattr(executor, "_processes", {}) or {})
+        pids = list(getattr(pool, "_processes", {}) or {})
         log.warning("interrupted: ending the workers' jobs (SIGTERM to %s)", pids)
         for pid in pids:
             try:
@@ -278,4 +276,4 @@ def _end_workers(executor, slots: list[threading.Event], *, sigterm: bool) -> No
     if busy() and not sigterm:
         terminate()
         wait(GRACE_S)
-    executor.shutdown(wait=False, kill_workers=True)
+    pool.shutdown(wait=False, kill_workers=True)
