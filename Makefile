@@ -21,8 +21,11 @@ run: venv
 
 # Two pytest workers (pytest-xdist), a test file each at a time (module fixtures are built once):
 # most tests wait on a subprocess, a store or a server, so the 2-core machine runs two at once.
+# Then the cluster tests (Slurm, PostgreSQL, a server restarted mid-sweep) one at a time: their
+# timings are the machine's, and one of them failed once beside the other worker's load.
 test: venv
-	$(PY) -m pytest -q -n 2 --dist loadfile --durations=20
+	$(PY) -m pytest -q -n 2 --dist loadfile --durations=20 -m "not cluster"
+	$(PY) -m pytest -q --durations=5 -m cluster
 
 test-fast: venv
 	$(PY) -m pytest -q -n 2 --dist loadfile -m "not slow"
