@@ -96,10 +96,15 @@ def uniform_heightfield(resolution, *, rng=None, amplitude: float = 1.0) -> np.n
 
 
 def _slope_variances(power, gx, gy, kx2, ky2, ell_x, ell_y):
-    """Mean squared forward x- and y-differences of the field with filtered spectrum (Parseval)."""
-    f2 = np.exp(-0.25 * (kx2 * ell_x**2 + ky2 * ell_y**2))
-    pf = power * f2
-    return float(np.sum(pf * gx)), float(np.sum(pf * gy))
+    """Mean squared forward x- and y-differences of the field with filtered spectrum (Parseval),
+    up to a common factor: ``sum(power * f2 * g)`` with the separable filter
+    ``f2 = exp(-k_x^2 l_x^2 / 4) exp(-k_y^2 l_y^2 / 4)``, as two matrix-vector products.
+
+    ``power`` shape ``(ny, nx)``; ``gx``, ``kx2`` shape ``(nx,)``; ``gy``, ``ky2`` shape ``(ny,)``.
+    """
+    fx = np.exp(-0.25 * kx2 * ell_x**2)
+    fy = np.exp(-0.25 * ky2 * ell_y**2)
+    return float(fy @ (power @ (fx * gx))), float((fy * gy) @ (power @ fx))
 
 
 def gaussian_heightfield(
@@ -164,10 +169,14 @@ def gaussian_heightfield(
     rng = np.random.default_rng(rng)
 
     ny, nx = shape
-    noise = np.fft.fft2(rng.standard_normal(shape))
+    import scipy.fft
+
+    from .threads import max_threads
+
+    noise = scipy.fft.fft2(rng.standard_normal(shape), workers=max_threads())
     noise[0, 0] = 0.0  # zero mean
-    kx = 2.0 * np.pi * np.fft.fftfreq(nx)[None, :]
-    ky = 2.0 * np.pi * np.fft.fftfreq(ny)[:, None]
+    kx = 2.0 * np.pi * np.fft.fftfreq(nx)
+    ky = 2.0 * np.pi * np.fft.fftfreq(ny)
     kx2, ky2 = kx * kx, ky * ky
     gx = 4.0 * np.sin(0.5 * kx) ** 2  # |exp(i k_x) - 1|^2: forward difference along x
     gy = 4.0 * np.sin(0.5 * ky) ** 2
@@ -217,8 +226,8 @@ def gaussian_heightfield(
             hi = mid
     u = 0.5 * (lo + hi)
     ell_x, ell_y = ell * math.exp(u), ell * math.exp(-u)
-    filt = np.exp(-0.125 * (kx2 * ell_x**2 + ky2 * ell_y**2))
-    h = np.fft.ifft2(noise * filt).real
+    filt = np.exp(-0.125 * (kx2[None, :] * ell_x**2 + ky2[:, None] * ell_y**2))
+    h = scipy.fft.ifft2(noise * filt, workers=max_threads()).real
 
     sx = (np.roll(h, -1, axis=1) - h) / dx
     sy = (np.roll(h, -1, axis=0) - h) / dx

@@ -17,6 +17,7 @@ file and returns its metrics.
 
 from __future__ import annotations
 
+import functools
 import logging
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -86,11 +87,13 @@ def summary_metrics(result) -> dict[str, float]:
     }
 
 
-def write_artifacts(out: Path, job, result, details: dict | None = None, *, draw=None) -> dict[str, float]:
+def write_artifacts(out: Path, job, result, details: dict | None = None, *, draw=None,
+                    references: ReferencesAhead | None = None) -> dict[str, float]:
     """Write every artifact into ``out``; return the evaluation metrics.
 
     ``draw``: a callable taking the per-run figure requests (:func:`pipelines.figure_requests.ndf_png_request`,
-    ...) to draw them elsewhere (:mod:`pipelines.figure_drawer`); None draws them here."""
+    ...) to draw them elsewhere (:mod:`pipelines.figure_drawer`); None draws them here.
+    ``references``: the target's reference renders started with the job (:func:`start_references`)."""
     import numpy as np
 
     import ndf2hf
@@ -106,7 +109,7 @@ def write_artifacts(out: Path, job, result, details: dict | None = None, *, draw
     # the cast and the render run in the background while this thread writes (the cast's kernels
     # release the GIL; the render competes for it, Mitsuba's scene build holds it)
     masking = _Background(_masking, job, h) if _masking_wanted(c) else None
-    rendering = _Background(_render, job, h) if _render_wanted(job) else None
+    rendering = _Background(_render, job, h, references) if _render_wanted(job) else None
     np.save(out / "heightfield.npy", h)
     from ndf2hf.geometry import facets
 
@@ -157,7 +160,7 @@ class _Background:
 
         self._result = self._error = None
         self._thread = threading.Thread(target=self._run, args=(fn, args), daemon=True,
-                                        name=f"ndf2hf-{fn.__name__.strip('_')}")
+                                        name=f"ndf2hf-{getattr(fn, '__name__', 'references').strip('_')}")
         self._thread.start()
 
     def _run(self, fn, args):
@@ -185,14 +188,60 @@ def _render_wanted(job) -> bool:
     return job.conf.analysis.render != "off" and render.mitsuba_available() and job.target.bsdf() is not None
 
 
-def _render(job, h):
-    """The heightfield beside its target's BRDF for the default light / view pairs (``analysis.render``)."""
+def _render(job, h, references: "ReferencesAhead | None" = None):
+    """The heightfield beside its target's BRDF for the default light / view pairs
+    (``analysis.render``); the references rendered beside the solve (:func:`start_references`),
+    waited for first (one render at a time), when there are."""
     from . import render
 
     c = job.conf
     a = c.analysis
+    refs = references.get() if references is not None else None
     return render.render_pairs(h, job.target, dx=job.dx, boundary=c.boundary, spp=a.render_spp,
-                               pixels=a.render_pixels, seed=c.seed, tiles=render_tiles(h))
+                               pixels=a.render_pixels, seed=c.seed, tiles=render_tiles(h), references=refs)
+
+
+class ReferencesAhead:
+    """The target's reference renders (:func:`pipelines.render.render_references`), made in a
+    background thread from the job's start, beside its solve, on one thread fewer than the job
+    may use until :meth:`solved`; :func:`_render` takes them (re-rendered there, should the
+    heightfield's shape call for another tiling than the one expected)."""
+
+    def __init__(self, job, shape: tuple[int, int]):
+        from . import render
+
+        a, c = job.conf.analysis, job.conf
+        render.spare_core()
+        self._task = _Background(functools.partial(render.render_references, job.target, spp=a.render_spp,
+                                                   pixels=a.render_pixels, seed=c.seed, tiles=_tiles(shape)))
+
+    def solved(self) -> None:
+        """The solve has ended: the references may use every thread."""
+        from . import render
+
+        render.release_core()
+
+    def get(self):
+        """The references (or None when rendering them failed: :func:`_render` renders them then)."""
+        try:
+            return self._task.get()
+        except Exception as e:  # noqa: BLE001 - rendered again with the heightfield, which reports
+            logger.debug("reference renders ahead failed: %s", e)
+            return None
+
+
+def start_references(job) -> ReferencesAhead | None:
+    """At a job's start: its target's reference renders in the background, if it renders
+    (:func:`_render_wanted`), its output shape is known (``resolution``, no starting surface) and
+    the job may use a second core (:func:`ndf2hf.threads.max_threads`; the solvers' loops run on
+    one): else they are rendered after the solve, as before."""
+    from ndf2hf.threads import max_threads
+
+    res = job.conf.resolution
+    if max_threads() < 2 or not _render_wanted(job) or job.conf.resume or res is None:
+        return None
+    shape = (int(res), int(res)) if isinstance(res, int) else tuple(int(r) for r in res)
+    return ReferencesAhead(job, shape) if len(shape) == 2 else None
 
 
 def _masking(job, h):
@@ -251,7 +300,11 @@ MAX_RENDER_TRIANGLES = 1_000_000
 
 
 def render_tiles(h) -> int:
-    return 3 if 2 * 9 * h.size <= MAX_RENDER_TRIANGLES else 1
+    return _tiles(h.shape)
+
+
+def _tiles(shape) -> int:
+    return 3 if 2 * 9 * int(shape[0]) * int(shape[1]) <= MAX_RENDER_TRIANGLES else 1
 
 
 def _draw(requests: list[dict], draw) -> None:

@@ -52,6 +52,8 @@ can drive, and with the wrong one it aborts the whole process (not an exception)
 from __future__ import annotations
 
 import math
+import sys
+import threading
 from dataclasses import dataclass
 from numbers import Integral, Real
 
@@ -70,6 +72,7 @@ __all__ = [
     "REPORT_DIRECTIONS",
     "REPORT_PIXELS",
     "REPORT_SPP",
+    "References",
     "RenderPair",
     "SMOOTH_CONDUCTOR",
     "appearance_figure_data",
@@ -82,6 +85,9 @@ __all__ = [
     "pixel_noise",
     "render_heightfield",
     "render_pairs",
+    "render_references",
+    "release_core",
+    "spare_core",
     "reference_bsdf",
     "reference_spp",
     "render_reference",
@@ -119,6 +125,13 @@ BRDF_COLUMNS = (
 _INSTALL_HINT = "Mitsuba 3 is not installed; install the optional extra: pip install -e '.[render]'"
 
 
+#: Held by :func:`_mitsuba`, :func:`spare_core` and :func:`release_core` around Dr.Jit's thread count.
+_THREADS_LOCK = threading.Lock()
+#: One render at a time in this process (references rendered ahead in a background thread, and
+#: the heightfield's): Mitsuba's scenes are not shared between threads here.
+_RENDER_LOCK = threading.RLock()
+
+
 class MitsubaUnavailable(ImportError):
     pass
 
@@ -140,15 +153,8 @@ def _mitsuba(variant: str):
         if variant not in mi.variants():
             raise ValueError(f"unknown Mitsuba variant {variant!r}; this build has {list(mi.variants())}")
         mi.set_variant(variant)
-    try:  # Mitsuba renders on Dr.Jit's thread pool: as many threads as the job may use
-        import drjit as dr
-
-        from ndf2hf.threads import max_threads
-
-        if dr.thread_count() != max_threads():
-            dr.set_thread_count(max_threads())
-    except (ImportError, AttributeError):
-        pass
+    with _THREADS_LOCK:  # Mitsuba renders on Dr.Jit's thread pool: as many threads as the job may use
+        _set_threads(_render_threads())
     return mi
 
 
@@ -509,6 +515,78 @@ def _check_directions(directions) -> list[tuple[tuple[float, float], tuple[float
     return pairs
 
 
+@dataclass(frozen=True)
+class References:
+    """``target``'s reference images for :func:`render_pairs`, rendered ahead of the heightfield's
+    (:func:`render_references`: they depend on the target and the settings only, so a job renders
+    them beside its solve). ``settings``: what they were rendered with; ``images``: one
+    ``(pixels, pixels)`` array per direction pair."""
+
+    settings: tuple
+    images: tuple
+
+
+def _reference_settings(target, pairs, tiles, variant, common) -> tuple:
+    return (id(target), tuple(pairs), int(tiles), variant, tuple(sorted(common.items())))
+
+
+
+
+def render_references(target, *, directions=DEFAULT_DIRECTIONS, spp: int = DEFAULT_SPP,
+                      pixels: int = DEFAULT_PIXELS, tiles: int = DEFAULT_TILES,
+                      light_size_deg: float = DEFAULT_LIGHT_SIZE, max_depth: int = 2, seed: int = 0,
+                      variant: str = DEFAULT_VARIANT) -> References:
+    """``target``'s reference image for every pair of ``directions``, as :func:`render_pairs`
+    renders them (pass the result as its ``references``; the pixels do not depend on the number
+    of threads, see :func:`spare_core`)."""
+    pairs = _check_directions(directions)
+    if getattr(target, "name", None) != "heightfield":
+        reference_bsdf(target)
+    common = dict(spp=spp, pixels=pixels, light_size_deg=light_size_deg, max_depth=max_depth, seed=seed)
+    with _RENDER_LOCK:
+        ref = _reference_scene(target, bsdf=None, tiles=tiles, variant=variant, **common)
+        return References(_reference_settings(target, pairs, tiles, variant, common),
+                          tuple(ref.render(light, view) for light, view in pairs))
+
+
+#: Set while a solve runs beside this process's renders (:func:`spare_core`).
+_SPARE = threading.Event()
+
+
+def spare_core() -> None:
+    """From now until :func:`release_core`, Mitsuba renders on one thread fewer than the job may
+    use (:func:`ndf2hf.threads.max_threads`), leaving a core to a solve running meanwhile."""
+    with _THREADS_LOCK:
+        _SPARE.set()
+        if "drjit" in sys.modules:  # else Mitsuba is not imported yet, and sets them itself
+            _set_threads(_render_threads())
+
+
+def release_core() -> None:
+    """The solve has ended: Mitsuba may use every thread of the job again."""
+    with _THREADS_LOCK:
+        _SPARE.clear()
+        if "drjit" in sys.modules:
+            _set_threads(_render_threads())
+
+
+def _render_threads() -> int:
+    from ndf2hf.threads import max_threads
+
+    n = max_threads()
+    return max(1, n - 1) if _SPARE.is_set() else n
+
+
+def _set_threads(n: int) -> None:
+    try:
+        import drjit as dr
+
+        if dr.thread_count() != n:
+            dr.set_thread_count(n)
+    except (ImportError, AttributeError):
+        pass
+
+
 def render_pairs(
     h,
     target,
@@ -523,19 +601,26 @@ def render_pairs(
     max_depth: int = 2,
     seed: int = 0,
     variant: str = DEFAULT_VARIANT,
+    references: References | None = None,
 ) -> list[RenderPair]:
     """Render ``h`` and ``target``'s reference for every ``(light_dir, view_dir)`` of ``directions``.
 
     Each scene is built once and re-aimed per pair. ``target``: Beckmann, GGX or heightfield (see
-    :func:`render_reference`).
+    :func:`render_reference`). ``references``: the reference images rendered ahead
+    (:func:`render_references`), used when made for this target with these settings.
     """
     pairs = _check_directions(directions)
     if getattr(target, "name", None) != "heightfield":
         reference_bsdf(target)  # fails before any rendering, naming the kinds that work
     common = dict(spp=spp, pixels=pixels, light_size_deg=light_size_deg, max_depth=max_depth, seed=seed)
-    hf = _heightfield_scene(h, dx=dx, boundary=boundary, tiles=tiles, bsdf=None, variant=variant, **common)
-    ref = _reference_scene(target, bsdf=None, tiles=tiles, variant=variant, **common)
-    return [RenderPair(light, view, hf.render(light, view), ref.render(light, view)) for light, view in pairs]
+    with _RENDER_LOCK:
+        hf = _heightfield_scene(h, dx=dx, boundary=boundary, tiles=tiles, bsdf=None, variant=variant, **common)
+        if references is not None and references.settings == _reference_settings(target, pairs, tiles, variant, common):
+            refs = references.images
+        else:
+            ref = _reference_scene(target, bsdf=None, tiles=tiles, variant=variant, **common)
+            refs = [ref.render(light, view) for light, view in pairs]
+        return [RenderPair(light, view, hf.render(light, view), r) for (light, view), r in zip(pairs, refs)]
 
 
 def brdf_table(pairs):

@@ -275,12 +275,17 @@ def solve_and_record(job: Job, rec, *, monitor=None, progress=None, details: dic
 
     c = job.conf
     start_ms = int(time.time() * 1000)
+    # the target's reference renders depend on nothing the solve makes: beside it, on a core it leaves
+    references = analysis.start_references(job) if not kwargs else None
     try:
         result = ndf2hf.synthesize(job.target, rng=c.seed, callback=monitor, **job.synthesize_kwargs(), **kwargs)
     except BaseException:
         if monitor is not None:
             monitor.salvage()
         raise
+    finally:
+        if references is not None:
+            references.solved()
     if progress is not None:
         progress.finish(result)
     curves = ANNEAL_CURVES if job.strategy in ndf2hf.ANNEAL_STRATEGIES else ("mse",)
@@ -293,7 +298,7 @@ def solve_and_record(job: Job, rec, *, monitor=None, progress=None, details: dic
         def draw(requests):
             rec.finish_later(figure_drawer.shared().submit(requests))
 
-    metrics.update(analysis.write_artifacts(rec.local_dir, job, result, details, draw=draw))
+    metrics.update(analysis.write_artifacts(rec.local_dir, job, result, details, draw=draw, references=references))
     rec.log(metrics=metrics, tags={"stop_status": result.status, "stop_message": result.message},
             history=result.history, start_ms=start_ms, wall_time_s=result.wall_time_s, keys=curves)
     if monitor is not None and result.checkpoint is not None and result.status not in ("converged", "max_iterations"):

@@ -102,27 +102,28 @@ def start(argv: list[str]) -> None:
     except Exception as e:  # noqa: BLE001 - the guard will say what is wrong
         logger.debug("no worker warm-up: %s", e)
         return
+    uri = existing_store(overrides)
     if n_parallel:
         from hydra_plugins.ndf2hf_launcher.parallel_launcher import executor
 
         _STARTED = True
         ex = executor(n_parallel)
         for _ in range(n_parallel):
-            ex.submit(warm)
+            ex.submit(warm, uri)
         return
     if not args:
         return
     n = int(args["n_jobs"]) if int(args["n_jobs"]) > 0 else (os.cpu_count() or 1)
     _STARTED = True
-    _THREAD = threading.Thread(target=_warm_up, args=(args, n), name="warm-workers", daemon=True)
+    _THREAD = threading.Thread(target=_warm_up, args=(args, n, uri), name="warm-workers", daemon=True)
     _THREAD.start()
 
 
-def _warm_up(args: dict, n: int) -> None:
+def _warm_up(args: dict, n: int, uri: str | None) -> None:
     try:
         from joblib import Parallel, delayed
 
-        Parallel(**args)(delayed(warm)() for _ in range(n))
+        Parallel(**args)(delayed(warm)(uri) for _ in range(n))
     except Exception as e:  # noqa: BLE001 - only speed is at stake
         logger.debug("worker warm-up failed: %s", e)
 
@@ -147,10 +148,41 @@ def cancel() -> None:
         logger.debug("could not stop the warm workers: %s", e)
 
 
-def warm() -> int:
+def existing_store(overrides: list[str]) -> str | None:
+    """The command line's tracking store (``mlflow.tracking_uri``, or the default) when it is a
+    sqlite file whose tables exist already (read with the standard library, read-only, without
+    MLflow), so a worker may open it while the parent starts up; else None (a store the parent
+    may be creating right now, another kind of store, a sweep over stores)."""
+    import sqlite3
+
+    from .tracking import resolve_tracking_uri, sqlite_path
+
+    values = [o.split("=", 1)[1] for o in overrides if o.lstrip("+").startswith("mlflow.tracking_uri=")]
+    value = values[-1].strip() if values else None
+    if value is not None and ("," in value or value.lower() in ("null", "none", "~", "")):
+        value = None if "," not in value else ","
+    if value == ",":
+        return None
+    uri = resolve_tracking_uri(value)
+    path = sqlite_path(uri)
+    if path is None or not path.is_file():
+        return None
+    try:
+        con = sqlite3.connect(f"file:{path}?mode=ro", uri=True, timeout=1.0)
+        try:
+            ok = con.execute("SELECT count(*) FROM alembic_version").fetchone()[0] > 0
+        finally:
+            con.close()
+    except sqlite3.Error:
+        return None
+    return uri if ok else None
+
+
+def warm(uri: str | None = None) -> int:
     """In a worker: import what a job imports, load the annealing kernels from numba's cache and
-    matplotlib's fonts (a tiny solve and a figure drawn to memory), and leave without teardown at
-    the end. The tracking store is not touched: the parent may be creating it right now."""
+    matplotlib's fonts (a tiny solve and a figure drawn to memory), open the tracking store ``uri``
+    (an existing one, :func:`existing_store`; MLflow keeps it for the jobs: about 0.7 s on sqlite
+    that the worker's first job would spend), and leave without teardown at the end."""
     import atexit
 
     import mlflow  # noqa: F401
@@ -166,6 +198,11 @@ def warm() -> int:
 
     r = ndf2hf.synthesize(GGXTarget(0.5), strategy="basic", resolution=4, iterations=10, rng=0)
     plotting.to_png_bytes(plotting.plot_ndf(ndf2hf.measure_ndf(r.heightfield), ndf2hf.measure_ndf(r.heightfield)))
+    if uri is not None:
+        try:
+            tracking.client(uri).search_experiments(max_results=1)
+        except Exception as e:  # noqa: BLE001 - the job will say what is wrong with the store
+            logger.debug("worker could not open %s: %s", uri, e)
     release_gc()  # held since the worker began (the parallel launcher's initializer)
     atexit.register(_leave)
     return os.getpid()

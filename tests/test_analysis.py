@@ -44,3 +44,39 @@ def test_background_errors_reach_the_caller():
     with pytest.raises(ValueError, match="cast failed"):
         A._Background(fail).get()
     assert A._Background(lambda: 3).get() == 3
+
+
+def test_references_rendered_beside_the_solve_give_the_same_run(tmp_path, monkeypatch):
+    """start_references renders the target's references while the solve runs; the run's BRDF
+    table and metrics are those of a run rendering everything after the solve."""
+    pytest.importorskip("mitsuba")
+    job = _job("analysis.render=on", "analysis.masking=false")
+    used = []
+    real = R.render_pairs
+
+    def spy(*args, **kwargs):
+        used.append(kwargs.get("references"))
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(R, "render_pairs", spy)
+    ahead = A.start_references(job)
+    assert ahead is not None
+    result = ndf2hf.synthesize(job.target, rng=job.conf.seed, **job.synthesize_kwargs())
+    ahead.solved()
+    with_refs = A.write_artifacts(tmp_path / "ahead", job, result, references=ahead)
+    after = A.write_artifacts(tmp_path / "after", job, result)
+    assert used[0] is not None and used[1] is None
+    assert len(used[0].images) == len(R.DEFAULT_DIRECTIONS)
+    assert (tmp_path / "ahead" / "brdf.csv").read_bytes() == (tmp_path / "after" / "brdf.csv").read_bytes()
+    assert with_refs["brdf_rel_error"] == after["brdf_rel_error"]
+    assert A.start_references(_job("analysis.render=off")) is None
+
+
+def test_no_references_ahead_on_a_single_thread(monkeypatch):
+    """A job limited to one thread (a parallel sweep's, threads_per_job 1) has no core to spare
+    beside its solve: its references are rendered after it."""
+    pytest.importorskip("mitsuba")
+    from ndf2hf import threads
+
+    monkeypatch.setattr(threads, "max_threads", lambda: 1)
+    assert A.start_references(_job("analysis.render=on")) is None

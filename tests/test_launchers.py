@@ -256,3 +256,23 @@ def test_parallel_n_jobs_out_of_range_is_refused_before_work_starts(store, value
     lines = [ln for ln in p.stderr.splitlines() if ln.strip()]
     assert len(lines) == 1 and says in lines[0], p.stderr
     assert not store.db.exists()  # nothing was started
+
+
+def test_warm_workers_open_only_a_store_that_exists_already(tmp_path):
+    """The warm workers open the command line's store while the parent starts up only when it is a
+    sqlite file whose tables exist: never one the parent may be creating (a new or empty file),
+    nor a server's, nor a sweep over stores."""
+    import sqlite3
+
+    from pipelines import tracking
+    from pipelines.warm_workers import existing_store
+
+    uri = f"sqlite:///{tmp_path / 'store.db'}"
+    assert existing_store([f"mlflow.tracking_uri={uri}"]) is None  # not there yet
+    sqlite3.connect(tmp_path / "empty.db").close()
+    assert existing_store([f"mlflow.tracking_uri=sqlite:///{tmp_path / 'empty.db'}"]) is None
+    tracking.ensure_store(uri, "ndf2hf")
+    assert existing_store(["seed=0,1", f"mlflow.tracking_uri={uri}"]) == uri
+    assert existing_store([f"mlflow.tracking_uri={tmp_path / 'store.db'}"]) == uri  # a bare path
+    assert existing_store([f"mlflow.tracking_uri={uri},{uri}"]) is None
+    assert existing_store(["mlflow.tracking_uri=http://127.0.0.1:5000"]) is None

@@ -196,3 +196,31 @@ def test_rel_diff_and_error_handle_zero_references():
     assert math.isnan(R.brdf_rel_error(table.iloc[[2]]))
     csv = table.to_csv(index=False).splitlines()
     assert csv[0] == ",".join(R.BRDF_COLUMNS)
+
+
+def test_references_rendered_ahead_are_the_ones_render_pairs_makes(mi):
+    """A job renders its target's references beside the solve (render_references, one thread
+    fewer while spare_core holds); render_pairs given them makes the same pairs, pixel for pixel,
+    and renders them afresh when they were made with other settings."""
+    import drjit as dr
+
+    from ndf2hf.threads import max_threads
+
+    h = gaussian_heightfield(16, rng=3, alpha=0.4)
+    target = GGXTarget(0.4)
+    kw = dict(spp=16, pixels=24, tiles=3, seed=5)
+    plain = R.render_pairs(h, target, boundary="periodic", **kw)
+    R.spare_core()
+    try:
+        assert dr.thread_count() == max(1, max_threads() - 1)
+        ahead = R.render_references(target, **kw)
+    finally:
+        R.release_core()
+    assert dr.thread_count() == max_threads()
+    given = R.render_pairs(h, target, boundary="periodic", references=ahead, **kw)
+    for a, b in zip(plain, given, strict=True):
+        assert np.array_equal(a.heightfield, b.heightfield) and np.array_equal(a.reference, b.reference)
+    other = R.render_references(target, **{**kw, "seed": 6})  # another seed: not these pairs' references
+    again = R.render_pairs(h, target, boundary="periodic", references=other, **kw)
+    assert all(np.array_equal(a.reference, b.reference) for a, b in zip(plain, again, strict=True))
+    assert not all(np.array_equal(a.reference, b) for a, b in zip(plain, other.images, strict=True))

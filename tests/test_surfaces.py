@@ -153,3 +153,23 @@ def test_height_rms():
     assert height_rms(np.full((4, 5), 2.0)) == 0.0
     h = np.array([[0.0, 2.0], [0.0, 2.0]])
     assert height_rms(h) == pytest.approx(1.0)
+
+
+def test_slope_variances_separable_equal_the_direct_sums():
+    """gaussian_heightfield's bisection uses the filter's separability (two matrix-vector
+    products); against the plain 2-D sums of the filtered power (Parseval)."""
+    from ndf2hf.surfaces import _slope_variances
+
+    rng = np.random.default_rng(4)
+    ny, nx = 24, 40
+    power = np.abs(np.fft.fft2(rng.standard_normal((ny, nx)))) ** 2
+    kx = 2.0 * np.pi * np.fft.fftfreq(nx)
+    ky = 2.0 * np.pi * np.fft.fftfreq(ny)
+    gx, gy = 4.0 * np.sin(0.5 * kx) ** 2, 4.0 * np.sin(0.5 * ky) ** 2
+    for lx, ly in ((4.0, 4.0), (2.5, 7.0), (11.0, 1.5)):
+        f2 = np.exp(-0.25 * (kx[None, :] ** 2 * lx**2 + ky[:, None] ** 2 * ly**2))
+        want_x = float(np.sum(power * f2 * gx[None, :]))
+        want_y = float(np.sum(power * f2 * gy[:, None]))
+        got_x, got_y = _slope_variances(power, gx, gy, kx * kx, ky * ky, lx, ly)
+        assert got_x == pytest.approx(want_x, rel=1e-12)
+        assert got_y == pytest.approx(want_y, rel=1e-12)
