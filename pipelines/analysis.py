@@ -348,6 +348,7 @@ def analyse(out: Path, job, h, details: dict | None = None, *, masking: _Backgro
         from ndf2hf.mesh import export_mesh
 
         export_mesh(h, out / f"heightfield.{a.mesh}", dx=job.dx, boundary=c.boundary)
+    renders = False
     if a.render != "off":
         from . import render
 
@@ -358,12 +359,25 @@ def analyse(out: Path, job, h, details: dict | None = None, *, masking: _Backgro
         elif job.target.bsdf() is None:  # Mitsuba is not imported for targets it cannot render
             _say_once("render-target", "rendered appearance needs a target with a Mitsuba BSDF (beckmann, ggx): skipped")
         else:
-            pairs = rendering.get() if rendering is not None else _render(job, h)
-            table = render.brdf_table(pairs)
-            table.to_csv(out / "brdf.csv", index=False)
-            _plot(out / "appearance.png", "appearance", render.appearance_figure_data(pairs=pairs), draw)
-            metrics["brdf_rel_error"] = render.brdf_rel_error(table)
-            details["brdf"] = table
+            renders = True
+    # the masking first: it is ready before the render at large sizes, so its figures are drawn
+    # (aside) while the render still runs
+    metrics.update(_masking_artifacts(out, job, h, details, masking, draw))
+    if renders:
+        pairs = rendering.get() if rendering is not None else _render(job, h)
+        table = render.brdf_table(pairs)
+        table.to_csv(out / "brdf.csv", index=False)
+        _plot(out / "appearance.png", "appearance", render.appearance_figure_data(pairs=pairs), draw)
+        metrics["brdf_rel_error"] = render.brdf_rel_error(table)
+        details["brdf"] = table
+    return metrics
+
+
+def _masking_artifacts(out: Path, job, h, details: dict, masking: _Background | None, draw) -> dict[str, float]:
+    """``masking.csv``/``.png`` and ``g2.csv``/``.png`` (``analysis.masking``); their metrics."""
+    c = job.conf
+    a = c.analysis
+    metrics: dict[str, float] = {}
     if a.masking and c.boundary != "periodic":
         _say_once("masking", "masking is measured on periodic heightfields only (boundary=%s): skipped", c.boundary)
     elif a.masking:
