@@ -644,11 +644,10 @@ def threads_per_job(config: DictConfig) -> int | None:
     inside do not oversubscribe: ``parallel`` and joblib ``cores // n_jobs``; submitit (``slurm``)
     ``cpus_per_task``; Ray ``ray.remote.num_cpus``; None (all cores) for the serial launcher."""
     target = str(OmegaConf.select(config, "hydra.launcher._target_") or "")
-    cores = os.cpu_count() or 1
     if "joblib" in target.lower() or target.endswith(".ParallelLauncher"):
-        n = int(OmegaConf.select(config, "hydra.launcher.n_jobs") or 1)
-        n = cores if n < 0 else n
-        return max(1, cores // max(1, n))
+        from ndf2hf.threads import cores_per_job
+
+        return cores_per_job(int(OmegaConf.select(config, "hydra.launcher.n_jobs") or 1))
     if "submitit" in target.lower():
         v = OmegaConf.select(config, "hydra.launcher.cpus_per_task")
         return int(v) if v else None

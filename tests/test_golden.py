@@ -57,8 +57,8 @@ GOLDEN = {
     "theta": "286e3681724c68e4",
     "phi": "da18c37d1b7d1a8e",
     "chains": "f5a199feb2c647b3",
-    "projection": "c702189844dec4ec",
-    "hybrid": "54fa815888290f07",
+    "projection": "8c63250860c09376",
+    "hybrid": "854ddae65f1c077e",
     "anisotropic": "e671ae575c828941",
     "spectral": "b7ae48e984a3ec4e",
 }

@@ -90,9 +90,10 @@ def executor(n_workers: int):
     in it until it is warm (:func:`pipelines.cli.hold_gc`)."""
     from joblib.externals.loky import get_reusable_executor
 
+    from ndf2hf.threads import cores_per_job
     from pipelines.cli import hold_gc
 
-    threads = str(max(1, (os.cpu_count() or 1) // (n_workers + 1)))
+    threads = str(cores_per_job(n_workers + 1))
     env = {k: threads for k in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")}
     return get_reusable_executor(max_workers=n_workers, timeout=IDLE_S, env=env, initializer=hold_gc)
 
