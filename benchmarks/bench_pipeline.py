@@ -182,6 +182,7 @@ PHASES = (
     ("ndf2hf.masking", "_orientation", "      orientation-resolved masking"),
     ("ndf2hf.g2", "_result", "      G2"),
     ("pipelines.analysis", "_Background.get", "    waiting for the background cast and render"),
+    ("pipelines.render", "render_references", "render_references (Mitsuba: the target's, beside the solve)"),
     ("pipelines.render", "render_pairs", "    render_pairs (Mitsuba; in the background)"),
     ("ndf2hf.mesh", "export_mesh", "    export_mesh"),
     ("pipelines.plotting", "write_ndf_png", "  ndf.png"),
