@@ -32,11 +32,3 @@ def max_threads() -> int:
     if env.isdigit() and int(env) >= 1:
         return int(env)
     return os.cpu_count() or 1
-
-
-def cores_per_job(n_jobs: int) -> int:
-    """The cores each of ``n_jobs`` jobs running at once on this machine gets: ``cores // n_jobs``,
-    at least 1 (``n_jobs`` < 1: every core for each). The parallel launchers' cores per job, both
-    for the jobs' thread setting and for their workers' BLAS and OpenMP limits."""
-    cores = os.cpu_count() or 1
-    return max(1, cores // (cores if n_jobs < 0 else max(1, int(n_jobs))))

@@ -25,7 +25,7 @@ from typing import Callable, Iterable
 
 from omegaconf import DictConfig, OmegaConf
 
-from .config import CONF_DIR
+from .paths import CONF_DIR
 
 EXIT_USAGE = 2
 #: A run or sweep interrupted by Ctrl-C or SIGTERM (128 + SIGINT), its best so far recorded.

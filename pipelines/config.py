@@ -30,9 +30,7 @@ from ndf2hf.schedules import Geometric, Linear, Schedule
 
 from .render import REPORT_PIXELS, REPORT_SPP
 
-#: The folder holding ``conf/``: the default MLflow store is ``sqlite:///<PROJECT_ROOT>/mlflow.db``.
-PROJECT_ROOT = Path(__file__).resolve().parent.parent
-CONF_DIR = PROJECT_ROOT / "conf"
+from .paths import CONF_DIR, PROJECT_ROOT  # noqa: E402,F401 - one home (pipelines.paths), used here too
 
 from ndf2hf.options import BOUNDARIES  # noqa: E402
 

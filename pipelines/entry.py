@@ -4,6 +4,8 @@ does. Tests call the modules' ``main`` functions directly."""
 
 from __future__ import annotations
 
+import sys
+
 from .cli import run_and_exit
 
 
@@ -11,6 +13,9 @@ def synthesize() -> None:
     from .cli import hold_gc
 
     hold_gc()  # released when the sweep or the task begins, as for python -m pipelines.synthesize
+    from .warm_workers import start_early
+
+    start_early(sys.argv[1:])  # as python -m pipelines.synthesize does
     from pipelines.synthesize import main  # by the package name: joblib pickles the task by reference
 
     run_and_exit(main)

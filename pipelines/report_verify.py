@@ -22,7 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .config import PROJECT_ROOT
+from .paths import PROJECT_ROOT
 from .report_data import Run, write_csv
 from .tracking import ENV_TAG
 #: Overrides of the recorded command that the re-run replaces.

@@ -34,6 +34,9 @@ if __name__ == "__main__":  # python -m pipelines.synthesize: no full collection
     from pipelines.cli import hold_gc
 
     hold_gc()  # released when the sweep or the single run's task begins
+    from pipelines.warm_workers import start_early
+
+    start_early(sys.argv[1:])  # a parallel sweep's workers start before this process imports the core
 from dataclasses import dataclass
 from pathlib import Path
 

@@ -35,7 +35,7 @@ from typing import Any, Iterable, Mapping, Sequence
 from hydra.experimental.callback import Callback
 from omegaconf import DictConfig, OmegaConf
 
-from .config import PROJECT_ROOT
+from .paths import PROJECT_ROOT
 
 os.environ.setdefault("MLFLOW_DISABLE_TELEMETRY", "true")
 os.environ.setdefault("MLFLOW_ENABLE_ARTIFACTS_PROGRESS_BAR", "false")  # no progress bars in logs
@@ -645,7 +645,7 @@ def threads_per_job(config: DictConfig) -> int | None:
     ``cpus_per_task``; Ray ``ray.remote.num_cpus``; None (all cores) for the serial launcher."""
     target = str(OmegaConf.select(config, "hydra.launcher._target_") or "")
     if "joblib" in target.lower() or target.endswith(".ParallelLauncher"):
-        from ndf2hf.threads import cores_per_job
+        from hydra_plugins.ndf2hf_launcher.parallel_launcher import cores_per_job
 
         return cores_per_job(int(OmegaConf.select(config, "hydra.launcher.n_jobs") or 1))
     if "submitit" in target.lower():

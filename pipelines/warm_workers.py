@@ -37,7 +37,7 @@ def _launcher_values(overrides: list[str], schema, preset: str | None) -> dict |
     line's ``hydra.launcher.*`` values), or None when they cannot be known here."""
     from omegaconf import OmegaConf
 
-    from .config import CONF_DIR
+    from .paths import CONF_DIR
 
     cfg = OmegaConf.structured(schema)
     if preset is not None:
@@ -117,6 +117,17 @@ def start(argv: list[str]) -> None:
     _STARTED = True
     _THREAD = threading.Thread(target=_warm_up, args=(args, n, uri), name="warm-workers", daemon=True)
     _THREAD.start()
+
+
+def start_early(argv: list[str]) -> None:
+    """:func:`start`, first thing in the process, before it imports the core (numba) and the rest
+    of the pipeline (:mod:`pipelines.paths` is all this needs of it), so the workers boot while
+    the parent imports. A refused ``n_jobs`` is left to the command line's own :func:`start` call,
+    which reports it (one line, exit 2)."""
+    try:
+        start(argv)
+    except ValueError:
+        pass
 
 
 def _warm_up(args: dict, n: int, uri: str | None) -> None:

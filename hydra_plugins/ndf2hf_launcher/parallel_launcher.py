@@ -83,6 +83,15 @@ def resolve_n_jobs(n_jobs: int) -> int:
 IDLE_S = 300
 
 
+def cores_per_job(n_jobs: int) -> int:
+    """The cores each of ``n_jobs`` jobs running at once on this machine gets: ``cores // n_jobs``,
+    at least 1 (``n_jobs`` < 0: one each, as many jobs as cores). The parallel launchers' cores
+    per job (this one's and joblib's), for the jobs' thread setting
+    (:func:`pipelines.tracking.threads_per_job`) and for the workers' BLAS and OpenMP limits."""
+    cores = os.cpu_count() or 1
+    return max(1, cores // (cores if n_jobs < 0 else max(1, int(n_jobs))))
+
+
 def executor(n_workers: int):
     """The launcher's ``n_workers`` loky workers (the warm ones when :mod:`pipelines.warm_workers`
     started them at process start): loky's reusable executor, each worker limited to the threads
@@ -90,7 +99,6 @@ def executor(n_workers: int):
     in it until it is warm (:func:`pipelines.cli.hold_gc`)."""
     from joblib.externals.loky import get_reusable_executor
 
-    from ndf2hf.threads import cores_per_job
     from pipelines.cli import hold_gc
 
     threads = str(cores_per_job(n_workers + 1))
