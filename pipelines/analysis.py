@@ -17,7 +17,6 @@ file and returns its metrics.
 
 from __future__ import annotations
 
-import functools
 import logging
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -150,22 +149,22 @@ def write_artifacts(out: Path, job, result, details: dict | None = None, *, draw
 
 
 class _Background:
-    """``fn(*args)`` in a daemon thread, started at once; :meth:`get` waits and returns its result
+    """``fn(*args, **kwargs)`` in a daemon thread, started at once; :meth:`get` waits and returns its result
     (or raises its exception). The ray cast's kernels release the GIL; the render competes for it
     (Mitsuba's scene build holds it). Both run beside the single-threaded work of
     :func:`write_artifacts` (figures, PNG, evaluation); their results do not depend on it."""
 
-    def __init__(self, fn, *args):
+    def __init__(self, fn, *args, **kwargs):
         import threading
 
         self._result = self._error = None
-        self._thread = threading.Thread(target=self._run, args=(fn, args), daemon=True,
-                                        name=f"ndf2hf-{getattr(fn, '__name__', 'references').strip('_')}")
+        self._thread = threading.Thread(target=self._run, args=(fn, args, kwargs), daemon=True,
+                                        name=f"ndf2hf-{fn.__name__.strip('_')}")
         self._thread.start()
 
-    def _run(self, fn, args):
+    def _run(self, fn, args, kwargs):
         try:
-            self._result = fn(*args)
+            self._result = fn(*args, **kwargs)
         except BaseException as e:  # noqa: BLE001 - re-raised by get(), in the caller's thread
             self._error = e
 
@@ -212,8 +211,8 @@ class ReferencesAhead:
 
         a, c = job.conf.analysis, job.conf
         render.spare_core()
-        self._task = _Background(functools.partial(render.render_references, job.target, spp=a.render_spp,
-                                                   pixels=a.render_pixels, seed=c.seed, tiles=_tiles(shape)))
+        self._task = _Background(render.render_references, job.target, spp=a.render_spp, pixels=a.render_pixels,
+                                 seed=c.seed, tiles=_tiles(shape))
 
     def solved(self) -> None:
         """The solve has ended: the references may use every thread."""
@@ -237,11 +236,10 @@ def start_references(job) -> ReferencesAhead | None:
     one): else they are rendered after the solve, as before."""
     from ndf2hf.threads import max_threads
 
-    res = job.conf.resolution
-    if max_threads() < 2 or not _render_wanted(job) or job.conf.resume or res is None:
+    if max_threads() < 2 or not _render_wanted(job) or job.conf.resume:
         return None
-    shape = (int(res), int(res)) if isinstance(res, int) else tuple(int(r) for r in res)
-    return ReferencesAhead(job, shape) if len(shape) == 2 else None
+    n = int(job.conf.resolution)  # an int in the schema (SynthesizeConfig): the output is n x n
+    return ReferencesAhead(job, (n, n))
 
 
 def _masking(job, h):

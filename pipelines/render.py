@@ -530,6 +530,12 @@ def _reference_settings(target, pairs, tiles, variant, common) -> tuple:
     return (id(target), tuple(pairs), int(tiles), variant, tuple(sorted(common.items())))
 
 
+def _reference_images(target, pairs, tiles, variant, common) -> References:
+    """``target``'s reference scene rendered for every pair (:func:`render_references`,
+    :func:`render_pairs`)."""
+    ref = _reference_scene(target, bsdf=None, tiles=tiles, variant=variant, **common)
+    return References(_reference_settings(target, pairs, tiles, variant, common),
+                      tuple(ref.render(light, view) for light, view in pairs))
 
 
 def render_references(target, *, directions=DEFAULT_DIRECTIONS, spp: int = DEFAULT_SPP,
@@ -544,9 +550,7 @@ def render_references(target, *, directions=DEFAULT_DIRECTIONS, spp: int = DEFAU
         reference_bsdf(target)
     common = dict(spp=spp, pixels=pixels, light_size_deg=light_size_deg, max_depth=max_depth, seed=seed)
     with _RENDER_LOCK:
-        ref = _reference_scene(target, bsdf=None, tiles=tiles, variant=variant, **common)
-        return References(_reference_settings(target, pairs, tiles, variant, common),
-                          tuple(ref.render(light, view) for light, view in pairs))
+        return _reference_images(target, pairs, tiles, variant, common)
 
 
 #: Set while a solve runs beside this process's renders (:func:`spare_core`).
@@ -556,17 +560,21 @@ _SPARE = threading.Event()
 def spare_core() -> None:
     """From now until :func:`release_core`, Mitsuba renders on one thread fewer than the job may
     use (:func:`ndf2hf.threads.max_threads`), leaving a core to a solve running meanwhile."""
-    with _THREADS_LOCK:
-        _SPARE.set()
-        if "drjit" in sys.modules:  # else Mitsuba is not imported yet, and sets them itself
-            _set_threads(_render_threads())
+    _spare(True)
 
 
 def release_core() -> None:
     """The solve has ended: Mitsuba may use every thread of the job again."""
+    _spare(False)
+
+
+def _spare(on: bool) -> None:
     with _THREADS_LOCK:
-        _SPARE.clear()
-        if "drjit" in sys.modules:
+        if on:
+            _SPARE.set()
+        else:
+            _SPARE.clear()
+        if "drjit" in sys.modules:  # else Mitsuba is not imported yet, and sets them itself
             _set_threads(_render_threads())
 
 
@@ -615,12 +623,10 @@ def render_pairs(
     common = dict(spp=spp, pixels=pixels, light_size_deg=light_size_deg, max_depth=max_depth, seed=seed)
     with _RENDER_LOCK:
         hf = _heightfield_scene(h, dx=dx, boundary=boundary, tiles=tiles, bsdf=None, variant=variant, **common)
-        if references is not None and references.settings == _reference_settings(target, pairs, tiles, variant, common):
-            refs = references.images
-        else:
-            ref = _reference_scene(target, bsdf=None, tiles=tiles, variant=variant, **common)
-            refs = [ref.render(light, view) for light, view in pairs]
-        return [RenderPair(light, view, hf.render(light, view), r) for (light, view), r in zip(pairs, refs)]
+        if references is None or references.settings != _reference_settings(target, pairs, tiles, variant, common):
+            references = _reference_images(target, pairs, tiles, variant, common)
+        return [RenderPair(light, view, hf.render(light, view), r)
+                for (light, view), r in zip(pairs, references.images)]
 
 
 def brdf_table(pairs):

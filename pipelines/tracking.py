@@ -594,7 +594,7 @@ class TrackingCallback(Callback):
                 "sweep_dir": str(sweep_dir),
                 "mlflow.note.content": "Sweep `" + " ".join(overrides) + "`; its jobs are the child runs.",
             },
-            params={f"sweep.{k}": v for k, v in _override_pairs(overrides).items()},
+            params={f"sweep.{k}": v for k, v in override_pairs(overrides).items()},
         )
         info = {"sweep_id": sweep_id, "parent_run_id": run_id, "tracking_uri": uri,
                 "experiment": experiment, "experiment_id": exp_id, "sweep_dir": str(sweep_dir),
@@ -667,7 +667,9 @@ def swept_keys(overrides: Iterable[str]) -> list[str]:
     return out
 
 
-def _override_pairs(overrides: Iterable[str]) -> dict[str, str]:
+def override_pairs(overrides: Iterable[str]) -> dict[str, str]:
+    """``key -> value`` of a command line's ``key=value`` overrides (``+``/``~`` prefixes dropped;
+    the last of a repeated key wins, as in Hydra)."""
     out = {}
     for o in overrides:
         key, sep, value = o.partition("=")

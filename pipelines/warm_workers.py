@@ -166,14 +166,13 @@ def existing_store(overrides: list[str]) -> str | None:
     may be creating right now, another kind of store, a sweep over stores)."""
     import sqlite3
 
-    from .tracking import resolve_tracking_uri, sqlite_path
+    from .tracking import override_pairs, resolve_tracking_uri, sqlite_path
 
-    values = [o.split("=", 1)[1] for o in overrides if o.lstrip("+").startswith("mlflow.tracking_uri=")]
-    value = values[-1].strip() if values else None
-    if value is not None and ("," in value or value.lower() in ("null", "none", "~", "")):
-        value = None if "," not in value else ","
-    if value == ",":
-        return None
+    value = override_pairs(overrides).get("mlflow.tracking_uri")
+    if value is not None and "," in value:
+        return None  # a sweep over stores
+    if value is not None and value.strip().lower() in ("null", "none", "~", ""):
+        value = None
     uri = resolve_tracking_uri(value)
     path = sqlite_path(uri)
     if path is None or not path.is_file():
