@@ -16,7 +16,10 @@ artifact folder (nothing is copied twice); otherwise the files are uploaded by :
 
 If recording itself fails (the server went away, the artifact folder became read-only), the
 recorder logs one line naming the local folder that still holds everything, tries to end the run
-FAILED, and raises :class:`RecordingError`; the files are not deleted.
+FAILED, and raises :class:`RecordingError`; the files are not deleted. The one exception is the
+run's params, sent just after the run is created: should the store drop them (a tracking server
+restarting at that moment), the run goes on and they are sent again before its next record; the
+run never ends FINISHED without them.
 """
 
 from __future__ import annotations
@@ -61,6 +64,7 @@ class RunRecorder:
         self.status: str | None = None
         self._logged: set[Path] = set()
         self._later = None  # files still being written elsewhere (finish_later)
+        self._unsent_params: dict[str, str] | None = None  # the store dropped them at the start
 
     # --- lifecycle --------------------------------------------------------------------------------
     @classmethod
@@ -68,9 +72,13 @@ class RunRecorder:
               params: Mapping[str, str] | None = None, local_dir: Path, source: str = "pipelines.synthesize",
               client=None) -> "RunRecorder":
         """Create the run (RUNNING) with its tags and params. Files go to the run's own artifact
-        folder when it is local and writable, else to ``local_dir`` (uploaded by :meth:`log_files`)."""
+        folder when it is local and writable, else to ``local_dir`` (uploaded by :meth:`log_files`).
+
+        Raises whatever the store raised if the run could not be created (then there is no run).
+        Once it exists, a failure to send its params does not raise: they are sent again before
+        the run's next record (see the module docstring)."""
         c = client if client is not None else tracking.client(uri)
-        info = tracking.create_run(c, experiment_id, run_name=run_name, tags=tags, params=params, source=source)
+        info = tracking.create_run(c, experiment_id, run_name=run_name, tags=tags, source=source)
         run_id = info.run_id
         local_dir = Path(local_dir)
         art = _local_artifact_dir(info.artifact_uri)
@@ -83,7 +91,15 @@ class RunRecorder:
                 direct = False
         target = art if direct else local_dir
         target.mkdir(parents=True, exist_ok=True)
-        return cls(c, uri, run_id, target, direct, local_dir)
+        rec = cls(c, uri, run_id, target, direct, local_dir)
+        if params:
+            try:
+                tracking.log_params(c, run_id, params)
+            except Exception as e:  # noqa: BLE001 - the run exists: it must not be left RUNNING unseen
+                rec._unsent_params = dict(params)
+                logger.warning("run %s: its params were not recorded (%s: %s); sending them again before its "
+                               "next record", run_id, type(e).__name__, tracking.first_line(e))
+        return rec
 
     def __enter__(self) -> "RunRecorder":
         return self
@@ -117,6 +133,8 @@ class RunRecorder:
         """End the run (once) with ``status``."""
         if self.status is not None:
             return
+        if not quiet:
+            self._send_params()  # a FINISHED run has its params, else RecordingError
         try:
             tracking.end_run(self.client, self.run_id, status)
             self.status = status
@@ -151,7 +169,17 @@ class RunRecorder:
                f"everything computed is kept in {keep}")
         return RecordingError(msg, keep)
 
+    def _send_params(self) -> None:
+        """The params the store dropped when the run started, before anything else of the run."""
+        if self._unsent_params:
+            try:
+                tracking.log_params(self.client, self.run_id, self._unsent_params)
+            except Exception as e:  # noqa: BLE001 - mlflow raises many kinds
+                raise self._failed("logging params", e) from None
+            self._unsent_params = None
+
     def _guard(self, what: str, fn, *args, **kwargs):
+        self._send_params()
         try:
             return fn(*args, **kwargs)
         except RecordingError:

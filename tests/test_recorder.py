@@ -3,6 +3,8 @@ nothing computed is lost when recording fails."""
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 from hydra import compose, initialize_config_dir
@@ -65,6 +67,57 @@ def test_recording_failure_keeps_the_heightfield_locally(store, tmp_path, monkey
     kept = err[0].rsplit("kept in ", 1)[1].strip()
     h = np.load(f"{kept}/heightfield.npy")
     assert h.shape == (8, 8)
+    (run,) = store.runs()
+    assert run.info.status == "FAILED"
+
+
+def _server_gone(what: str):
+    from mlflow.exceptions import MlflowException
+
+    return MlflowException(f"API request to http://127.0.0.1:5000/api/2.0/mlflow/runs/log-batch failed with "
+                           f"exception HTTPConnectionPool(host='127.0.0.1', port=5000): Max retries exceeded "
+                           f"({what}: Connection refused)")
+
+
+def test_a_run_whose_params_batch_is_lost_at_its_start_still_records_them(store, tmp_path, monkeypatch):
+    """The server went away between creating the run and taking its params (the tracking server
+    restarted mid-sweep): the job goes on, and once the store answers again the params are sent
+    before anything else, so the run ends FINISHED with all of them (it was left RUNNING, the job
+    "successful", with no word of where its results were: Hydra keeps a job's exception quietly)."""
+    real = tracking.log_items
+    lost = []
+
+    def flaky(c, run_id, *, metrics=(), params=(), tags=()):
+        if params and not lost:
+            lost.append(run_id)
+            raise _server_gone("the run's params")
+        real(c, run_id, metrics=metrics, params=params, tags=tags)
+
+    monkeypatch.setattr(tracking, "log_items", flaky)
+    best = run_job(conf(store, "iterations=200"), JobContext(out_dir=tmp_path / "job", multirun=True))
+    assert lost and best == best  # not NaN
+    (run,) = store.runs()
+    assert run.info.status == "FINISHED" and run.data.metrics["best_mse"] == best
+    assert run.data.params["iterations"] == "200" and "schedule.t0" in run.data.params
+
+
+def test_a_run_whose_params_batch_is_lost_for_good_fails_naming_the_kept_folder(store, tmp_path, monkeypatch,
+                                                                                  caplog):
+    """As above, but the store never takes another batch: the job computes its heightfield, names
+    the folder that keeps it, and its run is not left RUNNING."""
+    def gone(c, run_id, *, metrics=(), params=(), tags=()):
+        if metrics or params or tags:  # (no items: no request)
+            raise _server_gone("every batch")
+
+    monkeypatch.setattr(tracking, "log_items", gone)
+    with caplog.at_level("ERROR", logger="pipelines.synthesize"):
+        v = run_job(conf(store, "iterations=200"), JobContext(out_dir=tmp_path / "job", multirun=True))
+    assert v != v  # NaN: the sweep goes on, its parent counts this job as failed
+    kept = [r.getMessage().rsplit("kept in ", 1)[1] for r in caplog.records if "everything computed is kept in" in
+            r.getMessage()]
+    assert kept, caplog.text
+    assert np.load(f"{kept[-1]}/heightfield.npy").shape == (8, 8)
+    assert Path(kept[-1], "history.csv").is_file()
     (run,) = store.runs()
     assert run.info.status == "FAILED"
 
