@@ -177,8 +177,14 @@ def run_job(conf: SynthesizeConfig, ctx: JobContext) -> float:
             c = dataclasses.replace(c, resume=resume_from)
             job = dataclasses.replace(job, conf=c)
     command = tracking.command_line(MODULE, reproduce_overrides(ctx.overrides, c.seed))
-    rec = RunRecorder.start(uri, exp_id, run_name=run_name(job, ctx), tags=run_tags(job, ctx, command),
-                            params=run_params(c), local_dir=Path(ctx.out_dir) / "artifacts", client=client)
+    try:
+        rec = RunRecorder.start(uri, exp_id, run_name=run_name(job, ctx), tags=run_tags(job, ctx, command),
+                                params=run_params(c), local_dir=Path(ctx.out_dir) / "artifacts", client=client)
+    except Exception as e:
+        # no run exists and nothing was computed; said here, since Hydra keeps a job's error quietly
+        logger.error("job %s: could not start its run on %s (%s: %s); nothing was computed", ctx.num, uri,
+                     type(e).__name__, tracking.first_line(e))
+        raise
     logger.info("MLflow run %s (experiment %s, %s)", rec.run_id, c.mlflow.experiment, uri)
     label = f"[job {ctx.num}]" if ctx.num is not None else f"[{job.strategy}]"
     progress = Progress(label) if c.progress else None

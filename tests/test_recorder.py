@@ -122,6 +122,20 @@ def test_a_run_whose_params_batch_is_lost_for_good_fails_naming_the_kept_folder(
     assert run.info.status == "FAILED"
 
 
+def test_a_job_whose_run_cannot_be_created_says_so_in_its_own_log(store, tmp_path, monkeypatch, caplog):
+    """The store refuses the run itself: no run, nothing computed, and the job's log says so in one
+    error line (Hydra keeps the exception for the sweep's parent without logging it)."""
+    def refused(*args, **kwargs):
+        raise _server_gone("creating the run")
+
+    monkeypatch.setattr(tracking, "create_run", refused)
+    with caplog.at_level("ERROR", logger="pipelines.synthesize"), pytest.raises(Exception, match="Connection refused"):
+        run_job(conf(store, "iterations=200"), JobContext(out_dir=tmp_path / "job", multirun=True, num=3))
+    said = [r.getMessage() for r in caplog.records if r.levelname == "ERROR"]
+    assert len(said) == 1 and said[0].startswith("job 3: could not start its run on ") and "nothing was computed" in said[0]
+    assert not store.runs() and not list(tmp_path.rglob("heightfield.npy"))
+
+
 def test_a_failing_job_in_a_sweep_returns_nan_and_ends_failed(store, tmp_path):
     v = run_job(conf(store, "strategy=theta", "resolution=32", "boundary=periodic", "step_size=0.05",
                      "schedule.t0=0.01", "schedule.gamma=0.9999995", "iterations=6000000",
