@@ -23,6 +23,7 @@ import io
 import math
 import os
 import threading
+import weakref
 import zlib
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
@@ -37,6 +38,7 @@ from matplotlib.figure import Figure  # noqa: E402
 
 from .figure_requests import MAX_SURFACE_POINTS, REQUEST_KINDS  # noqa: E402,F401 (one home each)
 from .figure_requests import crop as _crop  # noqa: E402
+from . import kept_figures  # noqa: E402
 
 #: Low = green, high = red (the paper's figures 7 and 9).
 HEIGHT_CMAP = "RdYlGn_r"
@@ -79,35 +81,7 @@ def to_png_bytes(fig: Figure, *, dpi: int = 110) -> bytes:
     return buf.getvalue()
 
 
-# --- the per-run figures: one figure kept per layout and redrawn ---------------------------------
-#: Figures kept by :func:`write_ndf_png` and :func:`write_heightfield_3d_png`, per layout. Building
-#: a figure (axes, ticks, their text) costs more than drawing new data into it, and a sweep draws
-#: the same two layouts for every job; a redrawn figure is pixel for pixel the fresh one.
-_KEPT: dict[tuple, object] = {}
-#: zlib level 1 for the per-run PNGs: the same pixels, written a little faster than at PIL's
-#: default level 6 (0.151 against 0.157 CPU-s for the two 8x8 figures), files about 8 % larger.
-_FAST_PNG = {"compress_level": 1}
-_KEPT_LOCK = threading.Lock()
-_MAX_KEPT = 16
-
-
-def _kept(key: tuple, build):
-    if key not in _KEPT:
-        if len(_KEPT) >= _MAX_KEPT:
-            _KEPT.clear()
-        _KEPT[key] = build(_new_agg_figure)
-    return _KEPT[key]
-
-
-def _new_agg_figure(**kw) -> Figure:
-    """A figure outside pyplot's registry (kept figures are never closed)."""
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-
-    fig = Figure(**kw)
-    FigureCanvasAgg(fig)
-    return fig
-
-
+# --- the per-run figures: one figure kept per layout and redrawn (pipelines.kept_figures) --------
 def write_ndf_png(path: os.PathLike | str, target, measured, *, mse: float | None = None,
                   title: str | None = None, caption: str | None = "auto", dpi: int = 110) -> None:
     """:func:`plot_ndf` written to ``path``, redrawing a kept figure (1-D NDFs; 2-D ones are
@@ -116,13 +90,21 @@ def write_ndf_png(path: os.PathLike | str, target, measured, *, mse: float | Non
         save(plot_ndf(target, measured, mse=mse, title=title, caption=caption), path, dpi=dpi)
         return
     caption = _ndf_caption(target, caption)
-    with _KEPT_LOCK:
-        fig, ax, axr, _ = _kept(("ndf", caption, title is not None),
-                                lambda new: _ndf_layout(new, False, caption, title))
+    with kept_figures.LOCK:
+        layout = kept_figures.kept(("ndf", caption, title is not None),
+                                   lambda new: _ndf_kept(_ndf_layout(new, False, caption, title), title))
+        fig, ax, axr, backdrop = layout
         if title:
             fig.suptitle(title, fontsize=10)
         _ndf_data(ax, axr, target, measured, mse)
-        fig.savefig(os.fspath(path), format="png", dpi=dpi, pil_kwargs=_FAST_PNG)
+        backdrop.write(path, dpi, key=tuple(np.asarray(target.theta_edges, dtype=np.float64)))
+
+
+def _ndf_kept(layout, title: str | None):
+    """The kept NDF figure: everything but its x axes, labels and caption changes per draw."""
+    fig, ax, axr, _ = layout
+    backdrop = kept_figures.Backdrop(fig, still=(ax.xaxis, axr.xaxis), changing=[fig._suptitle] if title else [])
+    return fig, ax, axr, backdrop
 
 
 def write_heightfield_3d_png(path: os.PathLike | str, h, *, reference=None, title: str = "output heightfield",
@@ -130,10 +112,10 @@ def write_heightfield_3d_png(path: os.PathLike | str, h, *, reference=None, titl
                              exaggeration: float | None = None, unit: str = "", dpi: int = 110) -> None:
     """:func:`plot_heightfield_3d` written to ``path``, redrawing a kept figure."""
     n = 1 if reference is None else 2
-    with _KEPT_LOCK:
-        layout = _kept(("3d", n, unit), lambda new: _heightfield_3d_layout(new, n, unit))
+    with kept_figures.LOCK:
+        layout = kept_figures.kept(("3d", n, unit), lambda new: _heightfield_3d_layout(new, n, unit))
         _heightfield_3d_data(layout, h, reference, title, reference_title, dx, exaggeration)
-        layout.fig.savefig(os.fspath(path), format="png", dpi=dpi, pil_kwargs=_FAST_PNG)
+        kept_figures.draw(layout.fig, path, dpi)
 
 
 # --- the per-run figures drawn from requests (pipelines.figure_requests), here or in a second process
@@ -243,27 +225,56 @@ def _ndf_layout(new_figure, two_d: bool, caption: str | None, title: str | None)
     return fig, ax, axr, bottom
 
 
+@dataclass
+class _NDFArtists:
+    """What :func:`_ndf_data` drew into a layout, updated in place by the next call with as many
+    bins (re-creating bars and a legend costs more than drawing them)."""
+
+    bars: object
+    step: object
+    legend: object
+    step_label: object  # the legend's text of ``step``
+    residual: object
+
+
+#: The artists of each overlay axes drawn by :func:`_ndf_data` (gone with its figure).
+_NDF_ARTISTS: "weakref.WeakKeyDictionary" = weakref.WeakKeyDictionary()
+
+
 def _ndf_data(ax, axr, target, measured, mse) -> None:
     """Draw the bars, the measured step and the residual into the axes of :func:`_ndf_layout`
-    (removing what an earlier call drew there)."""
-    for a in (ax, axr):
-        for container in list(a.containers):
-            container.remove()
-        for artist in [*a.patches, *a.lines]:
-            artist.remove()
+    (updating what an earlier call drew there)."""
     edges = np.asarray(target.theta_edges, dtype=np.float64)
     t_pct = target.percent().sum(axis=1)
     m_pct = measured.percent().sum(axis=1)
-    ax.bar(edges[:-1], t_pct, width=np.diff(edges), align="edge", color=TARGET_COLOR, alpha=0.45,
-           edgecolor=TARGET_COLOR, linewidth=0.6, label="target")
-    ax.stairs(m_pct, edges, color=MEASURED_COLOR, linewidth=1.8,
-              label="measured" + ("" if mse is None else f" (MSE {mse:.4g})"))
-    ax.set_ylim(0, 1.12 * max(t_pct.max(), m_pct.max(), 1e-9))
-    ax.legend(fontsize=8, frameon=False)
     res = m_pct - t_pct
-    axr.bar(edges[:-1], res, width=np.diff(edges), align="edge", color=np.where(res >= 0, MEASURED_COLOR, TARGET_COLOR),
-            edgecolor="black", linewidth=0.4)
-    axr.axhline(0, color="black", lw=0.6)
+    label = "measured" + ("" if mse is None else f" (MSE {mse:.4g})")
+    colors = np.where(res >= 0, MEASURED_COLOR, TARGET_COLOR)
+    drawn = _NDF_ARTISTS.get(ax)
+    if drawn is not None and len(drawn.bars) == t_pct.size:
+        for bars, heights in ((drawn.bars, t_pct), (drawn.residual, res)):
+            for rect, x, w, y in zip(bars, edges[:-1], np.diff(edges), heights):
+                rect.set_bounds(x, 0.0, w, y)
+        for rect, c in zip(drawn.residual, colors):
+            rect.set_facecolor(c)
+        drawn.step.set_data(m_pct, edges)
+        drawn.step.set_label(label)
+        drawn.step_label.set_text(label)
+    else:
+        if drawn is not None:
+            for artist in (drawn.bars, drawn.step, drawn.legend, drawn.residual):
+                artist.remove()
+        bars = ax.bar(edges[:-1], t_pct, width=np.diff(edges), align="edge", color=TARGET_COLOR, alpha=0.45,
+                      edgecolor=TARGET_COLOR, linewidth=0.6, label="target")
+        step = ax.stairs(m_pct, edges, color=MEASURED_COLOR, linewidth=1.8, label=label)
+        legend = ax.legend(fontsize=8, frameon=False)
+        residual = axr.bar(edges[:-1], res, width=np.diff(edges), align="edge", color=colors, edgecolor="black",
+                           linewidth=0.4)
+        if drawn is None:
+            axr.axhline(0, color="black", lw=0.6)
+        step_label = next(t for t in legend.get_texts() if t.get_text() == label)
+        _NDF_ARTISTS[ax] = _NDFArtists(bars, step, legend, step_label, residual)
+    ax.set_ylim(0, 1.12 * max(t_pct.max(), m_pct.max(), 1e-9))
     lim = max(float(np.abs(res).max()), 1e-6) * 1.15
     axr.set_ylim(-lim, lim)
     axr.set_xlim(edges[0], edges[-1])
@@ -373,10 +384,27 @@ def plot_heightfield_3d(h, *, reference=None, title: str = "output heightfield",
 class _Surfaces3D:
     fig: Figure
     axes: list
-    cax: object
-    unit: str
-    colorbar: object = None
-    note: object = None
+    bar: object  # the colour bar's image (:func:`_height_bar`)
+    note: object
+
+
+def _height_bar(cax, label: str):
+    """A colour bar of :data:`HEIGHT_CMAP` in ``cax`` drawn as an image of its 256 colours, ticks and
+    label on the right; :func:`_set_height_bar` sets its range. It looks as ``fig.colorbar`` of
+    a surface's mappable, and costs a fraction of one to update per run."""
+    im = cax.imshow(np.linspace(0.0, 1.0, 256)[:, None], cmap=HEIGHT_CMAP, vmin=0.0, vmax=1.0, origin="lower",
+                    aspect="auto", interpolation="nearest", extent=(0.0, 1.0, 0.0, 1.0))
+    cax.set_xticks([])
+    cax.yaxis.tick_right()
+    cax.yaxis.set_label_position("right")
+    cax.set_ylabel(label)
+    cax.set_navigate(False)
+    return im
+
+
+def _set_height_bar(im, zlim) -> None:
+    im.set_extent((0.0, 1.0, *zlim))
+    im.axes.set_ylim(*zlim)
 
 
 def _heightfield_3d_layout(new_figure, n_panels: int, unit: str) -> _Surfaces3D:
@@ -390,7 +418,8 @@ def _heightfield_3d_layout(new_figure, n_panels: int, unit: str) -> _Surfaces3D:
     for i, ax in enumerate(axes):
         _surface_axes(ax, unit, zlabel=i == 0)
     cax = fig.add_axes((right + 0.45 / width, 0.2, 0.12 / width, 0.6))
-    return _Surfaces3D(fig, axes, cax, unit)
+    bar = _height_bar(cax, f"height ({_unit(unit)})")
+    return _Surfaces3D(fig, axes, bar, fig.text(0.01, 0.98, "", fontsize=8, va="top"))
 
 
 def _heightfield_3d_data(layout: _Surfaces3D, h, reference, title, reference_title, dx, exaggeration) -> None:
@@ -398,12 +427,8 @@ def _heightfield_3d_data(layout: _Surfaces3D, h, reference, title, reference_tit
     panels.append((h, title))
     zlim, ex = shared_scale([p for p, _ in panels], dx=dx, exaggeration=exaggeration)
     for ax, (a, t) in zip(layout.axes, panels):
-        sm = _surface_data(ax, a, t, dx, zlim, ex)
-    if layout.colorbar is None:
-        layout.colorbar = layout.fig.colorbar(sm, cax=layout.cax, label=f"height ({_unit(layout.unit)})")
-        layout.note = layout.fig.text(0.01, 0.98, "", fontsize=8, va="top")
-    else:
-        layout.colorbar.update_normal(sm)
+        _surface_data(ax, a, t, dx, zlim, ex)
+    _set_height_bar(layout.bar, zlim)
     layout.note.set_text(_aspect_note(ex))
 
 

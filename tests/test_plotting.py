@@ -10,8 +10,17 @@ import ndf2hf
 from pipelines import plotting
 
 
+def _rgb(path) -> np.ndarray:
+    """The picture's RGB; an alpha channel, if written, must be opaque (the kept figures write
+    RGB, a fresh figure's savefig RGBA)."""
+    a = mpimg.imread(path)
+    if a.shape[2] == 4:
+        assert (a[..., 3] == 1.0).all(), path
+    return a[..., :3]
+
+
 def _same_pixels(a, b) -> bool:
-    A, B = mpimg.imread(a), mpimg.imread(b)
+    A, B = _rgb(a), _rgb(b)
     return A.shape == B.shape and np.array_equal(A, B)
 
 
@@ -53,3 +62,19 @@ def test_kept_figures_differ_when_the_data_do(tmp_path):
     plotting.write_ndf_png(tmp_path / "c.png", t, ndf2hf.measure_ndf(a), mse=0.0)
     plotting.write_ndf_png(tmp_path / "d.png", t, ndf2hf.measure_ndf(b), mse=1.0)
     assert not _same_pixels(tmp_path / "c.png", tmp_path / "d.png")
+
+
+@pytest.mark.parametrize("shape", [(1, 1), (7, 3), (429, 594)])
+def test_png_writer_round_trips_every_pixel(tmp_path, shape):
+    """kept_figures.png_bytes against PIL's reader: the same pixels, RGB, the dpi in pHYs."""
+    import io
+
+    from PIL import Image
+
+    from pipelines import kept_figures
+
+    rgb = np.random.default_rng(sum(shape)).integers(0, 256, size=(*shape, 3), dtype=np.uint8)
+    im = Image.open(io.BytesIO(kept_figures.png_bytes(rgb, 110)))
+    assert im.mode == "RGB" and im.size == (shape[1], shape[0])
+    assert np.array_equal(np.asarray(im), rgb)
+    assert im.info["dpi"] == pytest.approx((110, 110), abs=0.01)
