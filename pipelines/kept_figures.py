@@ -53,10 +53,9 @@ def png_bytes(rgb: np.ndarray, dpi: float) -> bytes:
     zlib level :data:`PNG_COMPRESS_LEVEL`, ``dpi`` in its pHYs chunk. Twice as fast as PIL's
     encoder at level 1 for these figures (its per-row filter search costs more than it saves on
     flat-coloured plots, whose files come out smaller here)."""
-    rgb = np.ascontiguousarray(rgb, dtype=np.uint8)
     height, width, _ = rgb.shape
     rows = np.zeros((height, 1 + 3 * width), dtype=np.uint8)  # each row: filter type 0, then its pixels
-    rows[:, 1:] = rgb.reshape(height, 3 * width)
+    np.copyto(rows[:, 1:].reshape(height, width, 3), rgb, casting="same_kind")  # a view of ``rows``
 
     def chunk(tag: bytes, data: bytes) -> bytes:
         return struct.pack(">I", len(data)) + tag + data + struct.pack(">I", zlib.crc32(tag + data))
@@ -65,7 +64,7 @@ def png_bytes(rgb: np.ndarray, dpi: float) -> bytes:
     return b"".join((b"\x89PNG\r\n\x1a\n",
                      chunk(b"IHDR", struct.pack(">IIBBBBB", width, height, 8, 2, 0, 0, 0)),
                      chunk(b"pHYs", struct.pack(">IIB", per_metre, per_metre, 1)),
-                     chunk(b"IDAT", zlib.compress(rows.tobytes(), PNG_COMPRESS_LEVEL)),
+                     chunk(b"IDAT", zlib.compress(rows, PNG_COMPRESS_LEVEL)),
                      chunk(b"IEND", b"")))
 
 
