@@ -70,6 +70,44 @@ def client(uri: str):
     return _mlflow().MlflowClient(tracking_uri=uri)
 
 
+# --- processes forked from this one (the parallel launcher's workers) ----------------------------
+_FORK_GUARD_PID: int | None = None
+
+
+def before_fork() -> None:
+    """In a process about to fork workers that record runs: every SQLAlchemy connection pool
+    (the sqlite and PostgreSQL stores) hands a forked child its own connections, never one it
+    inherited (SQLAlchemy's recipe for pools and ``os.fork``: a connection made in another
+    process is dropped at checkout and a new one made). Once per process."""
+    global _FORK_GUARD_PID
+    if _FORK_GUARD_PID is not None:
+        return
+    from sqlalchemy import event, exc
+    from sqlalchemy.pool import Pool
+
+    _FORK_GUARD_PID = os.getpid()  # connections made before the guard are this process's
+
+    @event.listens_for(Pool, "connect")
+    def _connect(dbapi_connection, record):
+        record.info["ndf2hf_pid"] = os.getpid()
+
+    @event.listens_for(Pool, "checkout")
+    def _checkout(dbapi_connection, record, proxy):
+        if record.info.get("ndf2hf_pid", _FORK_GUARD_PID) != os.getpid():
+            record.dbapi_connection = proxy.dbapi_connection = None  # the parent's: not ours to use or close
+            raise exc.DisconnectionError("a connection of the parent process")
+
+
+def after_fork() -> None:
+    """In a forked child, first thing: HTTP sessions to a tracking server are not shared with
+    the parent either (MLflow keeps one per set of retry options, with its open sockets)."""
+    from mlflow.utils import request_utils
+
+    cached = getattr(request_utils, "_cached_get_request_session", None)
+    if cached is not None and hasattr(cached, "cache_clear"):
+        cached.cache_clear()
+
+
 # --- store --------------------------------------------------------------------------------------
 def default_tracking_uri() -> str:
     """``sqlite:///<project root>/mlflow.db`` (the project root holds ``conf/``)."""

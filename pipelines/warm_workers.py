@@ -1,7 +1,8 @@
 """The parallel launchers' worker processes, started while the parent process is still starting up.
 
 ``hydra/launcher=parallel`` (:mod:`hydra_plugins.ndf2hf_launcher.parallel_launcher`) runs jobs in
-the parent and in ``n_jobs - 1`` loky workers (its ``executor``); ``hydra/launcher=joblib``
+the parent and in ``n_jobs - 1`` workers, forked warm from the parent by default (nothing to do
+here) or, with ``hydra.launcher.start=spawn``, loky workers (its ``executor``); ``hydra/launcher=joblib``
 (Hydra's own) in ``n_jobs`` loky workers, which Hydra starts only once the parent has imported
 MLflow, checked the store, composed the config and created the sweep's parent run. Each worker
 imports the pipeline (MLflow, numba, matplotlib: about 3.5 CPU-s) before its first job.
@@ -71,15 +72,20 @@ def joblib_arguments(overrides: list[str]) -> dict | None:
 
 def parallel_workers(overrides: list[str]) -> int | None:
     """The number of loky workers ``hydra/launcher=parallel`` will use for this command line
-    (``n_jobs - 1``: the parent runs jobs too), or None when the sweep does not use it."""
+    (``n_jobs - 1``: the parent runs jobs too) when they start afresh (``start=spawn``); 0 when
+    they are forked from the parent (``start=fork``, the default: warm already); None when the
+    sweep does not use it. Raises ``LauncherOptionError`` for an option out of range."""
     from .cli import launcher_choice
 
     if launcher_choice(overrides) != _PARALLEL:
         return None
-    from hydra_plugins.ndf2hf_launcher.parallel_launcher import ParallelLauncherConf, resolve_n_jobs
+    from hydra_plugins.ndf2hf_launcher.parallel_launcher import ParallelLauncherConf, check_start, resolve_n_jobs
 
     args = _launcher_values(overrides, ParallelLauncherConf, _PARALLEL)
-    return None if args is None else resolve_n_jobs(args["n_jobs"]) - 1
+    if args is None:
+        return None
+    n = resolve_n_jobs(args["n_jobs"]) - 1
+    return n if check_start(args["start"]) == "spawn" else 0
 
 
 def start(argv: list[str]) -> None:

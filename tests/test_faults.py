@@ -99,6 +99,9 @@ def test_terminated_run_ends_killed_with_artifacts(store, sig, code):
             time.sleep(0.2)
         assert started()
         time.sleep(1.5)
+        if between:  # the parent's short job is recorded, the worker's still runs
+            while time.monotonic() < deadline and not any(r.info.status == "FINISHED" for r in store.runs()):
+                time.sleep(0.2)
         proc.send_signal(sig)
         out, _ = proc.communicate(timeout=60)
     finally:
@@ -161,15 +164,18 @@ def _group_alive(pgid: int) -> list[int]:
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("how", ["ctrl-c", "sigterm to the parent", "sigterm to the parent between jobs"])
-def test_interrupted_parallel_sweep_ends_every_job_killed_and_leaves_no_process(store, how):
-    """hydra/launcher=parallel, two jobs running (one in the parent, one in a worker): Ctrl-C (to
+@pytest.mark.parametrize("how,start", [("ctrl-c", "fork"), ("sigterm to the parent", "fork"),
+                                       ("sigterm to the parent between jobs", "fork"), ("ctrl-c", "spawn"),
+                                       ("sigterm to the parent", "spawn")])
+def test_interrupted_parallel_sweep_ends_every_job_killed_and_leaves_no_process(store, how, start):
+    """hydra/launcher=parallel, two jobs running (one in the parent, one in a worker, forked or
+    fresh): Ctrl-C (to
     the whole group, as a terminal sends it) or a SIGTERM to the parent alone ends both runs
     KILLED with their best heightfield, starts no further job, and leaves no process behind.
     "Between jobs": the parent's job (the first) is short and done, it waits for the worker's."""
     between = how.endswith("between jobs")
     sweep = ["iterations=1000,2000000000", "seed=0"] if between else ["iterations=2000000000", "seed=0,1,2,3"]
-    args = [sys.executable, "-m", "pipelines.synthesize", "-m", "hydra/launcher=parallel", *LONG[:-1],
+    args = [sys.executable, "-m", "pipelines.synthesize", "-m", "hydra/launcher=parallel", f"hydra.launcher.start={start}", *LONG[:-1],
             *sweep, *store.cli_args(), "progress=false", "checkpoint_every_s=0.5"]
     proc = subprocess.Popen(args, cwd=store.tmp, env=store.env(), stdout=subprocess.PIPE,
                             stderr=subprocess.STDOUT, text=True, preexec_fn=ctrl_c_reaches_child,
@@ -184,6 +190,9 @@ def test_interrupted_parallel_sweep_ends_every_job_killed_and_leaves_no_process(
             time.sleep(0.2)
         assert started()
         time.sleep(1.5)
+        if between:  # the parent's short job is recorded, the worker's still runs
+            while time.monotonic() < deadline and not any(r.info.status == "FINISHED" for r in store.runs()):
+                time.sleep(0.2)
         if how == "ctrl-c":
             os.killpg(proc.pid, signal.SIGINT)
         else:

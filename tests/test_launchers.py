@@ -119,9 +119,10 @@ def test_ray_preset_composes_when_the_extra_is_installed():
 
 # --- real sweeps on a fresh store ---------------------------------------------------------------
 @pytest.mark.slow
-def test_parallel_sweep_on_fresh_store(store):
-    p = store.synthesize("hydra/launcher=parallel", "hydra.launcher.verbose=1", "seed=0,1,2,3", "iterations=300",
-                         multirun=True)
+@pytest.mark.parametrize("start", ["fork", "spawn"])
+def test_parallel_sweep_on_fresh_store(store, start):
+    p = store.synthesize("hydra/launcher=parallel", "hydra.launcher.verbose=1", f"hydra.launcher.start={start}",
+                         "seed=0,1,2,3", "iterations=300", multirun=True)
     assert p.returncode == 0, p.stderr
     log = p.stderr + p.stdout
     assert "Parallel launcher (n_jobs=2) is launching 4 jobs: this process and 1 worker" in log
@@ -234,24 +235,31 @@ def test_warm_up_asks_joblib_for_the_launchers_own_workers(overrides):
     assert parallel_workers(overrides) is None
 
 
-@pytest.mark.parametrize("overrides,n_workers", [(["hydra/launcher=parallel"], 1),
-                                                 (["hydra/launcher=parallel", "hydra.launcher.n_jobs=3"], 2),
-                                                 (["hydra/launcher=parallel", "hydra.launcher.n_jobs=1"], 0),
+SPAWN = "hydra.launcher.start=spawn"
+
+
+@pytest.mark.parametrize("overrides,n_workers", [(["hydra/launcher=parallel", SPAWN], 1),
+                                                 (["hydra/launcher=parallel", SPAWN, "hydra.launcher.n_jobs=3"], 2),
+                                                 (["hydra/launcher=parallel", SPAWN, "hydra.launcher.n_jobs=1"], 0),
                                                  (["hydra/launcher=parallel", "hydra.launcher.n_jobs=2,3"], None),
+                                                 (["hydra/launcher=parallel"], 0),
+                                                 (["hydra/launcher=parallel", "hydra.launcher.n_jobs=3"], 0),
                                                  (["seed=1,2"], None)])
 def test_warm_up_starts_the_parallel_launchers_workers(overrides, n_workers):
-    """The parallel launcher runs n_jobs - 1 workers beside the parent: the warm-up starts as many
-    (none when the command line sweeps the launcher's own options)."""
+    """With start=spawn the parallel launcher runs n_jobs - 1 fresh workers beside the parent: the
+    warm-up starts as many (none when the command line sweeps the launcher's own options); with
+    start=fork (the default) its workers are forked warm from the parent: nothing to warm up."""
     from pipelines.warm_workers import joblib_arguments, parallel_workers
 
     assert parallel_workers(overrides) == n_workers
     assert joblib_arguments(overrides) is None
 
 
-@pytest.mark.parametrize("value,says", [("0", "n_jobs must be a positive number of jobs or -1"),
-                                        ("two", "hydra.launcher.n_jobs")])
-def test_parallel_n_jobs_out_of_range_is_refused_before_work_starts(store, value, says):
-    p = store.synthesize("hydra/launcher=parallel", f"hydra.launcher.n_jobs={value}", "seed=0,1", multirun=True)
+@pytest.mark.parametrize("option,says", [("n_jobs=0", "n_jobs must be a positive number of jobs or -1"),
+                                         ("n_jobs=two", "hydra.launcher.n_jobs"),
+                                         ("start=thread", "hydra.launcher.start must be one of ['fork', 'spawn']")])
+def test_parallel_n_jobs_out_of_range_is_refused_before_work_starts(store, option, says):
+    p = store.synthesize("hydra/launcher=parallel", f"hydra.launcher.{option}", "seed=0,1", multirun=True)
     assert p.returncode == 2, p.stderr
     lines = [ln for ln in p.stderr.splitlines() if ln.strip()]
     assert len(lines) == 1 and says in lines[0], p.stderr

@@ -3,16 +3,21 @@
 Hydra's joblib launcher leaves the parent idle while ``n_jobs`` loky workers each import the
 whole pipeline (MLflow, numba, matplotlib: about 3.5 CPU-s) beside the parent's own start-up: on
 two cores, 10 CPU-s before the first job. Here the parent is one of the ``n_jobs`` slots and runs
-jobs in-process (it has imported everything already); ``n_jobs - 1`` loky workers, started and
-warmed at process start by :mod:`pipelines.warm_workers`, run the others. On two cores one worker
-imports on the second core while the parent starts up on the first. The first job is the
-parent's, the next ``n_jobs - 1`` the workers'; then jobs go one at a time, in order, to
-whichever slot is free, so the slots finish together.
+jobs in-process (it has imported everything already), and its ``n_jobs - 1`` workers run the
+others. By default (``start=fork``) the workers are forked from the parent just before its first
+job (:mod:`hydra_plugins.ndf2hf_launcher.forked_workers`): they have everything the parent
+imported and opened, and all slots start their first job at once, as soon as a serial sweep
+would start its own. With ``start=spawn`` (or when forking is not safe: a thread running) they
+are loky workers, started and warmed at process start by :mod:`pipelines.warm_workers`, which
+import on the second core while the parent starts up. The first job is the parent's, the next
+``n_jobs - 1`` the workers'; then jobs go one at a time, in order, to whichever slot is free, so
+the slots finish together.
 
 A job runs as under Hydra's joblib launcher, through the plugin's ``execute_job`` (the job's
 config composed from the sweep's, ``hydra.job.id`` and ``num`` set, Hydra's ``run_job``), in the
 parent or in a worker. What every job shares (Hydra's context and config, the task function,
-Hydra's singletons) is cloudpickled once, before the first job runs, and unpickled once per worker.
+Hydra's singletons) is the parent's own memory in a forked worker; for loky workers it is
+cloudpickled once, before the first job runs, and unpickled once per worker.
 
 Ctrl-C reaches the whole process group: the parent's job and the workers' jobs end KILLED with
 their best heightfield, and no further job starts. The parent then waits for its workers' runs to
@@ -21,7 +26,7 @@ interrupt goes on to Hydra and the sweep's end. A SIGTERM to the parent alone, d
 between jobs, is passed on to the workers at once and ends their jobs the same way.
 
 Options (:class:`ParallelLauncherConf`): ``n_jobs`` (concurrent jobs, the parent's included; -1 =
-every core) and ``verbose`` (> 0: a line as each job ends).
+every core), ``verbose`` (> 0: a line as each job ends) and ``start`` (``fork`` or ``spawn``).
 """
 
 # No ``from __future__ import annotations`` here: Hydra's plugin scan imports this module without
@@ -58,6 +63,10 @@ class ParallelLauncherConf:
     n_jobs: int = 2
     #: > 0: a line as each job ends
     verbose: int = 0
+    #: how the workers start: ``fork`` (from this process when its first job is about to run:
+    #: warm at once) or ``spawn`` (fresh loky workers, which import the pipeline when the command
+    #: starts, beside this process's start-up)
+    start: str = "fork"
 
 
 ConfigStore.instance().store(group="hydra/launcher", name="parallel_schema", node=ParallelLauncherConf,
@@ -66,6 +75,17 @@ ConfigStore.instance().store(group="hydra/launcher", name="parallel_schema", nod
 
 class LauncherOptionError(ValueError):
     """An option of the launcher out of its range (one line: what is wrong, what is allowed)."""
+
+
+#: The values of ``hydra.launcher.start``.
+STARTS = ("fork", "spawn")
+
+
+def check_start(start: str) -> str:
+    """``start`` if it is one of :data:`STARTS`, else :class:`LauncherOptionError`."""
+    if start not in STARTS:
+        raise LauncherOptionError(f"hydra.launcher.start must be one of {list(STARTS)}, got {start!r}")
+    return start
 
 
 def resolve_n_jobs(n_jobs: int) -> int:
@@ -154,9 +174,10 @@ _on_sigterm.ndf2hf_chain = True  # a job's own SIGTERM handler calls it first (p
 class ParallelLauncher(Launcher):
     """``n_jobs`` concurrent jobs: one in this process, the others in warm loky workers."""
 
-    def __init__(self, *, n_jobs: int = 2, verbose: int = 0) -> None:
+    def __init__(self, *, n_jobs: int = 2, verbose: int = 0, start: str = "fork") -> None:
         self.n_jobs = resolve_n_jobs(n_jobs)
         self.verbose = int(verbose)
+        self.start = check_start(start)
         self.config = None
         self.task_function = None
         self.hydra_context = None
@@ -166,9 +187,19 @@ class ParallelLauncher(Launcher):
         self.task_function = task_function
         self.hydra_context = hydra_context
 
-    def launch(self, job_overrides: Sequence[Sequence[str]], initial_job_idx: int) -> Sequence[JobReturn]:
-        import cloudpickle
+    def _workers(self, n_workers: int, common: tuple):
+        """The sweep's ``n_workers`` workers: forked from this process now (``start=fork``, when
+        :func:`~hydra_plugins.ndf2hf_launcher.forked_workers.fork_unsafe` allows), else loky's."""
+        if self.start == "fork":
+            from hydra_plugins.ndf2hf_launcher.forked_workers import ForkedWorkers, fork_unsafe
 
+            why = fork_unsafe()
+            if why is None:
+                return _Forked(ForkedWorkers(n_workers, lambda idx, overrides: _execute(idx, overrides, *common)))
+            log.info("Parallel launcher: workers started afresh, not forked: %s", why)
+        return _Loky(n_workers, self.n_jobs, common)
+
+    def launch(self, job_overrides: Sequence[Sequence[str]], initial_job_idx: int) -> Sequence[JobReturn]:
         setup_globals()
         assert self.config is not None and self.task_function is not None and self.hydra_context is not None
         configure_log(self.config.hydra.hydra_logging, self.config.hydra.verbose)
@@ -183,9 +214,8 @@ class ParallelLauncher(Launcher):
             log.info("\t#%d : %s", initial_job_idx + idx, " ".join(filter_overrides(overrides)))
 
         common = (self.hydra_context, self.config, self.task_function)
-        # pickled now, before a job in this process changes Hydra's singletons and caches
-        shared = cloudpickle.dumps((*common, Singleton.get_state())) if n_workers else b""
-        token = uuid.uuid4().hex
+        # the workers now, before a job in this process changes Hydra's singletons and caches
+        pool = self._workers(n_workers, common) if n_workers else None
         results: list[JobReturn | None] = [None] * len(jobs)
         errors: list[BaseException] = []
         pending = iter(range(len(jobs)))
@@ -203,15 +233,11 @@ class ParallelLauncher(Launcher):
                 log.info("job #%d done in %s (%d of %d, %.1f s)", initial_job_idx + i, where, n_done, len(jobs),
                          time.monotonic() - t0)
 
-        # the warm workers' executor whatever this batch's size (another size would replace them)
-        pool = executor(self.n_jobs - 1) if n_workers else None
-
-        def worker_slot(finished: threading.Event) -> None:
+        def worker_slot(k: int, finished: threading.Event) -> None:
             try:
                 while (i := take()) is not None:
                     try:
-                        results[i] = pool.submit(run_in_worker, initial_job_idx + i, jobs[i], token,
-                                                     shared).result()
+                        results[i] = pool.run(k, initial_job_idx + i, jobs[i])
                     except BaseException as e:  # noqa: BLE001 - the job's interrupt, or a worker that died
                         errors.append(e)
                         stop.set()
@@ -223,7 +249,7 @@ class ParallelLauncher(Launcher):
         # waited for through events: in Python 3.11 a Thread.join() interrupted by a signal's
         # exception marks the thread stopped while it still runs (and later joins return at once)
         slots = [threading.Event() for _ in range(n_workers)]
-        threads = [threading.Thread(target=worker_slot, args=(e,), name=f"parallel-slot-{k + 1}", daemon=True)
+        threads = [threading.Thread(target=worker_slot, args=(k, e), name=f"parallel-slot-{k + 1}", daemon=True)
                    for k, e in enumerate(slots)]
         _GOT_SIGTERM.clear()
         old_term = signal.signal(signal.SIGTERM, _on_sigterm) if threading.current_thread() is threading.main_thread() else None
@@ -238,6 +264,8 @@ class ParallelLauncher(Launcher):
                 i = take()
             for e in slots:
                 e.wait()
+            if pool is not None:
+                pool.release()
         except BaseException as e:
             stop.set()
             _end_workers(pool, slots, sigterm=_GOT_SIGTERM.is_set())
@@ -271,7 +299,7 @@ def _end_workers(pool, slots: list[threading.Event], *, sigterm: bool) -> None:
             e.wait(max(0.0, deadline - time.monotonic()))
 
     def terminate() -> None:
-        pids = list(getattr(pool, "_processes", {}) or {})
+        pids = pool.pids()
         log.warning("interrupted: ending the workers' jobs (SIGTERM to %s)", pids)
         for pid in pids:
             try:
@@ -285,4 +313,50 @@ def _end_workers(pool, slots: list[threading.Event], *, sigterm: bool) -> None:
     if busy() and not sigterm:
         terminate()
         wait(GRACE_S)
-    pool.shutdown(wait=False, kill_workers=True)
+    pool.stop()
+
+
+class _Forked:
+    """The workers forked from this process (:mod:`hydra_plugins.ndf2hf_launcher.forked_workers`)."""
+
+    def __init__(self, workers) -> None:
+        self._workers = workers
+
+    def run(self, k: int, idx: int, overrides) -> JobReturn:
+        return self._workers.run(k, idx, overrides)
+
+    def pids(self) -> list[int]:
+        return self._workers.pids
+
+    def release(self) -> None:
+        """The sweep is done: the workers leave (their pipes close) and are reaped."""
+        self._workers.shutdown()
+
+    def stop(self) -> None:
+        self._workers.shutdown(kill=True)
+
+
+class _Loky:
+    """Loky's workers (the warm ones when :mod:`pipelines.warm_workers` started them at process
+    start): what every job shares is cloudpickled once, unpickled once per worker."""
+
+    def __init__(self, n_workers: int, n_jobs: int, common: tuple) -> None:
+        import cloudpickle
+
+        # pickled now, before a job in this process changes Hydra's singletons and caches
+        self._shared = cloudpickle.dumps((*common, Singleton.get_state()))
+        self._token = uuid.uuid4().hex
+        # the warm workers' executor whatever this batch's size (another size would replace them)
+        self._pool = executor(n_jobs - 1)
+
+    def run(self, k: int, idx: int, overrides) -> JobReturn:
+        return self._pool.submit(run_in_worker, idx, overrides, self._token, self._shared).result()
+
+    def pids(self) -> list[int]:
+        return list(getattr(self._pool, "_processes", {}) or {})
+
+    def release(self) -> None:
+        """The workers stay, warm for the next batch (they leave when idle for :data:`IDLE_S`)."""
+
+    def stop(self) -> None:
+        self._pool.shutdown(wait=False, kill_workers=True)

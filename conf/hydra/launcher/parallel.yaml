@@ -3,9 +3,10 @@
 #   python -m pipelines.synthesize -m hydra/launcher=parallel seed=0,1,2,3
 #
 # n_jobs jobs at once: one in the parent process (which has imported the pipeline already) and
-# n_jobs - 1 in loky worker processes that start importing when the command starts
-# (hydra_plugins/ndf2hf_launcher/parallel_launcher.py, pipelines/warm_workers.py). Jobs go one at a
-# time to whichever is free. Each job is its own MLflow run; the parent process creates the store
+# n_jobs - 1 in worker processes forked from it as its first job starts, warm at once
+# (hydra_plugins/ndf2hf_launcher/forked_workers.py); start=spawn: fresh loky workers that import
+# the pipeline beside the parent's start-up (pipelines/warm_workers.py). Jobs go one at a time to
+# whichever is free. Each job is its own MLflow run; the parent process creates the store
 # and the sweep's parent run before any job starts (pipelines/tracking.py), so a brand-new local
 # sqlite store is safe. On a bigger machine: hydra.launcher.n_jobs=8, or -1 for every core.
 # Threads per job: each job may use cores // n_jobs threads (FFTs, ray casting, parallel chains,
@@ -18,3 +19,4 @@ defaults:
 
 n_jobs: 2           # concurrent jobs, the parent's included; -1 = all cores
 verbose: 0          # > 0: a line as each job ends
+start: fork         # workers forked from the parent as its first job starts (warm at once); spawn: fresh ones

@@ -1,0 +1,171 @@
+"""The parallel launcher's workers forked from the sweep's parent: warm at no cost.
+
+A worker started afresh imports the pipeline (MLflow, numba, matplotlib) and opens the store
+before its first job: about 3.5 CPU-s on the core the parent's own start-up needs too. A worker
+forked when the parent is about to run its first job has all of that already, copy-on-write, and
+starts its first job at once. Each :class:`ForkedWorkers` child runs the jobs its slot sends it
+over a pipe (``(idx, overrides)``, pickled by the parent) and sends back the job's
+``JobReturn`` (cloudpickled), until the pipe closes.
+
+Forking is only done when it is safe (:func:`fork_unsafe`): POSIX, and no thread but the main
+one (a lock held by another thread at the fork would stay held in the child). In the child the
+store's connections are not shared with the parent (:func:`pipelines.tracking.after_fork`),
+SIGTERM has its default action again (a job installs its own), and the child ends with
+``os._exit`` once its pipe closes: the parent's exit handlers (its sweep's end among them) never
+run there.
+"""
+
+import logging
+import os
+import pickle
+import signal
+import threading
+
+log = logging.getLogger(__name__)
+
+
+class WorkerDied(RuntimeError):
+    """A forked worker ended without answering (killed, or it crashed)."""
+
+
+def fork_unsafe() -> str | None:
+    """Why this process may not fork its workers now, or None when it may."""
+    if not hasattr(os, "fork"):
+        return "os.fork is not available here"
+    others = [t.name for t in threading.enumerate() if t is not threading.main_thread()]
+    if others:
+        return f"threads are running ({', '.join(others)})"
+    return None
+
+
+class ForkedWorkers:
+    """``n`` children forked now, each running ``run(idx, overrides) -> JobReturn`` for the jobs
+    :meth:`run` sends it. Fork before starting any thread (:func:`fork_unsafe`)."""
+
+    def __init__(self, n: int, run) -> None:
+        from pipelines import tracking
+
+        tracking.before_fork()
+        self._children: list[tuple[int, object, object]] = []  # (pid, to the child, from the child)
+        try:
+            for _ in range(n):
+                self._children.append(self._fork(run))
+        except BaseException:
+            self.shutdown()
+            raise
+
+    def _fork(self, run):
+        job_r, job_w = os.pipe()
+        ret_r, ret_w = os.pipe()
+        pid = os.fork()
+        if pid == 0:  # the child: never returns
+            code = 1
+            try:
+                for _, to_child, from_child in self._children:  # the pipes of earlier siblings
+                    to_child.close()
+                    from_child.close()
+                os.close(job_w)
+                os.close(ret_r)
+                code = _serve(os.fdopen(job_r, "rb"), os.fdopen(ret_w, "wb"), run)
+            finally:
+                from pipelines.cli import exit_now
+
+                exit_now(code)  # the streams flushed; no exit handler of the parent's runs here
+        os.close(job_r)
+        os.close(ret_w)
+        return pid, os.fdopen(job_w, "wb"), os.fdopen(ret_r, "rb")
+
+    @property
+    def pids(self) -> list[int]:
+        return [pid for pid, _, _ in self._children]
+
+    def run(self, k: int, idx: int, overrides) -> object:
+        """Job ``idx`` in worker ``k`` (one caller per worker at a time); its ``JobReturn``, or
+        the job's interrupt (or another exception the job let out of Hydra's ``run_job``) raised
+        here; :class:`WorkerDied` when the worker ended without answering."""
+        pid, to_child, from_child = self._children[k]
+        try:
+            pickle.dump((idx, list(overrides)), to_child)
+            to_child.flush()
+            ok, value = pickle.load(from_child)  # our own child's answer, over our own pipe
+        except (EOFError, OSError, pickle.UnpicklingError) as e:
+            raise WorkerDied(f"worker {pid} ended during job #{idx} ({type(e).__name__})") from None
+        if not ok:
+            raise value
+        return value
+
+    def shutdown(self, *, kill: bool = False, timeout: float = 10.0) -> None:
+        """Close the pipes (an idle worker then leaves) and reap the workers; with ``kill``, a
+        SIGKILL first (by their pids)."""
+        import time
+
+        for pid, to_child, from_child in self._children:
+            if kill:
+                _signal(pid, signal.SIGKILL)
+            for f in (to_child, from_child):
+                try:
+                    f.close()
+                except OSError:
+                    pass
+        deadline = time.monotonic() + timeout
+        for pid, _, _ in self._children:
+            while True:
+                try:
+                    done, _ = os.waitpid(pid, os.WNOHANG)
+                except ChildProcessError:
+                    break
+                if done:
+                    break
+                if time.monotonic() > deadline:
+                    _signal(pid, signal.SIGKILL)
+                    deadline = time.monotonic() + timeout
+                time.sleep(0.01)
+        self._children = []
+
+
+def _signal(pid: int, sig: int) -> None:
+    try:
+        os.kill(pid, sig)
+    except OSError:
+        pass
+
+
+def _serve(jobs, answers, run) -> int:
+    """The child's loop: a job per message, its answer back; 0 once the parent closes the pipe."""
+    import random
+
+    import cloudpickle
+
+    from pipelines import tracking
+
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)  # as in a fresh worker (a job installs its own)
+    random.seed()
+    tracking.after_fork()
+    while True:
+        try:
+            idx, overrides = pickle.load(jobs)  # from the parent, over its own pipe
+        except EOFError:
+            break
+        except KeyboardInterrupt:  # Ctrl-C to the group while idle
+            return 130
+        try:
+            answer = (True, run(idx, overrides))
+        except BaseException as e:  # noqa: BLE001 - the job's interrupt, or what Hydra let out: to the parent
+            answer = (False, e)
+        try:
+            data = cloudpickle.dumps(answer)
+        except Exception as e:  # noqa: BLE001 - say what could not be sent
+            answer = (False, WorkerDied(f"job #{idx}'s answer could not be sent ({type(e).__name__}: {e})"))
+            data = cloudpickle.dumps(answer)
+        try:
+            answers.write(data)
+            answers.flush()
+        except (OSError, ValueError):
+            return 1
+        if not answer[0]:
+            return 130 if isinstance(answer[1], KeyboardInterrupt) else 1
+    from pipelines.recorder import finish_deferred
+
+    finish_deferred(block=True)
+    logging.shutdown()
+    return 0
