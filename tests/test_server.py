@@ -77,22 +77,25 @@ def test_server_script_defaults_to_loopback(tmp_path):
 
 
 @pytest.mark.slow
-def test_sweep_logs_to_tracking_server_and_report_reads_it(server, tmp_path, monkeypatch):
+@pytest.mark.parametrize("launcher", ["basic", "parallel"])
+def test_sweep_logs_to_tracking_server_and_report_reads_it(server, tmp_path, monkeypatch, launcher):
+    """Also with hydra/launcher=parallel: its worker, forked from the parent, talks to the server
+    over its own HTTP session (pipelines.tracking.after_fork)."""
     from mlflow import MlflowClient
 
     url, root = server
     store = Store(tmp_path)
     env = server_env(store.env())
-    common = [f"mlflow.tracking_uri={url}", "mlflow.experiment=shared"]
+    common = [f"mlflow.tracking_uri={url}", f"mlflow.experiment=shared-{launcher}"]
     p = subprocess.run([sys.executable, "-m", "pipelines.synthesize", "-m", "seed=0,1", "iterations=300",
-                        "progress=false", *common, f"hydra.sweep.dir={tmp_path / 'multi'}"],
+                        f"hydra/launcher={launcher}", "progress=false", *common, f"hydra.sweep.dir={tmp_path / 'multi'}"],
                        cwd=tmp_path, env=env, capture_output=True, text=True, timeout=180)
     assert p.returncode == 0, p.stderr
 
     monkeypatch.setenv("NO_PROXY", env["NO_PROXY"])  # this process reads the runs back directly
     monkeypatch.setenv("no_proxy", env["NO_PROXY"])
     c = MlflowClient(tracking_uri=url)
-    exp = c.get_experiment_by_name("shared")
+    exp = c.get_experiment_by_name(f"shared-{launcher}")
     runs = c.search_runs([exp.experiment_id])
     parents = [r for r in runs if r.data.tags.get("ndf2hf.kind") == "sweep"]
     children = [r for r in runs if r.data.tags.get("ndf2hf.kind") == "synthesize"]

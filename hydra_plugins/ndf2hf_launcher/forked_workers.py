@@ -19,6 +19,7 @@ import logging
 import os
 import pickle
 import signal
+import sys
 import threading
 
 log = logging.getLogger(__name__)
@@ -46,6 +47,11 @@ class ForkedWorkers:
         from pipelines import tracking
 
         tracking.before_fork()
+        for stream in (sys.stdout, sys.stderr):  # else what they hold would be written twice
+            try:
+                stream.flush()
+            except (OSError, ValueError):
+                pass
         self._children: list[tuple[int, object, object]] = []  # (pid, to the child, from the child)
         try:
             for _ in range(n):
