@@ -683,7 +683,7 @@ def threads_per_job(config: DictConfig) -> int | None:
     ``cpus_per_task``; Ray ``ray.remote.num_cpus``; None (all cores) for the serial launcher."""
     target = str(OmegaConf.select(config, "hydra.launcher._target_") or "")
     if "joblib" in target.lower() or target.endswith(".ParallelLauncher"):
-        from hydra_plugins.ndf2hf_launcher.parallel_launcher import cores_per_job
+        from hydra_plugins.ndf2hf_launcher.cores import cores_per_job
 
         return cores_per_job(int(OmegaConf.select(config, "hydra.launcher.n_jobs") or 1))
     if "submitit" in target.lower():

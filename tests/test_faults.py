@@ -99,9 +99,6 @@ def test_terminated_run_ends_killed_with_artifacts(store, sig, code):
             time.sleep(0.2)
         assert started()
         time.sleep(1.5)
-        if between:  # the parent's short job is recorded, the worker's still runs
-            while time.monotonic() < deadline and not any(r.info.status == "FINISHED" for r in store.runs()):
-                time.sleep(0.2)
         proc.send_signal(sig)
         out, _ = proc.communicate(timeout=60)
     finally:

@@ -1,7 +1,8 @@
 """The parallel launcher's forked workers (hydra_plugins/ndf2hf_launcher/forked_workers.py): jobs
 run in the children and their answers come back, a job's exception or interrupt is raised in the
 parent, a worker that dies is named, nothing is left behind, and a child never uses the store
-connection its parent holds (pipelines.tracking.before_fork)."""
+connection its parent holds (pipelines.tracking.before_fork). WorkerDied is matched as the
+RuntimeError it is: Hydra's plugin scan may import the launcher's modules a second time."""
 
 from __future__ import annotations
 
@@ -11,7 +12,7 @@ import threading
 
 import pytest
 
-from hydra_plugins.ndf2hf_launcher.forked_workers import ForkedWorkers, WorkerDied, fork_unsafe
+from hydra_plugins.ndf2hf_launcher.forked_workers import ForkedWorkers, fork_unsafe
 
 
 def _gone(pid: int) -> bool:
@@ -42,7 +43,7 @@ def test_jobs_run_in_the_children_and_their_answers_come_back():
             workers.run(0, 3, ["raise"])
         with pytest.raises(KeyboardInterrupt):  # the job's interrupt reaches the parent; the worker leaves
             workers.run(1, 4, ["interrupt"])
-        with pytest.raises(WorkerDied, match=f"worker {pids[1]} ended during job #5"):
+        with pytest.raises(RuntimeError, match=f"worker {pids[1]} ended during job #5"):  # WorkerDied
             workers.run(1, 5, [])
     finally:
         workers.shutdown()
@@ -53,7 +54,7 @@ def test_a_killed_worker_is_named_and_reaped():
     workers = ForkedWorkers(1, _job)
     (pid,) = workers.pids
     os.kill(pid, signal.SIGKILL)
-    with pytest.raises(WorkerDied, match=str(pid)):
+    with pytest.raises(RuntimeError, match=f"worker {pid} ended during job #0"):  # WorkerDied
         workers.run(0, 0, [])
     workers.shutdown()
     assert _gone(pid)
@@ -68,7 +69,7 @@ def test_no_fork_while_another_thread_runs():
     finally:
         stop.set()
         t.join()
-    assert fork_unsafe() is None
+    assert "busy-thread" not in (fork_unsafe() or "")  # (other tests' threads may still run in this process)
 
 
 def test_a_forked_child_never_uses_its_parents_store_connection(tmp_path):

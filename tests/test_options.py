@@ -157,7 +157,7 @@ def test_threads_per_job_follow_the_launchers_resource_key():
     assert threads_per_job(cfg(_target_="x.submitit_launcher.SlurmLauncher", cpus_per_task=3)) == 3
     assert threads_per_job(cfg(_target_="hydra._internal.core_plugins.basic_launcher.BasicLauncher")) is None
     # the one rule, also the parallel launcher's worker limits (BLAS, OpenMP)
-    from hydra_plugins.ndf2hf_launcher.parallel_launcher import cores_per_job
+    from hydra_plugins.ndf2hf_launcher.cores import cores_per_job
 
     assert [cores_per_job(n) for n in (1, 2, -1)] == [cores, max(1, cores // 2), 1]
     threads.set_max_threads(1)

@@ -46,6 +46,8 @@ from hydra.core.singleton import Singleton
 from hydra.core.utils import JobReturn, configure_log, filter_overrides, setup_globals
 from hydra.plugins.launcher import Launcher
 
+from hydra_plugins.ndf2hf_launcher.cores import cores_per_job
+
 log = logging.getLogger(__name__)
 
 #: Seconds the parent gives its busy workers, after an interrupt, to record their runs (Ctrl-C
@@ -101,15 +103,6 @@ def resolve_n_jobs(n_jobs: int) -> int:
 
 #: Seconds an idle worker waits for a next job before it leaves.
 IDLE_S = 300
-
-
-def cores_per_job(n_jobs: int) -> int:
-    """The cores each of ``n_jobs`` jobs running at once on this machine gets: ``cores // n_jobs``,
-    at least 1 (``n_jobs`` < 0: one each, as many jobs as cores). The parallel launchers' cores
-    per job (this one's and joblib's), for the jobs' thread setting
-    (:func:`pipelines.tracking.threads_per_job`) and for the workers' BLAS and OpenMP limits."""
-    cores = os.cpu_count() or 1
-    return max(1, cores // (cores if n_jobs < 0 else max(1, int(n_jobs))))
 
 
 def executor(n_workers: int):
