@@ -3,6 +3,7 @@ machine moves single runs of either by more than the change between them).
 
     git worktree add --detach /tmp/before f7035d7
     python benchmarks/ab_pipeline.py steady|single|large --before /tmp/before [--rounds 3]
+    python benchmarks/ab_pipeline.py parallel-long --rounds 6      # this checkout alone
 
 - ``steady``: one more 8x8 ``experiment=paper_final`` job in a sequential sweep (a sweep of 22
   jobs minus one of 2, divided by 20);
@@ -11,7 +12,8 @@ machine moves single runs of either by more than the change between them).
 - ``large``: the 1024^2 GGX 0.5 projection with the default analysis, whole process;
 - ``parallel-long`` / ``parallel-short``: ``hydra/launcher=parallel`` against serial, whole
   command, for 16 annealing jobs with a 1.5 s budget / 8 short ``paper_final`` jobs (the parallel
-  rows of ``bench_pipeline.py``): each round prints both walls and their ratio.
+  rows of ``bench_pipeline.py``): each round prints both walls and their ratio; the two run in
+  turn first, round by round.
 
 Prints each round (wall and CPU seconds, children included, and the load average) and the
 medians per checkout. "after" is this checkout.
@@ -39,9 +41,11 @@ def one(what: str, rnd: int, tmp: Path, root: Path) -> tuple[float, float]:
     if what.startswith("parallel"):
         ov, budget, jobs = PARALLEL_ROWS["long" if what == "parallel-long" else "short"]
         seeds = [f"seed={','.join(str(10000 * rnd + base + i) for i in range(jobs))}" for base in (1000, 5000)]
-        serial = synth(tmp, *ov, budget, seeds[0], multirun=True, root=root)
-        par = synth(tmp, *ov, budget, seeds[1], "hydra/launcher=parallel", multirun=True, root=root)
-        return serial, par
+        runs = {"serial": lambda: synth(tmp, *ov, budget, seeds[0], multirun=True, root=root),
+                "parallel": lambda: synth(tmp, *ov, budget, seeds[1], "hydra/launcher=parallel", multirun=True,
+                                          root=root)}
+        walls = {k: runs[k]() for k in (("serial", "parallel") if rnd % 2 == 0 else ("parallel", "serial"))}
+        return walls["serial"], walls["parallel"]  # in turn first (a drifting machine favours neither)
     if what == "single":
         return synth(tmp, "experiment=paper_final", f"seed={5000 + rnd}", root=root), LAST_CPU[0]
     return synth(tmp, *LARGE, f"seed={rnd}", root=root), LAST_CPU[0]
@@ -50,10 +54,10 @@ def one(what: str, rnd: int, tmp: Path, root: Path) -> tuple[float, float]:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("what", choices=["steady", "single", "large", "parallel-long", "parallel-short"])
-    ap.add_argument("--before", type=Path, required=True, help="the other checkout (e.g. a git worktree)")
+    ap.add_argument("--before", type=Path, help="the other checkout (e.g. a git worktree); without it, this checkout alone")
     ap.add_argument("--rounds", type=int, default=3)
     a = ap.parse_args()
-    roots = {"before": a.before.resolve(), "after": ROOT}
+    roots = {"after": ROOT} if a.before is None else {"before": a.before.resolve(), "after": ROOT}
     res: dict[str, list] = {k: [] for k in roots}
     with tempfile.TemporaryDirectory(prefix="ndf2hf-ab-") as d:
         tmps = {k: Path(d) / k for k in roots}
