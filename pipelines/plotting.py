@@ -22,7 +22,6 @@ from __future__ import annotations
 import io
 import math
 import os
-import threading
 import weakref
 import zlib
 from collections.abc import Mapping, Sequence
@@ -103,7 +102,8 @@ def write_ndf_png(path: os.PathLike | str, target, measured, *, mse: float | Non
 def _ndf_kept(layout, title: str | None):
     """The kept NDF figure: everything but its x axes, labels and caption changes per draw."""
     fig, ax, axr, _ = layout
-    backdrop = kept_figures.Backdrop(fig, still=(ax.xaxis, axr.xaxis), changing=[fig._suptitle] if title else [])
+    backdrop = kept_figures.Backdrop(fig, still=(ax.xaxis, axr.xaxis),
+                                     changing=[fig.suptitle(title, fontsize=10)] if title else [])
     return fig, ax, axr, backdrop
 
 

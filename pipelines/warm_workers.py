@@ -194,36 +194,29 @@ def existing_store(overrides: list[str]) -> str | None:
     return uri if ok else None
 
 
-def warm_here() -> None:
-    """Import what a job imports, load the annealing kernels from numba's cache (a tiny solve) and
-    build the per-run figures' kept layouts with matplotlib's fonts loaded (drawn to nowhere):
-    what a loky worker (:func:`warm`) would else do in its first job. (Not worth it before a
-    fork: the parent's start-up is on every slot's critical path, and measured, the slots' first
-    jobs were no shorter with it.)"""
+def warm(uri: str | None = None) -> int:
+    """In a loky worker: import what a job imports, load the annealing kernels from numba's cache
+    (a tiny solve), build the per-run figures' kept layouts with matplotlib's fonts loaded (drawn
+    to nowhere), open the tracking store ``uri`` (an existing one, :func:`existing_store`; MLflow
+    keeps it for the jobs: about 0.7 s on sqlite that the worker's first job would spend), and
+    leave without teardown at the end."""
+    import atexit
+
+    import mlflow  # noqa: F401
+
     import ndf2hf
     from ndf2hf.targets import GGXTarget
 
+    from hydra_plugins.hydra_joblib_launcher import _core  # noqa: F401  (the joblib launcher's execute_job)
+
     from . import analysis, jobs, plotting, recorder, tracking  # noqa: F401  (what a job's module imports)
+
+    from .cli import release_gc
 
     r = ndf2hf.synthesize(GGXTarget(0.5), strategy="basic", resolution=4, iterations=10, rng=0)
     m = ndf2hf.measure_ndf(r.heightfield)
     plotting.write_ndf_png(os.devnull, m, m, mse=0.0)
     plotting.write_heightfield_3d_png(os.devnull, r.heightfield)
-
-
-def warm(uri: str | None = None) -> int:
-    """In a loky worker: :func:`warm_here`, then open the tracking store ``uri`` (an existing one,
-    :func:`existing_store`; MLflow keeps it for the jobs: about 0.7 s on sqlite that the worker's
-    first job would spend), and leave without teardown at the end."""
-    import atexit
-
-    import mlflow  # noqa: F401
-    from hydra_plugins.hydra_joblib_launcher import _core  # noqa: F401  (the joblib launcher's execute_job)
-
-    from . import tracking
-    from .cli import release_gc
-
-    warm_here()
     if uri is not None:
         try:
             tracking.client(uri).search_experiments(max_results=1)

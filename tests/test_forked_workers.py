@@ -33,7 +33,7 @@ def _job(idx, overrides):
 
 def test_jobs_run_in_the_children_and_their_answers_come_back():
     workers = ForkedWorkers(2, _job)
-    pids = workers.pids
+    pids = workers.pids()
     try:
         assert len(set(pids)) == 2 and os.getpid() not in pids
         for k in (0, 1):
@@ -46,17 +46,17 @@ def test_jobs_run_in_the_children_and_their_answers_come_back():
         with pytest.raises(RuntimeError, match=f"worker {pids[1]} ended during job #5"):  # WorkerDied
             workers.run(1, 5, [])
     finally:
-        workers.shutdown()
+        workers.release()
     assert all(_gone(pid) for pid in pids)
 
 
 def test_a_killed_worker_is_named_and_reaped():
     workers = ForkedWorkers(1, _job)
-    (pid,) = workers.pids
+    (pid,) = workers.pids()
     os.kill(pid, signal.SIGKILL)
     with pytest.raises(RuntimeError, match=f"worker {pid} ended during job #0"):  # WorkerDied
         workers.run(0, 0, [])
-    workers.shutdown()
+    workers.release()
     assert _gone(pid)
 
 
@@ -93,11 +93,11 @@ def test_a_forked_child_never_uses_its_parents_store_connection(tmp_path):
             return c.connection._connection_record.info.get("ndf2hf_pid")
 
     workers = ForkedWorkers(1, in_child)
-    (child,) = workers.pids
+    (child,) = workers.pids()
     try:
         made_by = workers.run(0, 7, [])
     finally:
-        workers.shutdown()
+        workers.release()
     assert made_by == child  # the child's own connection (the parent's was made here, or before the guard)
     with engine.connect() as c:  # the parent's connection, still its own and working
         assert id(c.connection.dbapi_connection) == parent_connection

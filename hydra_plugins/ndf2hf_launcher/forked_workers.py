@@ -8,8 +8,9 @@ over a pipe (``(idx, overrides)``, pickled by the parent) and sends back the job
 ``JobReturn`` (cloudpickled), until the pipe closes.
 
 Forking is only done when it is safe (:func:`fork_unsafe`): POSIX, and no thread but the main
-one (a lock held by another thread at the fork would stay held in the child). In the child the
-store's connections are not shared with the parent (:func:`pipelines.tracking.after_fork`),
+one (a lock held by another thread at the fork would stay held in the child). The child never
+uses the parent's store connections or HTTP sessions (:func:`pipelines.tracking.before_fork`,
+:func:`~pipelines.tracking.after_fork`),
 SIGTERM has its default action again (a job installs its own), and the child ends with
 ``os._exit`` once its pipe closes: the parent's exit handlers (its sweep's end among them) never
 run there.
@@ -41,7 +42,8 @@ def fork_unsafe() -> str | None:
 
 class ForkedWorkers:
     """``n`` children forked now, each running ``run(idx, overrides) -> JobReturn`` for the jobs
-    :meth:`run` sends it. Fork before starting any thread (:func:`fork_unsafe`)."""
+    :meth:`run` sends it. Fork before starting any thread (:func:`fork_unsafe`). The launcher's
+    worker pool: ``run(k, idx, overrides)``, ``pids()``, ``release()`` and ``stop()``."""
 
     def __init__(self, n: int, run) -> None:
         from pipelines import tracking
@@ -57,7 +59,7 @@ class ForkedWorkers:
             for _ in range(n):
                 self._children.append(self._fork(run))
         except BaseException:
-            self.shutdown()
+            self.release()
             raise
 
     def _fork(self, run):
@@ -81,7 +83,6 @@ class ForkedWorkers:
         os.close(ret_w)
         return pid, os.fdopen(job_w, "wb"), os.fdopen(ret_r, "rb")
 
-    @property
     def pids(self) -> list[int]:
         return [pid for pid, _, _ in self._children]
 
@@ -100,9 +101,15 @@ class ForkedWorkers:
             raise value
         return value
 
-    def shutdown(self, *, kill: bool = False, timeout: float = 10.0) -> None:
-        """Close the pipes (an idle worker then leaves) and reap the workers; with ``kill``, a
-        SIGKILL first (by their pids)."""
+    def release(self) -> None:
+        """The sweep is done: close the pipes (an idle worker then leaves) and reap the workers."""
+        self._shutdown(kill=False)
+
+    def stop(self) -> None:
+        """After an interrupt: a SIGKILL to each worker (by its pid), then reap them."""
+        self._shutdown(kill=True)
+
+    def _shutdown(self, *, kill: bool, timeout: float = 10.0) -> None:
         import time
 
         for pid, to_child, from_child in self._children:

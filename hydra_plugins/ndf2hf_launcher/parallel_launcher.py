@@ -165,7 +165,7 @@ _on_sigterm.ndf2hf_chain = True  # a job's own SIGTERM handler calls it first (p
 
 
 class ParallelLauncher(Launcher):
-    """``n_jobs`` concurrent jobs: one in this process, the others in warm loky workers."""
+    """``n_jobs`` concurrent jobs: one in this process, the others in warm workers (forked or loky's)."""
 
     def __init__(self, *, n_jobs: int = 2, verbose: int = 0, start: str = "fork") -> None:
         self.n_jobs = resolve_n_jobs(n_jobs)
@@ -188,7 +188,7 @@ class ParallelLauncher(Launcher):
 
             why = fork_unsafe()
             if why is None:
-                return _Forked(ForkedWorkers(n_workers, lambda idx, overrides: _execute(idx, overrides, *common)))
+                return ForkedWorkers(n_workers, lambda idx, overrides: _execute(idx, overrides, *common))
             log.info("Parallel launcher: workers started afresh, not forked: %s", why)
         return _Loky(n_workers, self.n_jobs, common)
 
@@ -309,29 +309,10 @@ def _end_workers(pool, slots: list[threading.Event], *, sigterm: bool) -> None:
     pool.stop()
 
 
-class _Forked:
-    """The workers forked from this process (:mod:`hydra_plugins.ndf2hf_launcher.forked_workers`)."""
-
-    def __init__(self, workers) -> None:
-        self._workers = workers
-
-    def run(self, k: int, idx: int, overrides) -> JobReturn:
-        return self._workers.run(k, idx, overrides)
-
-    def pids(self) -> list[int]:
-        return self._workers.pids
-
-    def release(self) -> None:
-        """The sweep is done: the workers leave (their pipes close) and are reaped."""
-        self._workers.shutdown()
-
-    def stop(self) -> None:
-        self._workers.shutdown(kill=True)
-
-
 class _Loky:
     """Loky's workers (the warm ones when :mod:`pipelines.warm_workers` started them at process
-    start): what every job shares is cloudpickled once, unpickled once per worker."""
+    start) as a worker pool like :class:`~hydra_plugins.ndf2hf_launcher.forked_workers.ForkedWorkers`:
+    what every job shares is cloudpickled once, unpickled once per worker."""
 
     def __init__(self, n_workers: int, n_jobs: int, common: tuple) -> None:
         import cloudpickle
