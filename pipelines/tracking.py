@@ -395,8 +395,13 @@ def set_tags(c, run_id: str, tags: Mapping[str, Any]) -> None:
 def log_items(c, run_id: str, *, metrics: Sequence = (), params: Sequence = (), tags: Sequence = ()) -> None:
     """Send metrics, params and tags in as few ``log_batch`` calls as MLflow's limits allow (at
     most 1000 metrics, 100 params and 100 tags, 1000 items in all, per call): each call is a
-    transaction on the store."""
+    transaction on the store. On a SQL store the metrics go in one bulk insert instead
+    (:func:`pipelines.sql_metrics.insert_metrics`; ``log_batch`` where that does not apply)."""
+    from .sql_metrics import insert_metrics
+
     metrics, params, tags = list(metrics), list(params), list(tags)
+    if metrics and insert_metrics(c, run_id, metrics):
+        metrics = []
     while metrics or params or tags:
         p, params = params[:MAX_BATCH_PARAMS], params[MAX_BATCH_PARAMS:]
         t, tags = tags[:MAX_BATCH_PARAMS], tags[MAX_BATCH_PARAMS:]
