@@ -16,6 +16,15 @@ latest when the sweep ends (or the process exits, interrupted or not). The child
 (the parent decides when to stop); the parent stops it by its own pid once every figure sent is
 answered, or it leaves when its stdin closes.
 
+A parallel sweep with forked workers (:mod:`hydra_plugins.ndf2hf_launcher.forked_workers`) has
+one such child per slot, all started with the command: the parent's, and one per worker that
+listens on a Unix socket in a private temporary folder (mode 0700, never a network address);
+:func:`after_fork` connects worker ``k`` to its own (:meth:`FigureDrawer.client`). So the
+children import matplotlib and build the kept figures on the cores that are idle while the
+sweep's parent starts up, no slot imports matplotlib for its first job, and the slots and
+their drawers share the cores as the work falls. The parent's reader threads start with their
+first figure, so no thread runs at the fork.
+
 Messages are JSON (never pickles), parsed by the child with :func:`json.loads` only.
 """
 
@@ -68,12 +77,25 @@ class FigureDrawer:
     """One child process drawing figure requests (see the module docstring); started at the
     first :meth:`submit`."""
 
-    def __init__(self):
+    def __init__(self, *, workers: int = 0, address: str | None = None, warm: bool = False):
         self._proc: subprocess.Popen | None = None
+        self._warm = warm  # the child draws the kept figures once to nowhere before the first request
+        self._workers = workers  # the child forks a warm copy listening for each (a parallel sweep's)
+        self.worker_addresses: list[str] = []  # their sockets, worker k's at k
+        self.address = address  # a client's: the socket it connects to at its first figure
+        self._client = address is not None
+        self._sock = None
+        self._out = self._in = None  # where requests go, where answers come from
+        self._reader: threading.Thread | None = None
         self._lock = threading.Condition()
         self._answers: dict[int, str | None] = {}  # id -> None (written) or the error
         self._next = 0
         self._dead: str | None = None
+
+    @classmethod
+    def client(cls, address: str) -> "FigureDrawer":
+        """A connection of this process to the running child listening at ``address``."""
+        return cls(address=address)
 
     # --- parent side ----------------------------------------------------------------------------
     def submit(self, requests: Iterable[Mapping]) -> Batch:
@@ -89,31 +111,58 @@ class FigureDrawer:
         return Batch(self, ids, requests)
 
     def _send(self, i: int, req: dict) -> None:
-        if self._dead is None and self._proc is None:
+        if self._dead is None and self._out is None:
             self._start()
+        if self._dead is None and self._reader is None:  # with the first figure: none at a fork before
+            self._reader = threading.Thread(target=self._read, name="ndf2hf-figure-drawer", daemon=True)
+            self._reader.start()
         if self._dead is None:
             try:
-                self._proc.stdin.write(json.dumps({"id": i, "request": req}) + "\n")
-                self._proc.stdin.flush()
+                self._out.write(json.dumps({"id": i, "request": req}) + "\n")
+                self._out.flush()
                 return
             except (OSError, ValueError) as e:
                 self._dead = f"child gone ({e})"
         self._answers[i] = self._dead
 
     def _start(self) -> None:
+        if self._client:
+            import socket
+
+            try:
+                self._sock = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+                self._sock.connect(self.address)
+            except OSError as e:
+                self._dead = f"could not connect to it ({e})"
+                return
+            self._out, self._in = self._sock.makefile("w", encoding="utf-8"), self._sock.makefile("r", encoding="utf-8")
+            return
         root = str(Path(__file__).resolve().parent.parent)
         env = {**os.environ, "PYTHONPATH": os.pathsep.join(p for p in (root, os.environ.get("PYTHONPATH")) if p)}
+        args = [sys.executable, "-m", "pipelines.figure_drawer", *(["--warm"] if self._warm else [])]
+        listeners = []
         try:
-            self._proc = subprocess.Popen([sys.executable, "-m", "pipelines.figure_drawer"], stdin=subprocess.PIPE,
-                                          stdout=subprocess.PIPE, text=True, bufsize=1, env=env, cwd=root)
+            for _ in range(self._workers):
+                sock, path = _listener()
+                listeners.append(sock)
+                self.worker_addresses.append(path)
+            fds = tuple(sock.fileno() for sock in listeners)
+            if fds:
+                args += ["--listen-fds", ",".join(map(str, fds))]
+            self._proc = subprocess.Popen(args, stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True, bufsize=1,
+                                          env=env, cwd=root, pass_fds=fds)
         except OSError as e:
             self._dead = f"could not start it ({e})"
+            self._remove_sockets()
             return
-        threading.Thread(target=self._read, name="ndf2hf-figure-drawer", daemon=True).start()
-        logger.debug("figure drawer: child %d started", self._proc.pid)
+        finally:
+            for sock in listeners:
+                sock.close()  # the child's now
+        self._out, self._in = self._proc.stdin, self._proc.stdout
+        logger.debug("figure drawer: child %d started, %d copies for forked workers", self._proc.pid, self._workers)
 
     def _read(self) -> None:
-        for line in self._proc.stdout:
+        for line in self._in:
             try:
                 msg = json.loads(line)
                 i, err = int(msg["id"]), msg.get("error")
@@ -123,7 +172,8 @@ class FigureDrawer:
                 self._answers[i] = err
                 self._lock.notify_all()
         with self._lock:  # EOF: the child is gone; what it did not answer is drawn by the waiters
-            self._dead = self._dead or f"child exited ({self._proc.poll()})"
+            self._dead = self._dead or ("child closed the connection" if self._client
+                                        else f"child exited ({self._proc.poll()})")
             for i in range(self._next):
                 self._answers.setdefault(i, self._dead)
             self._lock.notify_all()
@@ -140,43 +190,81 @@ class FigureDrawer:
     def start(self) -> None:
         """Start the child now (it imports matplotlib while the caller goes on)."""
         with self._lock:
-            if self._proc is None and self._dead is None:
+            if self._out is None and self._dead is None:
                 self._start()
 
     @property
     def running(self) -> bool:
+        if self._client:
+            return self._dead is None
         return self._proc is not None and self._dead is None and self._proc.poll() is None
+
+    def _wait_answered(self, timeout: float) -> None:
+        with self._lock:
+            self._lock.wait_for(lambda: self._dead is not None or len(self._answers) >= self._next, timeout=timeout)
+
+    def forget(self) -> None:
+        """In a forked process: drop this copy of the parent's connection without a word to the
+        child (the parent's own stays open)."""
+        for f in (self._out, self._in):  # this process's copies only (the buffers were flushed)
+            try:
+                if f is not None:
+                    f.close()
+            except (OSError, ValueError):
+                pass
+        self._proc = self._out = self._in = None
+        self.worker_addresses = []  # the parent's to remove
+        self._dead = "forgotten in a forked process"
 
     def close(self, timeout: float = 10.0) -> None:
         """Stop the child by its pid once it has answered every figure sent (at most ``timeout``
-        seconds), so a process that never drew (a refused command line) leaves at once."""
-        p = self._proc
-        if p is None or p.poll() is not None:
+        seconds), so a process that never drew (a refused command line) leaves at once. A client
+        closes its connection once answered, and the child goes on."""
+        if self._client:
+            if self._sock is not None:
+                self._wait_answered(timeout)
+                self._sock.close()
+                self._sock = None
+                self._dead = self._dead or "closed"
             return
-        with self._lock:
-            self._lock.wait_for(lambda: self._dead is not None or len(self._answers) >= self._next, timeout=timeout)
-        try:
-            p.stdin.close()
-        except OSError:
-            pass
-        p.terminate()
-        try:
-            p.wait(timeout=5)
-        except subprocess.TimeoutExpired:
-            p.kill()
-            p.wait()
+        p = self._proc
+        if p is not None and p.poll() is None:
+            self._wait_answered(timeout)
+            try:
+                p.stdin.close()
+            except OSError:
+                pass
+            p.terminate()
+            try:
+                p.wait(timeout=5)
+            except subprocess.TimeoutExpired:
+                p.kill()
+                p.wait()
+        self._remove_sockets()
+
+    def _remove_sockets(self) -> None:
+        """The workers' sockets and their private folders."""
+        for path in self.worker_addresses:
+            for remove, what in ((os.unlink, path), (os.rmdir, os.path.dirname(path))):
+                try:
+                    remove(what)
+                except OSError:
+                    pass
+        self.worker_addresses = []
 
 
 _SHARED: FigureDrawer | None = None
 
 
-def shared() -> FigureDrawer:
-    """The process's drawer (one child for all the jobs of a sweep)."""
+def shared(*, warm: bool = False, workers: int = 0) -> FigureDrawer:
+    """The process's drawer (one child for all the jobs this process runs; ``warm``: started at
+    process start, it builds the kept figures before the first request; ``workers``: a warm copy
+    for each of a parallel sweep's forked workers; when it is created now)."""
     global _SHARED
     if _SHARED is None:
         import atexit
 
-        _SHARED = FigureDrawer()
+        _SHARED = FigureDrawer(warm=warm, workers=workers)
         atexit.register(close_shared)  # runs after the recorder's finish_deferred (registered later)
     return _SHARED
 
@@ -187,22 +275,70 @@ def free_core() -> bool:
     return cores >= 2
 
 
+def _listener():
+    """A listening Unix socket in a new private folder (0700): ``(socket, path)``."""
+    import socket
+    import tempfile
+
+    path = os.path.join(tempfile.mkdtemp(prefix="ndf2hf-drawer-"), "socket")
+    sock = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+    try:
+        sock.bind(path)
+        sock.listen(16)
+    except OSError:
+        sock.close()
+        raise
+    return sock, path
+
+
 def start_early(argv: list[str]) -> None:
     """At process start: start the drawer when this command line's jobs will draw aside (a single
-    run, or a sweep on the basic launcher) and a second core is free, so its imports overlap the
-    parent's. Jobs use it when it is running (:func:`started`)."""
+    run, a sweep on the basic launcher) and a second core is free, so its imports overlap the
+    parent's; for a sweep on the parallel launcher with forked workers, one drawer per slot (the
+    workers' listening, :func:`after_fork`). Jobs use it when it is running (:func:`started`)."""
     from .cli import launcher_choice, split_argv
 
     multirun, overrides, leave = split_argv(argv)
     launcher = launcher_choice(overrides, "basic")
-    if leave or launcher != "basic" or not free_core():
+    if leave or not free_core():
         return
-    shared().start()
+    if launcher == "basic":
+        shared(warm=True).start()
+    elif multirun and launcher == "parallel" and (n := _forked_slots(overrides)) > 1:
+        shared(warm=True, workers=n - 1).start()
+
+
+def _forked_slots(overrides: list[str]) -> int:
+    """The concurrent jobs of a ``parallel`` sweep that forks its workers, else 0."""
+    from .warm_workers import forked_slots
+
+    try:
+        return forked_slots(overrides)
+    except Exception as e:  # noqa: BLE001 - the command line's check will say what is wrong
+        logger.debug("no figure drawer for this parallel sweep: %s", e)
+        return 0
 
 
 def started() -> bool:
-    """Whether :func:`start_early` started the drawer (and it still runs)."""
+    """Whether :func:`start_early` started the drawer (and it still runs), or, in a forked
+    worker, :func:`after_fork` connected it."""
     return _SHARED is not None and _SHARED.running
+
+
+def serves_forked_workers() -> bool:
+    """Whether this process's drawer has copies for a parallel sweep's forked workers."""
+    return started() and bool(_SHARED.worker_addresses)
+
+
+def after_fork(k: int) -> None:
+    """In a parallel sweep's forked worker ``k`` (0, 1, ...): a connection to its own copy of the
+    parent's drawer (none when there is none)."""
+    global _SHARED
+    if _SHARED is None:
+        return
+    addresses = _SHARED.worker_addresses if _SHARED._dead is None else []  # (no poll(): not our child)
+    _SHARED.forget()
+    _SHARED = FigureDrawer.client(addresses[k]) if k < len(addresses) else None
 
 
 def close_shared() -> None:
@@ -213,19 +349,31 @@ def close_shared() -> None:
 
 
 # --- child side -----------------------------------------------------------------------------------
-def serve(stdin=None, stdout=None) -> int:
-    """Draw each request line of ``stdin`` and answer ``{"id": i}`` (or with ``"error"``) on ``stdout``."""
-    import signal
+def warm_figures() -> None:
+    """Draw the per-run figures once to nowhere, as a synthesis job draws them (an NDF with its
+    caption and a title; a surface alone and beside a reference): their kept
+    layouts, fonts and glyphs are then ready for the first job's, which a started-early drawer
+    would otherwise build while that job waits (about 0.3-0.5 s here)."""
+    import numpy as np
 
-    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C reaches the whole group; the parent decides
-    stdin = sys.stdin if stdin is None else stdin
-    stdout = sys.stdout if stdout is None else stdout
     from . import plotting
-    from .cli import release_gc
+    from .figure_requests import BinnedNDF
 
-    release_gc()  # matplotlib is in (held since this process began, see __main__)
+    rng = np.random.default_rng(0)
+    h, ref = rng.normal(size=(8, 8)), rng.normal(size=(8, 8))
+    values = rng.random((9, 1))
+    ndf = BinnedNDF(np.linspace(0.0, 90.0, 10), np.array([0.0, 360.0]), values / values.sum())  # not the core's
+    for caption in (None, plotting.GGX_CAPTION):  # the two a job's NDF figure may have ("auto")
+        plotting.write_ndf_png(os.devnull, ndf, ndf, mse=0.5, title="warm", caption=caption)
+    plotting.write_heightfield_3d_png(os.devnull, h)
+    plotting.write_heightfield_3d_png(os.devnull, h, reference=ref)
 
-    for line in stdin:  # until the parent closes it (or stops this process)
+
+def _draw_lines(lines, out) -> None:
+    """Draw each request line of ``lines``, answering ``{"id": i}`` (or with ``"error"``) on ``out``."""
+    from . import plotting
+
+    for line in lines:
         if not line.strip():
             continue
         i, err = None, None
@@ -233,11 +381,65 @@ def serve(stdin=None, stdout=None) -> int:
             msg = json.loads(line)
             i = int(msg["id"])
             plotting.draw_request(msg["request"])
-        except Exception as e:  # noqa: BLE001 - answered; the parent draws it itself
+        except Exception as e:  # noqa: BLE001 - answered; the asking process draws it itself
             err = f"{type(e).__name__}: {e}"
         if i is not None:
-            stdout.write(json.dumps({"id": i, "error": err}) + "\n")
-            stdout.flush()
+            out.write(json.dumps({"id": i, "error": err}) + "\n")
+            out.flush()
+
+
+def _serve_worker(listener, drawer_pid: int) -> None:
+    """A forked copy of the drawer: the connections of one parallel-sweep worker, one after
+    another, until the drawer it was forked from is gone."""
+    listener.settimeout(0.2)
+    while os.getppid() == drawer_pid:
+        try:
+            conn, _ = listener.accept()
+        except TimeoutError:
+            continue
+        except OSError:
+            return
+        conn.settimeout(None)
+        with conn, conn.makefile("r", encoding="utf-8") as lines, conn.makefile("w", encoding="utf-8") as out:
+            try:
+                _draw_lines(lines, out)
+            except OSError:  # that worker is gone
+                pass
+
+
+def serve(stdin=None, stdout=None, listeners=(), warm: bool = False) -> int:
+    """Draw each request line of ``stdin`` and answer ``{"id": i}`` (or with ``"error"``) on
+    ``stdout``, until ``stdin`` closes. ``warm``: :func:`warm_figures` first. ``listeners``
+    (listening sockets, one per forked worker of a parallel sweep): once warm, a copy of this
+    process is forked for each, serving that worker's connection (:func:`_serve_worker`)."""
+    import signal
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C reaches the whole group; the parent decides
+    stdin = sys.stdin if stdin is None else stdin
+    stdout = sys.stdout if stdout is None else stdout
+    from . import plotting  # noqa: F401 - matplotlib, before any figure request
+    from .cli import release_gc
+
+    release_gc()  # matplotlib is in (held since this process began, see __main__)
+    if warm:
+        try:
+            warm_figures()
+        except Exception as e:  # noqa: BLE001 - only speed depends on it
+            logger.warning("could not warm the figures: %s: %s", type(e).__name__, e)
+    for k, listener in enumerate(listeners):  # no thread runs here: forking is safe
+        if os.fork() == 0:
+            code = 0
+            try:
+                for j, other in enumerate(listeners):
+                    if j != k:
+                        other.close()
+                _serve_worker(listener, os.getppid())
+            except BaseException:  # noqa: BLE001 - the worker draws what is left itself
+                code = 1
+            finally:
+                os._exit(code)
+        listener.close()
+    _draw_lines(stdin, stdout)
     return 0
 
 
@@ -246,4 +448,10 @@ if __name__ == "__main__":
 
     hold_gc()
     logging.basicConfig(level=logging.WARNING, format="[figure drawer] %(levelname)s %(message)s")
-    sys.exit(serve())
+    _listeners = []
+    if "--listen-fds" in sys.argv:
+        import socket
+
+        _fds = sys.argv[sys.argv.index("--listen-fds") + 1]
+        _listeners = [socket.socket(fileno=int(fd)) for fd in _fds.split(",")]
+    sys.exit(serve(listeners=_listeners, warm="--warm" in sys.argv))

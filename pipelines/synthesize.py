@@ -199,7 +199,7 @@ def run_job(conf: SynthesizeConfig, ctx: JobContext) -> float:
             if resume_state is not None:
                 kwargs["resume"] = {k: v for k, v in resume_state.items() if k != "iteration"}
             result, _ = solve_and_record(job, rec, monitor=monitor, progress=progress,
-                                         figures_aside=ctx.figures_aside, **kwargs)
+                                         figures_aside=draws_aside(c, ctx), **kwargs)
             if ctx.hydra_dir is not None and Path(ctx.hydra_dir).is_dir():
                 rec.log_files(sorted(Path(ctx.hydra_dir).iterdir()), artifact_path="hydra")
             if result.status == "interrupted":
@@ -232,6 +232,22 @@ def run_job(conf: SynthesizeConfig, ctx: JobContext) -> float:
     logger.info("best MSE %.6g (initial %.6g) after %d iterations in %.2f s (%s)", result.loss,
                 result.initial_loss, result.n_iters, result.wall_time_s, result.message)
     return float(result.loss)
+
+
+def draws_aside(conf: SynthesizeConfig, ctx: JobContext) -> bool:
+    """Whether this job's figures go to the figure drawer (:mod:`pipelines.figure_drawer`). On a
+    sequential sweep the drawer has a core of its own; beside a parallel sweep's jobs
+    (``drawer_shares_cores``) it takes CPU from the other jobs' solves, so a job whose work a time
+    budget sets (``time_budget_s``) draws its own figures: the drawer would cut the moves those
+    solves make in their budget. There the drawer is used only where it runs (a forked worker
+    connected to it)."""
+    from . import figure_drawer
+
+    if not ctx.figures_aside:
+        return False
+    if not (ctx.sweep or {}).get("drawer_shares_cores"):
+        return True
+    return conf.time_budget_s is None and figure_drawer.started()
 
 
 def _relaunch(client, exp_id: str, job: Job, ctx: JobContext):

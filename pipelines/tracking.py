@@ -642,7 +642,7 @@ class TrackingCallback(Callback):
         info = {"sweep_id": sweep_id, "parent_run_id": run_id, "tracking_uri": uri,
                 "experiment": experiment, "experiment_id": exp_id, "sweep_dir": str(sweep_dir),
                 "swept_keys": swept_keys(overrides), "threads_per_job": threads_per_job(config),
-                "figures_aside": figures_aside(config),
+                "figures_aside": figures_aside(config), "drawer_shares_cores": drawer_shares_cores(config),
                 "n_jobs_launched": n_sweep_jobs(config)}
         (sweep_dir / SWEEP_FILE).write_text(json.dumps(info, indent=2), encoding="utf-8")
         _OPEN_SWEEPS[run_id] = info
@@ -675,11 +675,24 @@ def n_sweep_jobs(config: DictConfig) -> int | None:
 
 def figures_aside(config: DictConfig) -> bool:
     """Whether a sweep's jobs draw their figures in a second process (:mod:`pipelines.figure_drawer`):
-    on Hydra's basic launcher (jobs one after another) with a second core free for it."""
+    on Hydra's basic launcher (jobs one after another) with a second core free for it, or on the
+    parallel launcher when the drawer listens for its forked workers (:func:`drawer_shares_cores`)."""
     from .figure_drawer import free_core
 
     target = str(OmegaConf.select(config, "hydra.launcher._target_") or "")
-    return target.endswith("BasicLauncher") and free_core()
+    return (target.endswith("BasicLauncher") and free_core()) or drawer_shares_cores(config)
+
+
+def drawer_shares_cores(config: DictConfig) -> bool:
+    """Whether a sweep's figure drawers run beside jobs on every core: the parallel launcher's
+    forked workers connect to the drawers :func:`pipelines.figure_drawer.start_early` started for
+    them. Its jobs then draw aside only when no time budget sets their work
+    (:func:`pipelines.synthesize.draws_aside`)."""
+    from . import figure_drawer
+
+    target = str(OmegaConf.select(config, "hydra.launcher._target_") or "")
+    return (target.endswith(".ParallelLauncher") and str(OmegaConf.select(config, "hydra.launcher.start")) == "fork"
+            and figure_drawer.serves_forked_workers())
 
 
 def threads_per_job(config: DictConfig) -> int | None:

@@ -88,6 +88,23 @@ def parallel_workers(overrides: list[str]) -> int | None:
     return n if check_start(args["start"]) == "spawn" else 0
 
 
+def forked_slots(overrides: list[str]) -> int:
+    """The concurrent jobs of a ``parallel`` sweep whose workers are forked (``start=fork``), or
+    0 when this command line's sweep has no forked workers (another launcher, ``spawn``, one job
+    at a time, options that cannot be known here)."""
+    from .cli import launcher_choice
+
+    if launcher_choice(overrides) != _PARALLEL:
+        return 0
+    from hydra_plugins.ndf2hf_launcher.parallel_launcher import ParallelLauncherConf, check_start, resolve_n_jobs
+
+    args = _launcher_values(overrides, ParallelLauncherConf, _PARALLEL)
+    if args is None or check_start(args["start"]) != "fork":
+        return 0
+    n = resolve_n_jobs(args["n_jobs"])
+    return n if n > 1 else 0
+
+
 def start(argv: list[str]) -> None:
     """Start the workers of a ``-m`` sweep on the ``parallel`` or ``joblib`` launcher, and have
     them import the pipeline (else nothing). Raises ``LauncherOptionError`` (a ValueError, one

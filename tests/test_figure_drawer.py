@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import os
 import signal
+import sys
 import time
 
 import matplotlib.image as mpimg
@@ -238,3 +239,148 @@ def test_a_single_run_draws_every_figure_aside_and_never_imports_matplotlib(tmp_
     names = {a.path for a in store.client().list_artifacts(run.info.run_id)}
     assert {"ndf.png", "heightfield_3d.png", "masking.png", "g2.png", "masking.csv"} <= names
     assert run.info.status == "FINISHED"
+
+
+# --- a parallel sweep's forked workers share the parent's drawer ----------------------------------
+def _draw_in_a_forked_worker(d_str):
+    """In a forked worker (ForkedWorkers' job function): one batch through this process's drawer."""
+    from pathlib import Path
+
+    from pipelines import figure_drawer
+
+    batch = figure_drawer.shared().submit(_requests(Path(d_str), f"worker{os.getpid()}"))
+    paths = batch.wait()
+    return [str(p) for p in paths], batch.drawn_here, figure_drawer.shared().address
+
+
+def test_a_forked_worker_draws_through_its_own_copy_of_the_parents_drawer(tmp_path, monkeypatch):
+    from hydra_plugins.ndf2hf_launcher.forked_workers import ForkedWorkers
+    from pipelines import figure_drawer
+
+    here = _requests(tmp_path, "here")
+    for r in here:
+        plotting.draw_request(r)
+    drawer = FigureDrawer(workers=1, warm=True)
+    monkeypatch.setattr(figure_drawer, "_SHARED", drawer)
+    drawer.start()
+    (address,) = drawer.worker_addresses
+    folder = os.path.dirname(address)
+    assert os.stat(folder).st_mode & 0o777 == 0o700  # the socket's folder is private
+    assert drawer._reader is None  # no thread at the fork: the reader starts with the first figure
+    workers = ForkedWorkers(1, lambda idx, overrides: _draw_in_a_forked_worker(overrides[0]))
+    try:
+        mine = drawer.submit(_requests(tmp_path, "parent"))
+        paths, drawn_here, worker_address = workers.run(0, 0, [str(tmp_path)])
+        mine.wait()
+    finally:
+        workers.release()
+        figure_drawer.close_shared()
+    assert drawn_here == 0 and mine.drawn_here == 0  # drawn by the drawer and its copy, not here
+    assert worker_address == address
+    assert drawer._proc.poll() is not None and not os.path.exists(folder)  # stopped, the socket removed
+    for kind in ("ndf", "h3d"):
+        worker_png = next(p for p in paths if os.path.basename(p).startswith(kind))
+        assert _same_pixels(tmp_path / f"{kind}_here.png", worker_png)
+        assert _same_pixels(tmp_path / f"{kind}_here.png", tmp_path / f"{kind}_parent.png")
+
+
+def test_the_workers_copy_leaves_with_the_drawer(tmp_path):
+    drawer = FigureDrawer(workers=1)
+    drawer.start()
+    drawer.submit(_requests(tmp_path, "x")).wait()  # warm and forked by now
+    copies = [int(pid) for pid in open(f"/proc/{drawer._proc.pid}/task/{drawer._proc.pid}/children").read().split()]
+    assert len(copies) == 1
+    drawer.close()
+    deadline = time.monotonic() + 10
+    while time.monotonic() < deadline and os.path.exists(f"/proc/{copies[0]}"):
+        time.sleep(0.05)
+    status = open(f"/proc/{copies[0]}/status").read() if os.path.exists(f"/proc/{copies[0]}") else "gone"
+    assert status == "gone" or "zombie" in status, status
+
+
+def test_a_forked_worker_draws_itself_when_its_drawer_is_gone(tmp_path, monkeypatch):
+    from hydra_plugins.ndf2hf_launcher.forked_workers import ForkedWorkers
+    from pipelines import figure_drawer
+
+    drawer = FigureDrawer(workers=1)
+    monkeypatch.setattr(figure_drawer, "_SHARED", drawer)
+    drawer.start()
+    (address,) = drawer.worker_addresses
+    os.kill(drawer._proc.pid, signal.SIGKILL)
+    drawer._proc.wait()
+    deadline = time.monotonic() + 10
+    while time.monotonic() < deadline:  # its copy (if it was forked yet) leaves too
+        try:
+            import socket
+
+            with socket.socket(socket.AF_UNIX) as probe:
+                probe.connect(address)
+        except OSError:
+            break
+        time.sleep(0.05)
+    workers = ForkedWorkers(1, lambda idx, overrides: _draw_in_a_forked_worker(overrides[0]))
+    try:
+        paths, drawn_here, _ = workers.run(0, 0, [str(tmp_path)])
+    finally:
+        workers.release()
+        figure_drawer.close_shared()
+    assert drawn_here == 2 and all(os.path.getsize(p) > 0 for p in paths)  # nothing lost but speed
+
+
+def test_a_job_draws_aside_beside_a_parallel_sweeps_jobs_only_without_a_time_budget(tmp_path, monkeypatch):
+    from pipelines import figure_drawer, synthesize
+    from pipelines.config import SynthesizeConfig
+
+    untimed, timed = SynthesizeConfig(), SynthesizeConfig(time_budget_s=1.5)
+    serial = synthesize.JobContext(out_dir=tmp_path, multirun=True, figures_aside=True, sweep={"figures_aside": True})
+    shared = synthesize.JobContext(out_dir=tmp_path, multirun=True, figures_aside=True,
+                                   sweep={"figures_aside": True, "drawer_shares_cores": True})
+    monkeypatch.setattr(figure_drawer, "started", lambda: True)
+    assert synthesize.draws_aside(untimed, serial) and synthesize.draws_aside(timed, serial)  # a core of its own
+    assert synthesize.draws_aside(untimed, shared) and not synthesize.draws_aside(timed, shared)
+    monkeypatch.setattr(figure_drawer, "started", lambda: False)  # a loky worker: no drawer there
+    assert not synthesize.draws_aside(untimed, shared)
+    assert not synthesize.draws_aside(untimed, synthesize.JobContext(out_dir=tmp_path))
+
+
+SWEEP_PROCESS = """
+import os, sys
+from pipelines import synthesize
+log = sys.argv.pop(1)
+_run_job = synthesize.run_job
+
+def run_job(conf, ctx):  # after each job, in whichever process ran it: was matplotlib needed there?
+    try:
+        return _run_job(conf, ctx)
+    finally:
+        with open(log, "a") as f:
+            f.write(f"{os.getpid()} {'matplotlib' in sys.modules}\\n")
+
+synthesize.run_job = run_job
+sys.argv = ["pipelines.synthesize", *sys.argv[1:]]
+synthesize.main()
+"""
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("budget", [None, 0.3])
+def test_a_parallel_sweeps_figures_go_to_the_drawer_unless_a_time_budget_sets_the_work(tmp_path, budget):
+    """hydra/launcher=parallel with forked workers: untimed jobs send their figures to the drawer
+    started with the command (neither slot imports matplotlib); time-budgeted ones draw their own,
+    so the drawer takes no CPU from the other slot's timed solve. Every run FINISHED with its figures."""
+    from pipeline_support import Store
+
+    store = Store(tmp_path)
+    log = tmp_path / "jobs.txt"
+    work = ["iterations=1000000000", f"time_budget_s={budget}"] if budget else ["iterations=300"]
+    p = store.run_code(SWEEP_PROCESS, str(log), "-m", "hydra/launcher=parallel", "hydra.launcher.verbose=1",
+                       "seed=0,1,2,3", *work, *store.cli_args(), "progress=false")
+    assert p.returncode == 0, p.stderr
+    jobs = [line.split() for line in log.read_text().splitlines()]
+    assert len(jobs) == 4 and len({pid for pid, _ in jobs}) == 2, jobs  # the parent and its forked worker
+    assert {imported for _, imported in jobs} == {"True" if budget else "False"}, jobs
+    runs = [r for r in store.runs() if r.data.tags.get("ndf2hf.kind") == "synthesize"]
+    assert len(runs) == 4 and {r.info.status for r in runs} == {"FINISHED"}
+    for r in runs:
+        names = {a.path for a in store.client().list_artifacts(r.info.run_id)}
+        assert {"ndf.png", "heightfield_3d.png", "heightfield.npy", "history.csv"} <= names, names

@@ -9,8 +9,8 @@ over a pipe (``(idx, overrides)``, pickled by the parent) and sends back the job
 
 Forking is only done when it is safe (:func:`fork_unsafe`): POSIX, and no thread but the main
 one (a lock held by another thread at the fork would stay held in the child). The child never
-uses the parent's store connections or HTTP sessions (:func:`pipelines.tracking.before_fork`,
-:func:`~pipelines.tracking.after_fork`),
+uses the parent's store connections, HTTP sessions or figure drawers (:func:`pipelines.tracking.before_fork`,
+:func:`~pipelines.tracking.after_fork`, :func:`pipelines.figure_drawer.after_fork`),
 SIGTERM has its default action again (a job installs its own), and the child ends with
 ``os._exit`` once its pipe closes: the parent's exit handlers (its sweep's end among them) never
 run there.
@@ -56,13 +56,13 @@ class ForkedWorkers:
                 pass
         self._children: list[tuple[int, object, object]] = []  # (pid, to the child, from the child)
         try:
-            for _ in range(n):
-                self._children.append(self._fork(run))
+            for k in range(n):
+                self._children.append(self._fork(run, k))
         except BaseException:
             self.release()
             raise
 
-    def _fork(self, run):
+    def _fork(self, run, k: int):
         job_r, job_w = os.pipe()
         ret_r, ret_w = os.pipe()
         pid = os.fork()
@@ -74,7 +74,7 @@ class ForkedWorkers:
                     from_child.close()
                 os.close(job_w)
                 os.close(ret_r)
-                code = _serve(os.fdopen(job_r, "rb"), os.fdopen(ret_w, "wb"), run)
+                code = _serve(os.fdopen(job_r, "rb"), os.fdopen(ret_w, "wb"), run, k)
             finally:
                 from pipelines.cli import exit_now
 
@@ -143,17 +143,27 @@ def _signal(pid: int, sig: int) -> None:
         pass
 
 
-def _serve(jobs, answers, run) -> int:
-    """The child's loop: a job per message, its answer back; 0 once the parent closes the pipe."""
+def _serve(jobs, answers, run, k: int) -> int:
+    """Worker ``k``'s loop: a job per message, its answer back; 0 once the parent closes the pipe."""
     import random
 
-    import cloudpickle
-
-    from pipelines import tracking
+    from pipelines import figure_drawer, tracking
+    from pipelines.recorder import finish_deferred
 
     signal.signal(signal.SIGTERM, signal.SIG_DFL)  # as in a fresh worker (a job installs its own)
     random.seed()
     tracking.after_fork()
+    figure_drawer.after_fork(k)  # its own figure drawer, if the command started one for it
+    try:
+        return _serve_jobs(jobs, answers, run)
+    finally:  # interrupted or not: the runs whose figures the drawer was drawing end recorded
+        finish_deferred(block=True)
+        figure_drawer.close_shared()
+
+
+def _serve_jobs(jobs, answers, run) -> int:
+    import cloudpickle
+
     while True:
         try:
             idx, overrides = pickle.load(jobs)  # from the parent, over its own pipe
@@ -177,8 +187,5 @@ def _serve(jobs, answers, run) -> int:
             return 1
         if not answer[0]:
             return 130 if isinstance(answer[1], KeyboardInterrupt) else 1
-    from pipelines.recorder import finish_deferred
-
-    finish_deferred(block=True)
     logging.shutdown()
     return 0
