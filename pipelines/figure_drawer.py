@@ -291,11 +291,12 @@ def _listener():
     return sock, path
 
 
-def start_early(argv: list[str]) -> None:
+def start_early(argv: list[str], *, forked_slots: int = 0) -> None:
     """At process start: start the drawer when this command line's jobs will draw aside (a single
-    run, a sweep on the basic launcher) and a second core is free, so its imports overlap the
-    parent's; for a sweep on the parallel launcher with forked workers, one drawer per slot (the
-    workers' listening, :func:`after_fork`). Jobs use it when it is running (:func:`started`)."""
+    run, a sweep on the basic launcher, or a parallel sweep whose ``forked_slots`` concurrent
+    jobs run in this process and forked workers: then with a copy per worker, :func:`after_fork`)
+    and a second core is free, so its imports overlap the parent's. Jobs use it when it is
+    running (:func:`started`)."""
     from .cli import launcher_choice, split_argv
 
     multirun, overrides, leave = split_argv(argv)
@@ -304,19 +305,8 @@ def start_early(argv: list[str]) -> None:
         return
     if launcher == "basic":
         shared(warm=True).start()
-    elif multirun and launcher == "parallel" and (n := _forked_slots(overrides)) > 1:
-        shared(warm=True, workers=n - 1).start()
-
-
-def _forked_slots(overrides: list[str]) -> int:
-    """The concurrent jobs of a ``parallel`` sweep that forks its workers, else 0."""
-    from .warm_workers import forked_slots
-
-    try:
-        return forked_slots(overrides)
-    except Exception as e:  # noqa: BLE001 - the command line's check will say what is wrong
-        logger.debug("no figure drawer for this parallel sweep: %s", e)
-        return 0
+    elif multirun and launcher == "parallel" and forked_slots > 1:
+        shared(warm=True, workers=forked_slots - 1).start()
 
 
 def started() -> bool:

@@ -435,10 +435,11 @@ def main() -> None:
 
     try:
         warm_workers.start(sys.argv[1:])  # a parallel sweep's workers start importing now
+        slots = warm_workers.forked_sweep_slots(sys.argv[1:])
     except ValueError as e:  # the parallel launcher's n_jobs out of range
         sys.stderr.write(f"{PROG}: error: {e}\n")
         sys.exit(EXIT_CONFIG)
-    figure_drawer.start_early(sys.argv[1:])  # else the figure drawer, on the second core
+    figure_drawer.start_early(sys.argv[1:], forked_slots=slots)  # the figure drawer, on the second core
     try:
         guard("config", PROG, check=check_job, store=check_stores)
     except SystemExit:

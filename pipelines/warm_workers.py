@@ -105,6 +105,25 @@ def forked_slots(overrides: list[str]) -> int:
     return n if n > 1 else 0
 
 
+def forked_sweep_slots(argv: list[str]) -> int:
+    """:func:`forked_slots` of a ``-m`` command line (0 for anything else). Raises
+    ``LauncherOptionError`` for a ``parallel`` option out of range."""
+    from hydra_plugins.ndf2hf_launcher.parallel_launcher import LauncherOptionError
+
+    from .cli import split_argv
+
+    multirun, overrides, leave = split_argv(argv)
+    if not multirun or leave:
+        return 0
+    try:
+        return forked_slots(overrides)
+    except LauncherOptionError:
+        raise
+    except Exception as e:  # noqa: BLE001 - the guard will say what is wrong
+        logger.debug("no forked slots known: %s", e)
+        return 0
+
+
 def start(argv: list[str]) -> None:
     """Start the workers of a ``-m`` sweep on the ``parallel`` or ``joblib`` launcher, and have
     them import the pipeline (else nothing). Raises ``LauncherOptionError`` (a ValueError, one

@@ -257,6 +257,21 @@ def test_warm_up_starts_the_parallel_launchers_workers(overrides, n_workers):
     assert joblib_arguments(overrides) is None
 
 
+@pytest.mark.parametrize("argv,slots", [(["-m", "hydra/launcher=parallel"], 2),
+                                        (["-m", "hydra/launcher=parallel", "hydra.launcher.n_jobs=3"], 3),
+                                        (["-m", "hydra/launcher=parallel", "hydra.launcher.n_jobs=1"], 0),
+                                        (["-m", "hydra/launcher=parallel", SPAWN], 0),
+                                        (["-m", "hydra/launcher=parallel", "hydra.launcher.n_jobs=2,3"], 0),
+                                        (["hydra/launcher=parallel"], 0),  # not a sweep
+                                        (["-m", "seed=1,2"], 0)])
+def test_the_figure_drawer_gets_a_copy_per_forked_worker(argv, slots):
+    """A -m sweep on the parallel launcher with forked workers (start=fork, the default, n_jobs > 1)
+    has n_jobs slots, each with its own figure drawer (pipelines.figure_drawer.start_early)."""
+    from pipelines.warm_workers import forked_sweep_slots
+
+    assert forked_sweep_slots(argv) == slots
+
+
 @pytest.mark.parametrize("option,says", [("n_jobs=0", "n_jobs must be a positive number of jobs or -1"),
                                          ("n_jobs=two", "hydra.launcher.n_jobs"),
                                          ("start=thread", "hydra.launcher.start must be one of ['fork', 'spawn']")])
