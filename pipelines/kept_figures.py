@@ -84,6 +84,59 @@ def draw(fig: Figure, path: os.PathLike | str, dpi: int) -> None:
     write_png(fig, path, dpi)
 
 
+class Frame:
+    """A kept figure drawn whole once per ``key`` without the artists that change per call, which
+    are then drawn over a copy of it: the 3-D figure's axes, panes, ticks, titles and colour bar
+    stay while its scale and titles do, and only its surfaces are drawn per run.
+
+    A full draw, pixel for pixel, when the changing artists are drawn last in a full draw too: a
+    3-D axes draws its panes and axes first and its collections over them (their ``zorder``
+    follows the axes'), and the collections of different axes do not overlap."""
+
+    #: Frames kept per figure (the scales a sweep's surfaces fall on; about 2 MB each).
+    MAX_FRAMES = 8
+
+    def __init__(self, fig: Figure) -> None:
+        from collections import OrderedDict
+
+        self.fig = fig
+        self._frames: OrderedDict = OrderedDict()  # (dpi, key) -> the frame's pixels, newest last
+        self.frames_drawn = 0  # how often a frame itself was drawn (the other calls reused one)
+
+    def write(self, path: os.PathLike | str, dpi: int, *, key: Hashable, changing: Iterable) -> None:
+        """Draw the figure and write it to ``path`` (:func:`write_png`): the frame for ``key``
+        (drawn now unless one of the last :data:`MAX_FRAMES` keys), then ``changing`` over it
+        (3-D collections are projected first, as their axes' draw does)."""
+        fig, canvas = self.fig, self.fig.canvas
+        changing = list(changing)
+        for a in changing:
+            a.set_animated(True)
+        if fig.dpi != dpi:
+            fig.set_dpi(dpi)
+        k = (dpi, key)
+        if k in self._frames:
+            self._frames.move_to_end(k)
+            for ax in fig.axes:  # a 3-D axes' box and projection for this scale, as its draw sets them
+                if hasattr(ax, "get_proj"):
+                    ax._unstale_viewLim()
+                    ax.apply_aspect()
+                    ax.M = ax.get_proj()
+                    ax.invM = np.linalg.inv(ax.M)
+        else:
+            canvas.draw()  # not saving: the animated artists are left out
+            self._frames[k] = canvas.copy_from_bbox(fig.bbox)
+            while len(self._frames) > self.MAX_FRAMES:
+                self._frames.popitem(last=False)
+            self.frames_drawn += 1
+        canvas.restore_region(self._frames[k])
+        renderer = canvas.get_renderer()
+        for a in changing:
+            if hasattr(a, "do_3d_projection"):
+                a.do_3d_projection()
+            a.draw(renderer)
+        write_png(fig, path, dpi)
+
+
 class Backdrop:
     """A kept figure whose unchanging part is drawn once.
 

@@ -114,8 +114,8 @@ def write_heightfield_3d_png(path: os.PathLike | str, h, *, reference=None, titl
     n = 1 if reference is None else 2
     with kept_figures.LOCK:
         layout = kept_figures.kept(("3d", n, unit), lambda new: _heightfield_3d_layout(new, n, unit))
-        _heightfield_3d_data(layout, h, reference, title, reference_title, dx, exaggeration)
-        kept_figures.draw(layout.fig, path, dpi)
+        frame = _heightfield_3d_data(layout, h, reference, title, reference_title, dx, exaggeration)
+        layout.frame.write(path, dpi, key=frame, changing=[c for ax in layout.axes for c in ax.collections])
 
 
 # --- the per-run figures drawn from requests (pipelines.figure_requests), here or in a second process
@@ -314,13 +314,25 @@ def _nice_exaggeration(lateral: float, zrange: float, min_ratio: float = 0.2) ->
     return float(10 * k)
 
 
+#: Ticks on the z axis of a 3-D panel.
+Z_NBINS = 3
+#: The z limits of the 3-D panels are the nearest outside ticks of a finer locator with this many
+#: bins (:func:`shared_scale`): round numbers, a little headroom, few distinct scales in a sweep.
+Z_LIMIT_NBINS = 6
+
+
 def shared_scale(fields: Sequence, *, dx: float = 1.0, exaggeration: float | None = None):
-    """``(zlim, exaggeration)`` common to several heightfields (as drawn, i.e. cropped)."""
+    """``(zlim, exaggeration)`` common to several heightfields (as drawn, i.e. cropped): ``zlim``
+    round numbers (:data:`Z_LIMIT_NBINS`) just outside their heights, so the surfaces of a sweep mostly
+    share one frame (:func:`write_heightfield_3d_png` then draws only the surfaces anew)."""
     crops = [_crop(h)[0] for h in fields]
     lo = min(float(c.min()) for c in crops)
     hi = max(float(c.max()) for c in crops)
     if not hi > lo:
         hi = lo + 1.0
+    ticks = matplotlib.ticker.MaxNLocator(Z_LIMIT_NBINS).tick_values(lo, hi)  # a locator of no axis
+    below, above = ticks[ticks <= lo], ticks[ticks >= hi]
+    lo, hi = float(below.max()) if below.size else lo, float(above.min()) if above.size else hi
     lateral = max(max(c.shape) for c in crops) * dx
     ex = _nice_exaggeration(lateral, hi - lo) if exaggeration is None else float(exaggeration)
     return (lo, hi), ex
@@ -334,7 +346,7 @@ def _surface_axes(ax, unit: str = "", zlabel: bool = True) -> None:
     if zlabel:
         ax.set_zlabel(f"height ({u})", fontsize=8, labelpad=-2)
     ax.tick_params(labelsize=7, pad=0)
-    ax.zaxis.set_major_locator(matplotlib.ticker.MaxNLocator(3))
+    ax.zaxis.set_major_locator(matplotlib.ticker.MaxNLocator(Z_NBINS))  # one per axis: a locator knows its axis
     ax.view_init(elev=35, azim=-60)
 
 
@@ -386,6 +398,7 @@ class _Surfaces3D:
     axes: list
     bar: object  # the colour bar's image (:func:`_height_bar`)
     note: object
+    frame: object  # all but the surfaces, drawn once per scale and titles (:class:`kept_figures.Frame`)
 
 
 def _height_bar(cax, label: str):
@@ -419,10 +432,11 @@ def _heightfield_3d_layout(new_figure, n_panels: int, unit: str) -> _Surfaces3D:
         _surface_axes(ax, unit, zlabel=i == 0)
     cax = fig.add_axes((right + 0.45 / width, 0.2, 0.12 / width, 0.6))
     bar = _height_bar(cax, f"height ({_unit(unit)})")
-    return _Surfaces3D(fig, axes, bar, fig.text(0.01, 0.98, "", fontsize=8, va="top"))
+    return _Surfaces3D(fig, axes, bar, fig.text(0.01, 0.98, "", fontsize=8, va="top"), kept_figures.Frame(fig))
 
 
-def _heightfield_3d_data(layout: _Surfaces3D, h, reference, title, reference_title, dx, exaggeration) -> None:
+def _heightfield_3d_data(layout: _Surfaces3D, h, reference, title, reference_title, dx, exaggeration) -> tuple:
+    """Draw the panels' data into ``layout``; returns what its frame depends on (scale, shapes, titles)."""
     panels = [(reference, reference_title)] if reference is not None else []
     panels.append((h, title))
     zlim, ex = shared_scale([p for p, _ in panels], dx=dx, exaggeration=exaggeration)
@@ -430,6 +444,7 @@ def _heightfield_3d_data(layout: _Surfaces3D, h, reference, title, reference_tit
         _surface_data(ax, a, t, dx, zlim, ex)
     _set_height_bar(layout.bar, zlim)
     layout.note.set_text(_aspect_note(ex))
+    return zlim, ex, float(dx), tuple((np.shape(a), ax.get_title()) for ax, (a, _) in zip(layout.axes, panels))
 
 
 def plot_grid_3d(fields: Sequence[tuple[np.ndarray, str]], *, dx: float = 1.0, ncols: int = 3,

@@ -52,6 +52,35 @@ def test_kept_3d_figure_draws_what_a_fresh_one_draws(tmp_path, with_reference):
         assert _same_pixels(tmp_path / f"fresh{i}.png", tmp_path / f"kept{i}.png"), i
 
 
+def test_a_kept_3d_frame_is_drawn_once_per_scale_and_reused_pixel_for_pixel(tmp_path):
+    """Surfaces on one scale share the figure's frame (axes, ticks, titles, colour bar), drawn
+    once; a scale seen a few runs ago reuses its frame too. Each is still the fresh figure."""
+    from pipelines import kept_figures
+
+    a, b = _fields()[:2]
+    ref = 0.5 * a
+    plotting.write_heightfield_3d_png(tmp_path / "warm.png", a, reference=ref)  # the layout exists now
+    frame = kept_figures._KEPT[("3d", 2, "")].frame
+    # a and 0.99 a fall on one scale; 3 a on another; then back to the first
+    runs = [a, 0.99 * a, 3.0 * a, 0.98 * a]
+    scales = [plotting.shared_scale([ref, h]) for h in runs]
+    assert scales[0] == scales[1] == scales[3] != scales[2]
+    before = frame.frames_drawn
+    for i, h in enumerate(runs):
+        plotting.save(plotting.plot_heightfield_3d(h, reference=ref), tmp_path / f"fresh{i}.png")
+        plotting.write_heightfield_3d_png(tmp_path / f"kept{i}.png", h, reference=ref)
+        assert _same_pixels(tmp_path / f"fresh{i}.png", tmp_path / f"kept{i}.png"), i
+    assert frame.frames_drawn - before == 1  # the new scale's only (a's was drawn warming)
+
+
+def test_3d_scales_are_round_numbers_around_the_heights():
+    lo_hi, ex = plotting.shared_scale([np.array([[-0.84, 0.6], [0.1, 0.2]])])
+    assert lo_hi == (-1.0, 0.75) and ex == 1.0  # steps of 0.25 (6 bins) just outside the heights
+    assert plotting.shared_scale([np.array([[-0.81, 0.52]])])[0] == (-1.0, 0.75)  # so runs share a scale
+    (lo, hi), _ = plotting.shared_scale([np.full((2, 2), 3.0)])
+    assert lo <= 3.0 < hi  # a flat field still gets a range
+
+
 def test_kept_figures_differ_when_the_data_do(tmp_path):
     """The equality above is not vacuous: two surfaces give two different pictures."""
     a, b = _fields()[:2]
