@@ -330,11 +330,11 @@ def shared_scale(fields: Sequence, *, dx: float = 1.0, exaggeration: float | Non
     hi = max(float(c.max()) for c in crops)
     if not hi > lo:
         hi = lo + 1.0
+    lateral = max(max(c.shape) for c in crops) * dx
+    ex = _nice_exaggeration(lateral, hi - lo) if exaggeration is None else float(exaggeration)  # of the heights
     ticks = matplotlib.ticker.MaxNLocator(Z_LIMIT_NBINS).tick_values(lo, hi)  # a locator of no axis
     below, above = ticks[ticks <= lo], ticks[ticks >= hi]
     lo, hi = float(below.max()) if below.size else lo, float(above.min()) if above.size else hi
-    lateral = max(max(c.shape) for c in crops) * dx
-    ex = _nice_exaggeration(lateral, hi - lo) if exaggeration is None else float(exaggeration)
     return (lo, hi), ex
 
 
@@ -408,6 +408,7 @@ def _height_bar(cax, label: str):
     im = cax.imshow(np.linspace(0.0, 1.0, 256)[:, None], cmap=HEIGHT_CMAP, vmin=0.0, vmax=1.0, origin="lower",
                     aspect="auto", interpolation="nearest", extent=(0.0, 1.0, 0.0, 1.0))
     cax.set_xticks([])
+    cax.yaxis.set_major_locator(matplotlib.ticker.MaxNLocator(nbins=6, steps=[1, 2, 5, 10]))  # short labels
     cax.yaxis.tick_right()
     cax.yaxis.set_label_position("right")
     cax.set_ylabel(label)
