@@ -60,5 +60,6 @@ def main() -> None:
         print(f"| {name} | {ms['reused'][0]:.0f} / {ms['reused'][1]:.0f} | {ms['whole'][0]:.0f} / {ms['whole'][1]:.0f} "
               f"| {reused_drawn} of {len(fields)} |")
 
+
 if __name__ == "__main__":
     main()

@@ -83,7 +83,6 @@ class FigureDrawer:
         self._workers = workers  # the child forks a warm copy listening for each (a parallel sweep's)
         self.worker_addresses: list[str] = []  # their sockets, worker k's at k
         self.address = address  # a client's: the socket it connects to at its first figure
-        self._client = address is not None
         self._sock = None
         self._out = self._in = None  # where requests go, where answers come from
         self._reader: threading.Thread | None = None
@@ -91,6 +90,11 @@ class FigureDrawer:
         self._answers: dict[int, str | None] = {}  # id -> None (written) or the error
         self._next = 0
         self._dead: str | None = None
+
+    @property
+    def _client(self) -> bool:
+        """A connection to a running child (a forked worker's), not the child's owner."""
+        return self.address is not None
 
     @classmethod
     def client(cls, address: str) -> "FigureDrawer":

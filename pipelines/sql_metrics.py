@@ -7,8 +7,9 @@ with one executemany and brings the run's latest values up to date through MLflo
 ``_update_latest_metrics_if_necessary``, given only the newest record of each key (what it would
 keep of the whole batch): 20-30 ms for the same 600 points, in one transaction.
 
-It uses the store's private parts (``ManagedSessionMaker``, ``_get_run``, ``_check_run_is_active``,
-``_update_latest_metrics_if_necessary``, ``SqlMetric``). When any of them is missing (another
+It uses the store's own parts (``ManagedSessionMaker``, ``_get_run``, ``_check_run_is_active``,
+``_update_latest_metrics_if_necessary``, ``sanitize_metric_value``, ``SqlMetric``), private ones
+among them. When any of them is missing (another
 MLflow), when the client's store is not a SQL store (a tracking server: REST), or when the rows
 clash with ones already stored (the same key, step, timestamp and value: the transaction is rolled
 back whole), it returns False and the caller sends the batch through ``log_batch`` as before.
@@ -18,7 +19,6 @@ Metrics bound to a logged model (``model_id``) are never taken here.
 from __future__ import annotations
 
 import logging
-import math
 from typing import Sequence
 
 logger = logging.getLogger(__name__)
@@ -33,17 +33,9 @@ def sql_store(client):
     store = getattr(getattr(client, "_tracking_client", None), "store", None)
     if not isinstance(store, SqlAlchemyStore):
         return None
-    needed = ("ManagedSessionMaker", "_get_run", "_check_run_is_active", "_update_latest_metrics_if_necessary")
+    needed = ("ManagedSessionMaker", "_get_run", "_check_run_is_active", "_update_latest_metrics_if_necessary",
+              "sanitize_metric_value")
     return store if all(hasattr(store, n) for n in needed) else None
-
-
-def _sanitized(value: float) -> tuple[bool, float]:
-    """``(is_nan, value)`` as MLflow stores a metric: NaN as 0 with the flag, +-inf as +-max float."""
-    if math.isnan(value):
-        return True, 0.0
-    if math.isinf(value):
-        return False, 1.7976931348623157e308 if value > 0 else -1.7976931348623157e308
-    return False, value
 
 
 def insert_metrics(client, run_id: str, metrics: Sequence) -> bool:
@@ -67,7 +59,7 @@ def insert_metrics(client, run_id: str, metrics: Sequence) -> bool:
         if ident in seen:  # log_batch drops exact repeats too
             continue
         seen.add(ident)
-        is_nan, value = _sanitized(float(m.value))
+        is_nan, value = store.sanitize_metric_value(float(m.value))  # NaN as 0 and a flag, +-inf as +-max
         row = {"run_uuid": run_id, "key": m.key, "value": value, "timestamp": int(m.timestamp),
                "step": int(m.step), "is_nan": is_nan}
         rows.append(row)

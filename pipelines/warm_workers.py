@@ -70,11 +70,10 @@ def joblib_arguments(overrides: list[str]) -> dict | None:
     return args
 
 
-def parallel_workers(overrides: list[str]) -> int | None:
-    """The number of loky workers ``hydra/launcher=parallel`` will use for this command line
-    (``n_jobs - 1``: the parent runs jobs too) when they start afresh (``start=spawn``); 0 when
-    they are forked from the parent (``start=fork``, the default: warm already); None when the
-    sweep does not use it. Raises ``LauncherOptionError`` for an option out of range."""
+def _parallel_options(overrides: list[str]) -> tuple[str, int] | None:
+    """``(start, n_jobs)`` of this command line's ``hydra/launcher=parallel`` (``n_jobs`` resolved,
+    both checked), or None when the sweep does not use it or its options cannot be known here.
+    Raises ``LauncherOptionError`` for an option out of range."""
     from .cli import launcher_choice
 
     if launcher_choice(overrides) != _PARALLEL:
@@ -84,25 +83,30 @@ def parallel_workers(overrides: list[str]) -> int | None:
     args = _launcher_values(overrides, ParallelLauncherConf, _PARALLEL)
     if args is None:
         return None
-    n = resolve_n_jobs(args["n_jobs"]) - 1
-    return n if check_start(args["start"]) == "spawn" else 0
+    n = resolve_n_jobs(args["n_jobs"])
+    return check_start(args["start"]), n
+
+
+def parallel_workers(overrides: list[str]) -> int | None:
+    """The number of loky workers ``hydra/launcher=parallel`` will use for this command line
+    (``n_jobs - 1``: the parent runs jobs too) when they start afresh (``start=spawn``); 0 when
+    they are forked from the parent (``start=fork``, the default: warm already); None when the
+    sweep does not use it. Raises ``LauncherOptionError`` for an option out of range."""
+    options = _parallel_options(overrides)
+    if options is None:
+        return None
+    start, n = options
+    return n - 1 if start == "spawn" else 0
 
 
 def forked_slots(overrides: list[str]) -> int:
     """The concurrent jobs of a ``parallel`` sweep whose workers are forked (``start=fork``), or
     0 when this command line's sweep has no forked workers (another launcher, ``spawn``, one job
     at a time, options that cannot be known here)."""
-    from .cli import launcher_choice
-
-    if launcher_choice(overrides) != _PARALLEL:
+    options = _parallel_options(overrides)
+    if options is None or options[0] != "fork":
         return 0
-    from hydra_plugins.ndf2hf_launcher.parallel_launcher import ParallelLauncherConf, check_start, resolve_n_jobs
-
-    args = _launcher_values(overrides, ParallelLauncherConf, _PARALLEL)
-    if args is None or check_start(args["start"]) != "fork":
-        return 0
-    n = resolve_n_jobs(args["n_jobs"])
-    return n if n > 1 else 0
+    return options[1] if options[1] > 1 else 0
 
 
 def forked_sweep_slots(argv: list[str]) -> int:
