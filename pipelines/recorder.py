@@ -241,8 +241,23 @@ class RunRecorder:
             if sub is None and self.local_dir in p.resolve().parents:
                 rel = p.resolve().parent.relative_to(self.local_dir.resolve())
                 sub = None if str(rel) == "." else str(rel)
-            self._guard(f"logging {p.name}", self.client.log_artifact, self.run_id, str(p), artifact_path=sub)
+            if self.direct:  # a copy into the run's own folder, as MLflow's local repository makes
+                self._guard(f"logging {p.name}", _copy_into, p, self.local_dir / sub if sub else self.local_dir)
+            else:
+                self._guard(f"logging {p.name}", self.client.log_artifact, self.run_id, str(p), artifact_path=sub)
             self._logged.add(p)
+
+
+def _copy_into(path: Path, folder: Path) -> None:
+    """``path`` copied into ``folder`` (made if missing), as ``log_artifact`` copies into a local
+    artifact folder, without asking the store where that folder is (a query per file)."""
+    folder.mkdir(parents=True, exist_ok=True)
+    dst = folder / path.name
+    if dst.exists() and dst.samefile(path):
+        return
+    tmp = folder / f".{path.name}.partial"
+    shutil.copy2(path, tmp)  # whole, then in place: a reader never sees half a file
+    tmp.replace(dst)
 
 
 # --- runs whose last files are still being written (finish_later) -----------------------------------

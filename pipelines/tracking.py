@@ -60,6 +60,9 @@ MAX_CURVE_POINTS = 200
 def _mlflow():
     import mlflow  # noqa: PLC0415 - deliberately lazy
 
+    from . import sqlite_journal
+
+    sqlite_journal.install()  # WAL stores synced at checkpoints, before any store opens
     for name in ("alembic", "mlflow.store.db.utils"):
         logging.getLogger(name).setLevel(logging.WARNING)
     return mlflow
@@ -144,6 +147,9 @@ def ensure_store(uri: str, experiment: str) -> str:
         db = db if db.is_absolute() else Path.cwd() / db
         db.parent.mkdir(parents=True, exist_ok=True)
         artifact_location = (db.parent / "mlruns").resolve().as_uri()
+        from . import sqlite_journal
+
+        sqlite_journal.new_store(db)  # a new store on a local filesystem: write-ahead journal
     c = mlflow.MlflowClient(tracking_uri=uri)
     exp = c.get_experiment_by_name(experiment)
     if exp is not None:

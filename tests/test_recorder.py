@@ -39,6 +39,49 @@ def test_run_job_in_process_records_every_artifact(store, tmp_path):
     assert {"python", "numpy", "numba"} <= set(env)
 
 
+def test_files_from_outside_go_into_a_local_run_folder_by_copy(store, tmp_path, monkeypatch):
+    """The job's Hydra files, outside the run's own folder, land under ``hydra/`` byte for byte,
+    copied straight in (MLflow's ``log_artifact`` asks the store for the run's folder per file)."""
+    hydra_dir = tmp_path / ".hydra"
+    hydra_dir.mkdir()
+    texts = {"config.yaml": "seed: 2\n", "hydra.yaml": "hydra:\n  a: 1\n", "overrides.yaml": "- seed=2\n"}
+    for name, text in texts.items():
+        (hydra_dir / name).write_text(text)
+
+    def no_upload(*a, **k):
+        raise AssertionError("log_artifact called for a local run folder")
+
+    monkeypatch.setattr("mlflow.tracking.client.MlflowClient.log_artifact", no_upload)
+    run_job(conf(store, "iterations=200", "seed=2"), JobContext(out_dir=tmp_path / "job", hydra_dir=hydra_dir))
+    (run,) = store.runs()
+    assert run.info.status == "FINISHED"
+    c = store.client()
+    assert {Path(a.path).name for a in c.list_artifacts(run.info.run_id, "hydra")} == set(texts)
+    for name, text in texts.items():
+        got = Path(c.download_artifacts(run.info.run_id, f"hydra/{name}", str(tmp_path / "dl")))
+        assert got.read_text() == text
+    assert not list(Path(run.info.artifact_uri.removeprefix("file://")).rglob(".*.partial"))
+
+
+def test_a_read_only_run_folder_fails_the_copy_naming_the_kept_folder(store, tmp_path, monkeypatch, capsys):
+    from pipelines import recorder
+
+    def refused(path, folder):
+        raise PermissionError(13, "Permission denied", str(folder))
+
+    hydra_dir = tmp_path / ".hydra"
+    hydra_dir.mkdir()
+    (hydra_dir / "config.yaml").write_text("seed: 2\n")
+    monkeypatch.setattr(recorder, "_copy_into", refused)
+    with pytest.raises(SystemExit) as e:
+        run_job(conf(store, "iterations=200"), JobContext(out_dir=tmp_path / "job", hydra_dir=hydra_dir))
+    assert e.value.code == 1
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "config.yaml" in err[0] and "kept in" in err[0]
+    (run,) = store.runs()
+    assert run.info.status == "FAILED"
+
+
 def test_a_projection_run_logs_no_annealing_options_or_curves(store, tmp_path):
     run_job(conf(store, "strategy=projection", "target=ggx", "resolution=16", "boundary=periodic",
                  "analysis.masking=false", "analysis.render=off", "analysis.mesh=none"),
