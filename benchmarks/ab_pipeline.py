@@ -12,8 +12,9 @@ machine moves single runs of either by more than the change between them).
 - ``large``: the 1024^2 GGX 0.5 projection with the default analysis, whole process;
 - ``parallel-long`` / ``parallel-short``: ``hydra/launcher=parallel`` against serial, whole
   command, for 16 annealing jobs with a 1.5 s budget / 8 short ``paper_final`` jobs (the parallel
-  rows of ``bench_pipeline.py``): each round prints both walls and their ratio; the two run in
-  turn first, round by round.
+  rows of ``bench_pipeline.py``): each round prints both walls and their ratio, and both job phases
+  (the first job's start to the last job's end, from the runs' own times: the sweep without the
+  start-up both launchers share) and theirs; the two run in turn first, round by round.
 
 Prints each round (wall and CPU seconds, children included, and the load average) and the
 medians per checkout. "after" is this checkout.
@@ -27,8 +28,10 @@ import statistics
 import tempfile
 from pathlib import Path
 
-from bench_pipeline import LAST_CPU, PARALLEL_ROWS, ROOT, synth
+from bench_pipeline import LAST_CPU, PARALLEL_ROWS, ROOT, job_phase, synth
 
+#: The job phases (first job's start to last job's end, MLflow's times) of the last parallel round.
+PHASES: list[tuple[float, float]] = []
 LARGE = ("target=ggx", "target.alpha=0.5", "strategy=projection", "resolution=1024", "boundary=periodic")
 
 
@@ -45,6 +48,8 @@ def one(what: str, rnd: int, tmp: Path, root: Path) -> tuple[float, float]:
                 "parallel": lambda: synth(tmp, *ov, budget, seeds[1], "hydra/launcher=parallel", multirun=True,
                                           root=root)}
         walls = {k: runs[k]() for k in (("serial", "parallel") if rnd % 2 == 0 else ("parallel", "serial"))}
+        seed_lists = [s.split("=", 1)[1].split(",") for s in seeds]
+        PHASES.append(tuple(job_phase(tmp, ss) for ss in seed_lists))  # (serial, parallel) job phases
         return walls["serial"], walls["parallel"]  # in turn first (a drifting machine favours neither)
     if what == "single":
         return synth(tmp, "experiment=paper_final", f"seed={5000 + rnd}", root=root), LAST_CPU[0]
@@ -59,6 +64,7 @@ def main() -> None:
     a = ap.parse_args()
     roots = {"after": ROOT} if a.before is None else {"before": a.before.resolve(), "after": ROOT}
     res: dict[str, list] = {k: [] for k in roots}
+    phases: dict[str, list[float]] = {k: [] for k in roots}
     with tempfile.TemporaryDirectory(prefix="ndf2hf-ab-") as d:
         tmps = {k: Path(d) / k for k in roots}
         for k, root in roots.items():
@@ -69,8 +75,10 @@ def main() -> None:
                 res[k].append(one(a.what, rnd, tmps[k], root))
                 if a.what.startswith("parallel"):
                     s, p = res[k][-1]
-                    print(f"{a.what} round {rnd} {k}: serial {s:.2f} s, parallel {p:.2f} s, {s / p:.2f}x, "
-                          f"load {os.getloadavg()[0]:.2f}", flush=True)
+                    js, jp = PHASES[-1]
+                    phases[k].append(js / jp)
+                    print(f"{a.what} round {rnd} {k}: serial {s:.2f} s, parallel {p:.2f} s, {s / p:.2f}x; "
+                          f"job phases {js:.2f} s and {jp:.2f} s, {js / jp:.2f}x; load {os.getloadavg()[0]:.2f}", flush=True)
                     continue
                 print(f"{a.what} round {rnd} {k}: wall {res[k][-1][0]:.3f} s, CPU {res[k][-1][1]:.3f} s, "
                       f"load {os.getloadavg()[0]:.2f}", flush=True)
@@ -78,7 +86,8 @@ def main() -> None:
         if a.what.startswith("parallel"):
             x = [r[0] / r[1] for r in res[k]]
             print(f"{a.what} {k}: parallel against serial median {statistics.median(x):.2f}x "
-                  f"(min {min(x):.2f}, max {max(x):.2f})")
+                  f"(min {min(x):.2f}, max {max(x):.2f}); job phases {statistics.median(phases[k]):.2f}x "
+                  f"(min {min(phases[k]):.2f}, max {max(phases[k]):.2f})")
             continue
         w, c = [r[0] for r in res[k]], [r[1] for r in res[k]]
         print(f"{a.what} {k}: wall median {statistics.median(w):.3f} s (min {min(w):.3f}, max {max(w):.3f}); "

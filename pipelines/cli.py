@@ -220,6 +220,8 @@ class _JobComposer:
         self.config_name = config_name
         self.parser = OverridesParser.create()
         self.bases: dict[tuple[str, ...], DictConfig] = {}
+        #: the task overrides (``hydra.*`` left out) of every job composed so far
+        self.task_overrides: set[tuple[str, ...]] = set()
 
     def __call__(self, job: list[str]) -> DictConfig:
         import copy
@@ -227,6 +229,7 @@ class _JobComposer:
         from hydra._internal.config_loader_impl import ConfigLoaderImpl
 
         parsed = self.parser.parse_overrides(job)
+        self.task_overrides.add(tuple(o.input_line for o in parsed if not o.is_hydra_override()))
         values = [o for o in parsed if is_plain_value(o)]
         key = tuple(o.input_line for o in parsed if not is_plain_value(o))
         if key not in self.bases:
@@ -237,6 +240,18 @@ class _JobComposer:
         except Exception:  # noqa: BLE001 - Hydra's words for it: compose the job whole
             return compose_checked(self.config_name, job)
         return cfg
+
+
+#: Per process and config name: the task overrides of the jobs :func:`guard` composed and checked.
+_CHECKED_JOBS: dict[str, set[tuple[str, ...]]] = {}
+
+
+def checked_jobs(config_name: str, batch) -> bool:
+    """Whether :func:`guard` composed and checked every job of ``batch`` (task override lists, as
+    Hydra's sweeper makes them) in this process: then composing them again only to validate the
+    batch (Hydra's ``Sweeper.validate_batch_is_legal``) finds nothing new."""
+    done = _CHECKED_JOBS.get(config_name)
+    return done is not None and all(tuple(job) in done for job in batch)
 
 
 def is_plain_value(o) -> bool:
@@ -298,6 +313,7 @@ def guard(config_name: str, prog: str, check: Callable[[DictConfig], object] | N
         GlobalHydra.instance().clear()
         if store is not None and cfgs:
             store(cfgs)
+        _CHECKED_JOBS[config_name] = compose_job.task_overrides
     except (UsageError, ValueError) as e:
         sys.stderr.write(f"{prog}: error: {one_line(e)}\n")
         sys.stderr.flush()

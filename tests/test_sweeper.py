@@ -51,3 +51,40 @@ def test_a_bad_value_is_refused_as_hydra_refuses_it(hydra):
     cached = S.CachingConfigLoader.wrap(hydra.config_loader)
     with pytest.raises(Exception, match="itertions"):
         cached.load_sweep_config(master, ["seed=1", "itertions=5"])
+
+
+def test_jobs_the_guard_checked_are_not_composed_again_to_validate_the_batch(monkeypatch, tmp_path):
+    """The command-line guard composes and checks every job of a sweep; the sweeper's own check
+    (a composition per job) then runs only for jobs the guard did not see."""
+    from hydra.plugins.sweeper import Sweeper
+
+    from pipelines import cli
+    from pipelines.synthesize import check_job
+
+    monkeypatch.setattr(cli, "_CHECKED_JOBS", {})
+    argv = ["-m", "experiment=paper_final", "seed=1,2", "hydra/launcher=parallel", f"hydra.sweep.dir={tmp_path}"]
+    cli.guard("config", "prog", check=check_job, argv=argv)
+    batch = [["experiment=paper_final", "seed=1"], ["experiment=paper_final", "seed=2"]]  # hydra.* apart, as Hydra's sweeper has them
+    assert cli.checked_jobs("config", batch)
+    assert not cli.checked_jobs("config", [*batch, ["experiment=paper_final", "seed=3"]])
+    assert not cli.checked_jobs("tune", batch)
+
+    validated = []
+    monkeypatch.setattr(Sweeper, "validate_batch_is_legal", lambda self, b: validated.append(list(b)))
+    sweeper = S.CachedBasicSweeper.__new__(S.CachedBasicSweeper)
+    sweeper.config = OmegaConf.create({"hydra": {"job": {"config_name": "config"}}})
+    sweeper.validate_batch_is_legal(batch)
+    assert validated == []
+    sweeper.validate_batch_is_legal([["seed=9"]])
+    assert validated == [[["seed=9"]]]
+
+
+def test_a_sweep_whose_jobs_the_guard_checked_still_runs_every_job(tmp_path):
+    from pipeline_support import Store
+
+    store = Store(tmp_path)
+    p = store.synthesize("iterations=100", "seed=1,2", "step_size=0.1,0.2", multirun=True)
+    assert p.returncode == 0, p.stderr[-2000:]
+    runs = [r for r in store.runs() if r.data.tags.get("ndf2hf.kind") == "synthesize"]
+    assert sorted((r.data.params["seed"], r.data.params["step_size"]) for r in runs) == [
+        ("1", "0.1"), ("1", "0.2"), ("2", "0.1"), ("2", "0.2")]

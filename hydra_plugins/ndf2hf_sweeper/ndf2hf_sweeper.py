@@ -81,6 +81,15 @@ class CachedBasicSweeper(BasicSweeper):
                                      callbacks=hydra_context.callbacks)
         super().setup(hydra_context=hydra_context, task_function=task_function, config=config)
 
+    def validate_batch_is_legal(self, batch) -> None:
+        """Hydra's check that every job of ``batch`` composes (a composition per job), except for
+        jobs the command line's guard composed and checked already (:func:`pipelines.cli.checked_jobs`)."""
+        from pipelines.cli import checked_jobs
+
+        if checked_jobs(str(self.config.hydra.job.config_name), batch):
+            return
+        super().validate_batch_is_legal(batch)
+
     def sweep(self, arguments: list[str]) -> Any:
         from pipelines import warm_workers
 
