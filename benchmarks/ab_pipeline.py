@@ -14,7 +14,9 @@ machine moves single runs of either by more than the change between them).
   command, for 16 annealing jobs with a 1.5 s budget / 8 short ``paper_final`` jobs (the parallel
   rows of ``bench_pipeline.py``): each round prints both walls and their ratio, and both job phases
   (the first job's start to the last job's end, from the runs' own times: the sweep without the
-  start-up both launchers share) and theirs; the two run in turn first, round by round.
+  start-up both launchers share) and theirs, and for the time-budgeted jobs the moves per job and
+  the ratio of moves per second (whole command; the honest speed-up where a budget, not a move
+  count, ends each job); the two run in turn first, round by round.
 
 Prints each round (wall and CPU seconds, children included, and the load average) and the
 medians per checkout. "after" is this checkout.
@@ -35,6 +37,10 @@ PHASES: list[tuple[float, float]] = []
 LARGE = ("target=ggx", "target.alpha=0.5", "strategy=projection", "resolution=1024", "boundary=periodic")
 
 
+def jobs_of(what: str) -> int:
+    return PARALLEL_ROWS["long" if what == "parallel-long" else "short"][2]
+
+
 def one(what: str, rnd: int, tmp: Path, root: Path) -> tuple[float, float]:
     if what == "steady":
         seeds = [",".join(str(1000 * rnd + base + i) for i in range(n)) for base, n in ((100, 2), (200, 22))]
@@ -49,7 +55,7 @@ def one(what: str, rnd: int, tmp: Path, root: Path) -> tuple[float, float]:
                                           root=root)}
         walls = {k: runs[k]() for k in (("serial", "parallel") if rnd % 2 == 0 else ("parallel", "serial"))}
         seed_lists = [s.split("=", 1)[1].split(",") for s in seeds]
-        PHASES.append(tuple(job_phase(tmp, ss) for ss in seed_lists))  # (serial, parallel) job phases
+        PHASES.append(tuple(job_phase(tmp, ss) for ss in seed_lists))  # (serial, parallel): (seconds, moves)
         return walls["serial"], walls["parallel"]  # in turn first (a drifting machine favours neither)
     if what == "single":
         return synth(tmp, "experiment=paper_final", f"seed={5000 + rnd}", root=root), LAST_CPU[0]
@@ -65,6 +71,7 @@ def main() -> None:
     roots = {"after": ROOT} if a.before is None else {"before": a.before.resolve(), "after": ROOT}
     res: dict[str, list] = {k: [] for k in roots}
     phases: dict[str, list[float]] = {k: [] for k in roots}
+    throughput: dict[str, list[float]] = {k: [] for k in roots}
     with tempfile.TemporaryDirectory(prefix="ndf2hf-ab-") as d:
         tmps = {k: Path(d) / k for k in roots}
         for k, root in roots.items():
@@ -75,10 +82,16 @@ def main() -> None:
                 res[k].append(one(a.what, rnd, tmps[k], root))
                 if a.what.startswith("parallel"):
                     s, p = res[k][-1]
-                    js, jp = PHASES[-1]
+                    (js, ms), (jp, mp) = PHASES[-1]
                     phases[k].append(js / jp)
+                    moves = ""
+                    if a.what == "parallel-long" and ms and mp:  # time-budgeted jobs: what each sweep got done per second
+                        throughput[k].append((mp / p) / (ms / s))
+                        moves = f"; moves per job {ms / jobs_of(a.what) / 1e6:.2f} M and {mp / jobs_of(a.what) / 1e6:.2f} M, " \
+                                f"moves per second {throughput[k][-1]:.2f}x"
                     print(f"{a.what} round {rnd} {k}: serial {s:.2f} s, parallel {p:.2f} s, {s / p:.2f}x; "
-                          f"job phases {js:.2f} s and {jp:.2f} s, {js / jp:.2f}x; load {os.getloadavg()[0]:.2f}", flush=True)
+                          f"job phases {js:.2f} s and {jp:.2f} s, {js / jp:.2f}x{moves}; load {os.getloadavg()[0]:.2f}",
+                          flush=True)
                     continue
                 print(f"{a.what} round {rnd} {k}: wall {res[k][-1][0]:.3f} s, CPU {res[k][-1][1]:.3f} s, "
                       f"load {os.getloadavg()[0]:.2f}", flush=True)
@@ -87,7 +100,9 @@ def main() -> None:
             x = [r[0] / r[1] for r in res[k]]
             print(f"{a.what} {k}: parallel against serial median {statistics.median(x):.2f}x "
                   f"(min {min(x):.2f}, max {max(x):.2f}); job phases {statistics.median(phases[k]):.2f}x "
-                  f"(min {min(phases[k]):.2f}, max {max(phases[k]):.2f})")
+                  f"(min {min(phases[k]):.2f}, max {max(phases[k]):.2f})"
+                  + (f"; moves per second {statistics.median(throughput[k]):.2f}x (min {min(throughput[k]):.2f}, "
+                     f"max {max(throughput[k]):.2f})" if throughput[k] else ""))
             continue
         w, c = [r[0] for r in res[k]], [r[1] for r in res[k]]
         print(f"{a.what} {k}: wall median {statistics.median(w):.3f} s (min {min(w):.3f}, max {max(w):.3f}); "

@@ -76,9 +76,11 @@ def synth(tmp: Path, *overrides: str, multirun: bool = False, root: Path = ROOT)
     return _run(args, tmp, root)
 
 
-def job_phase(tmp: Path, seeds) -> float:
-    """Seconds from the first job run's start to the last one's end (MLflow's own times) among
-    the runs of ``tmp``'s store with these seeds: the sweep without its process start-up."""
+def job_phase(tmp: Path, seeds) -> tuple[float, float]:
+    """``(seconds, moves)`` of the runs of ``tmp``'s store with these seeds: seconds from the first
+    job run's start to the last one's end (MLflow's own times: the sweep without its process
+    start-up) and their moves (``iterations_done``) in all. Jobs with a time budget make as many
+    moves as their CPU allows: the moves per second of two sweeps compare what each got done."""
     from mlflow import MlflowClient
 
     c = MlflowClient(f"sqlite:///{tmp / 'store.db'}")
@@ -86,7 +88,8 @@ def job_phase(tmp: Path, seeds) -> float:
     seeds = {str(s) for s in seeds}
     runs = [r for r in c.search_runs([exp], max_results=5000)
             if r.data.tags.get("ndf2hf.kind") == "synthesize" and r.data.params.get("seed") in seeds]
-    return (max(r.info.end_time for r in runs) - min(r.info.start_time for r in runs)) / 1e3
+    return ((max(r.info.end_time for r in runs) - min(r.info.start_time for r in runs)) / 1e3,
+            float(sum(r.data.metrics.get("iterations_done", 0.0) for r in runs)))
 
 
 def floor(tmp: Path, n: int) -> dict[str, float]:
@@ -379,14 +382,16 @@ def main() -> None:
                 synth(p, *ov, "seed=0", "time_budget_s=0.1")  # the store exists, the kernels are compiled
                 ov = [*ov, budget]
                 serial = synth(p, *ov, seeds, multirun=True)
-                serial_jobs = job_phase(p, range(1000, 1000 + jobs))
+                serial_jobs, serial_moves = job_phase(p, range(1000, 1000 + jobs))
                 seeds2 = "seed=" + ",".join(map(str, range(2000, 2000 + jobs)))
                 par = synth(p, *ov, seeds2, "hydra/launcher=parallel", multirun=True)
-                par_jobs = job_phase(p, range(2000, 2000 + jobs))
-                rows.append([label, serial, par, serial / par, serial_jobs, par_jobs, serial_jobs / par_jobs])
+                par_jobs, par_moves = job_phase(p, range(2000, 2000 + jobs))
+                rows.append([label, serial, par, serial / par, serial_jobs, par_jobs, serial_jobs / par_jobs,
+                             (par_moves / par) / (serial_moves / serial) if serial_moves else float("nan")])
             print("## Parallel launcher (n_jobs=2: the parent and one worker) against serial\n")
             table(rows, ["jobs", "serial (s)", "parallel (s)", "speed-up, whole command",
-                         "serial, first job start to last job end (s)", "parallel, same (s)", "speed-up, jobs"])
+                         "serial, first job start to last job end (s)", "parallel, same (s)", "speed-up, jobs",
+                         "speed-up, moves per second of the whole command (time-budgeted jobs)"])
 
         if not a.skip_large:
             large(tmp, phases=a.phases)
