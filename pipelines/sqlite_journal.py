@@ -70,11 +70,15 @@ def new_store(db: Path) -> bool:
     sqlite database in WAL mode, when its folder is on a local filesystem. Returns whether it did."""
     if db.exists() or not local_filesystem(db.parent):
         return False
-    con = sqlite3.connect(db)
     try:
-        mode = con.execute("PRAGMA journal_mode=WAL").fetchone()[0]
-    finally:
-        con.close()
+        con = sqlite3.connect(db)
+        try:
+            mode = con.execute("PRAGMA journal_mode=WAL").fetchone()[0]
+        finally:
+            con.close()
+    except sqlite3.Error as e:  # MLflow, creating the store next, reports what is wrong in its words
+        logger.debug("could not make %s a write-ahead store: %s", db, e)
+        return False
     return str(mode).lower() == "wal"
 
 

@@ -84,3 +84,12 @@ os._exit(0)  # no close, no checkpoint
     run = c.get_run(rid)
     assert run.info.status == "FINISHED" and run.data.params == {"p": "v"}
     assert [m.value for m in c.get_metric_history(rid, "m")] == [float(i) for i in range(50)]
+
+
+def test_a_store_sqlite_cannot_open_is_left_to_mlflow(tmp_path, monkeypatch):
+    def refused(*a, **k):
+        raise sqlite3.OperationalError("unable to open database file")
+
+    monkeypatch.setattr(sqlite_journal.sqlite3, "connect", refused)
+    assert sqlite_journal.new_store(tmp_path / "runs.db") is False
+    assert not (tmp_path / "runs.db").exists()
