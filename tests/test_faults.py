@@ -187,9 +187,11 @@ def test_interrupted_parallel_sweep_ends_every_job_killed_and_leaves_no_process(
             time.sleep(0.2)
         assert started()
         time.sleep(1.5)
-        if between:  # the parent's short job is recorded, the worker's still runs
+        if between:  # the parent's short job is recorded, the worker's still runs (it has no end of its own)
             while time.monotonic() < deadline and not any(r.info.status == "FINISHED" for r in store.runs()):
                 time.sleep(0.2)
+            assert any(r.info.status == "FINISHED" for r in store.runs()), \
+                "the parent's done job stayed RUNNING while it waited for the worker's"
         if how == "ctrl-c":
             os.killpg(proc.pid, signal.SIGINT)
         else:
