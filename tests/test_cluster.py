@@ -263,13 +263,17 @@ def test_tracking_server_restarted_mid_sweep(cluster, tmp_path, retries):
             outcome[k] = f"{by_num[k][0].info.status} on the server, kept locally"
         else:
             # it could not even start its run (the relaunch check or the run's creation failed):
-            # nothing was computed, and the job's log says why
-            assert "Connection refused" in logs[k], logs[k][-3000:]
+            # the server was down at its start (refused), or stopped while the run's creation was
+            # on the wire (the connection cut: a POST MLflow does not send again, as the server may
+            # have made the run); nothing was computed, and the job's log says why
+            refused = "Connection refused" in logs[k]
+            assert refused or re.search(r"Connection (aborted|reset)", logs[k]), logs[k][-3000:]
             assert not list((tmp_path / "multi" / str(k)).rglob("heightfield.npy"))
-            outcome[k] = "no run (server down at its start)"
+            outcome[k] = "no run (server down at its start)" if refused else "no run (its creation cut by the stop)"
     print(f"\njobs across a server restart ({retries} retries):", outcome)
-    if retries == "patient":
-        assert set(outcome.values()) == {"finished"}, outcome
+    if retries == "patient":  # the retries ride out a server that is down; a request it cut is not sent again
+        assert "finished" in outcome.values() and set(outcome.values()) <= {
+            "finished", "no run (its creation cut by the stop)"}, outcome
     if set(outcome.values()) != {"finished"}:
         assert rc != 0, sweep_log[-3000:]  # not silent
     else:
