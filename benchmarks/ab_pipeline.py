@@ -32,13 +32,14 @@ from pathlib import Path
 
 from bench_pipeline import LAST_CPU, PARALLEL_ROWS, ROOT, job_phase, synth
 
-#: The job phases (first job's start to last job's end, MLflow's times) of the last parallel round.
-PHASES: list[tuple[float, float]] = []
+#: Per parallel round, ``(serial, parallel)``, each ``(job phase in seconds, moves)`` (:func:`job_phase`).
+PHASES: list[tuple[tuple[float, float], tuple[float, float]]] = []
 LARGE = ("target=ggx", "target.alpha=0.5", "strategy=projection", "resolution=1024", "boundary=periodic")
 
 
-def jobs_of(what: str) -> int:
-    return PARALLEL_ROWS["long" if what == "parallel-long" else "short"][2]
+def parallel_row(what: str) -> tuple:
+    """``(overrides, budget, jobs)`` of ``parallel-long`` or ``parallel-short``."""
+    return PARALLEL_ROWS["long" if what == "parallel-long" else "short"]
 
 
 def one(what: str, rnd: int, tmp: Path, root: Path) -> tuple[float, float]:
@@ -48,7 +49,7 @@ def one(what: str, rnd: int, tmp: Path, root: Path) -> tuple[float, float]:
         b = synth(tmp, "experiment=paper_final", f"seed={seeds[1]}", multirun=True, root=root), LAST_CPU[0]
         return (b[0] - a[0]) / 20, (b[1] - a[1]) / 20
     if what.startswith("parallel"):
-        ov, budget, jobs = PARALLEL_ROWS["long" if what == "parallel-long" else "short"]
+        ov, budget, jobs = parallel_row(what)
         seeds = [f"seed={','.join(str(10000 * rnd + base + i) for i in range(jobs))}" for base in (1000, 5000)]
         runs = {"serial": lambda: synth(tmp, *ov, budget, seeds[0], multirun=True, root=root),
                 "parallel": lambda: synth(tmp, *ov, budget, seeds[1], "hydra/launcher=parallel", multirun=True,
@@ -87,7 +88,8 @@ def main() -> None:
                     moves = ""
                     if a.what == "parallel-long" and ms and mp:  # time-budgeted jobs: what each sweep got done per second
                         throughput[k].append((mp / p) / (ms / s))
-                        moves = f"; moves per job {ms / jobs_of(a.what) / 1e6:.2f} M and {mp / jobs_of(a.what) / 1e6:.2f} M, " \
+                        n = parallel_row(a.what)[2]
+                        moves = f"; moves per job {ms / n / 1e6:.2f} M and {mp / n / 1e6:.2f} M, " \
                                 f"moves per second {throughput[k][-1]:.2f}x"
                     print(f"{a.what} round {rnd} {k}: serial {s:.2f} s, parallel {p:.2f} s, {s / p:.2f}x; "
                           f"job phases {js:.2f} s and {jp:.2f} s, {js / jp:.2f}x{moves}; load {os.getloadavg()[0]:.2f}",

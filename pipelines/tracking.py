@@ -35,6 +35,7 @@ from typing import Any, Iterable, Mapping, Sequence
 from hydra.experimental.callback import Callback
 from omegaconf import DictConfig, OmegaConf
 
+from . import sqlite_journal
 from .paths import PROJECT_ROOT
 
 os.environ.setdefault("MLFLOW_DISABLE_TELEMETRY", "true")
@@ -59,8 +60,6 @@ MAX_CURVE_POINTS = 200
 
 def _mlflow():
     import mlflow  # noqa: PLC0415 - deliberately lazy
-
-    from . import sqlite_journal
 
     sqlite_journal.install()  # WAL stores synced at checkpoints, before any store opens
     for name in ("alembic", "mlflow.store.db.utils"):
@@ -147,8 +146,6 @@ def ensure_store(uri: str, experiment: str) -> str:
         db = db if db.is_absolute() else Path.cwd() / db
         db.parent.mkdir(parents=True, exist_ok=True)
         artifact_location = (db.parent / "mlruns").resolve().as_uri()
-        from . import sqlite_journal
-
         sqlite_journal.new_store(db)  # a new store on a local filesystem: write-ahead journal
     c = mlflow.MlflowClient(tracking_uri=uri)
     exp = c.get_experiment_by_name(experiment)

@@ -104,16 +104,8 @@ def resolve_n_jobs(n_jobs: int) -> int:
 #: Seconds an idle worker waits for a next job before it leaves.
 IDLE_S = 300
 #: Seconds between two looks at this process's runs whose figures a drawer is drawing, while it
-#: waits for the workers' last jobs.
+#: waits for the workers' last jobs (else a run done early stays RUNNING until they end).
 POLL_S = 0.2
-
-
-def _finish_recorded_runs() -> None:
-    """End FINISHED this process's runs whose figures are in (:func:`pipelines.recorder.finish_deferred`,
-    without waiting): else a run done early stays RUNNING until the workers' last jobs end."""
-    from pipelines.recorder import finish_deferred
-
-    finish_deferred()
 
 
 def executor(n_workers: int):
@@ -266,9 +258,11 @@ class ParallelLauncher(Launcher):
                 configure_log(self.config.hydra.hydra_logging, self.config.hydra.verbose)  # as Hydra's launchers do
                 done(i, "this process")
                 i = take()
+            from pipelines.recorder import finish_deferred
+
             for e in slots:  # the workers' last jobs; meanwhile this process's runs end once their figures are in
                 while not e.wait(POLL_S):
-                    _finish_recorded_runs()
+                    finish_deferred()
             if pool is not None:
                 pool.release()
         except BaseException as e:
