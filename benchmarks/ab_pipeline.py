@@ -16,7 +16,9 @@ machine moves single runs of either by more than the change between them).
   (the first job's start to the last job's end, from the runs' own times: the sweep without the
   start-up both launchers share) and theirs, and for the time-budgeted jobs the moves per job and
   the ratio of moves per second (whole command; the honest speed-up where a budget, not a move
-  count, ends each job); the two run in turn first, round by round.
+  count, ends each job); the two run in turn first, round by round. ``parallel-long`` also measures
+  the machine's ceiling once a round (``bench_pipeline.two_solves``: two bare solves of the same
+  kind at once against one, in moves), which the moves-per-second ratio is read against.
 
 Prints each round (wall and CPU seconds, children included, and the load average) and the
 medians per checkout. "after" is this checkout.
@@ -30,7 +32,7 @@ import statistics
 import tempfile
 from pathlib import Path
 
-from bench_pipeline import LAST_CPU, PARALLEL_ROWS, ROOT, job_phase, synth
+from bench_pipeline import LAST_CPU, PARALLEL_ROWS, ROOT, job_phase, synth, two_solves
 
 #: Per parallel round, ``(serial, parallel)``, each ``(job phase in seconds, moves)`` (:func:`job_phase`).
 PHASES: list[tuple[tuple[float, float], tuple[float, float]]] = []
@@ -73,12 +75,17 @@ def main() -> None:
     res: dict[str, list] = {k: [] for k in roots}
     phases: dict[str, list[float]] = {k: [] for k in roots}
     throughput: dict[str, list[float]] = {k: [] for k in roots}
+    ceiling: list[float] = []
     with tempfile.TemporaryDirectory(prefix="ndf2hf-ab-") as d:
         tmps = {k: Path(d) / k for k in roots}
         for k, root in roots.items():
             tmps[k].mkdir()
             synth(tmps[k], "experiment=paper_final", "seed=0", root=root)  # the store exists, kernels cached
         for rnd in range(a.rounds):
+            if a.what == "parallel-long":
+                ceiling += two_solves(1)
+                print(f"{a.what} round {rnd}: ceiling, two bare solves against one {ceiling[-1]:.2f}x (moves)",
+                      flush=True)
             for k, root in roots.items():
                 res[k].append(one(a.what, rnd, tmps[k], root))
                 if a.what.startswith("parallel"):
@@ -104,7 +111,9 @@ def main() -> None:
                   f"(min {min(x):.2f}, max {max(x):.2f}); job phases {statistics.median(phases[k]):.2f}x "
                   f"(min {min(phases[k]):.2f}, max {max(phases[k]):.2f})"
                   + (f"; moves per second {statistics.median(throughput[k]):.2f}x (min {min(throughput[k]):.2f}, "
-                     f"max {max(throughput[k]):.2f})" if throughput[k] else ""))
+                     f"max {max(throughput[k]):.2f})" if throughput[k] else "")
+                  + (f"; ceiling (two bare solves against one) {statistics.median(ceiling):.2f}x "
+                     f"(min {min(ceiling):.2f}, max {max(ceiling):.2f})" if ceiling else ""))
             continue
         w, c = [r[0] for r in res[k]], [r[1] for r in res[k]]
         print(f"{a.what} {k}: wall median {statistics.median(w):.3f} s (min {min(w):.3f}, max {max(w):.3f}); "

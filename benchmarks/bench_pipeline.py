@@ -12,7 +12,8 @@ Prints markdown tables:
    and in-process ``run_job`` calls (no Hydra).
 3. **One 8x8 run on an existing store**, whole process, against the import-and-open floor.
 4. **Parallel launcher** on both cores against serial: 16 single-threaded annealing jobs with a
-   1.5 s time budget (equal work), and 8 short jobs.
+   1.5 s time budget (equal work), and 8 short jobs; beside them the machine's ceiling, two bare
+   solves of the 16 jobs' kind at once against one (:func:`two_solves`).
 5. **1024x1024 GGX projection with the default analysis**: the whole job against the solver's own
    ``wall_time_s`` (``--only-large`` runs this section alone; ``--phases`` adds the time of each
    phase, by wrapping the functions listed in :data:`PHASES`).
@@ -90,6 +91,50 @@ def job_phase(tmp: Path, seeds) -> tuple[float, float]:
             if r.data.tags.get("ndf2hf.kind") == "synthesize" and r.data.params.get("seed") in seeds]
     return ((max(r.info.end_time for r in runs) - min(r.info.start_time for r in runs)) / 1e3,
             float(sum(r.data.metrics.get("iterations_done", 0.0) for r in runs)))
+
+
+def _budgeted_solve(seed: int, budget: float, barrier=None, moves=None) -> int:
+    """The ``parallel-long`` jobs' solve alone (theta, 64x64 periodic, the default target: the
+    paper's 8x8 uniform heights, seed 2024), ``budget`` seconds; its moves. With ``barrier``,
+    waits there first (so that two start together) and puts the moves in ``moves``."""
+    import ndf2hf
+    from ndf2hf.targets import HeightfieldTarget
+
+    target = HeightfieldTarget(ndf2hf.surfaces.uniform_heightfield(8, rng=2024), boundary="periodic")
+    if barrier is not None:
+        ndf2hf.anneal(target, strategy="theta", resolution=64, boundary="periodic", iterations=1000,
+                      rng=seed)  # the kernels loaded before the barrier
+        barrier.wait()
+    r = ndf2hf.anneal(target, strategy="theta", resolution=64, boundary="periodic", iterations=10**9,
+                      time_budget_s=budget, rng=seed)
+    if moves is not None:
+        moves.put(r.n_iters)
+    return r.n_iters
+
+
+def two_solves(rounds: int = 3, budget: float = 1.5) -> list[float]:
+    """The machine's ceiling for a 2-slot sweep of time-budgeted jobs, per round: the moves of two
+    bare solves run at once in two processes (no MLflow, no Hydra, no figures) over the moves of
+    one alone, each with ``budget`` seconds. Read the launcher's moves-per-second ratio against it.
+    The processes are spawned and wait at a barrier once their kernels are loaded; the lone solve
+    runs in a spawned process too."""
+    import multiprocessing as mp
+
+    ctx = mp.get_context("spawn")
+    ratios = []
+    for rnd in range(rounds):
+        counts = {}
+        for n in ((1, 2) if rnd % 2 == 0 else (2, 1)):
+            barrier, moves = ctx.Barrier(n), ctx.Queue()
+            ps = [ctx.Process(target=_budgeted_solve, args=(100 * rnd + 10 * n + k, budget, barrier, moves))
+                  for k in range(n)]
+            for p in ps:
+                p.start()
+            counts[n] = sum(moves.get() for _ in ps)
+            for p in ps:
+                p.join()
+        ratios.append(counts[2] / counts[1])
+    return ratios
 
 
 def floor(tmp: Path, n: int) -> dict[str, float]:
@@ -392,6 +437,10 @@ def main() -> None:
             table(rows, ["jobs", "serial (s)", "parallel (s)", "speed-up, whole command",
                          "serial, first job start to last job end (s)", "parallel, same (s)", "speed-up, jobs",
                          "speed-up, moves per second of the whole command (time-budgeted jobs)"])
+            ceiling = two_solves(3)
+            print(f"Ceiling for the moves per second: two bare solves of the 16-job row's kind at once "
+                  f"against one, {statistics.median(ceiling):.2f}x in moves (median of 3; "
+                  f"{min(ceiling):.2f}-{max(ceiling):.2f}).\n")
 
         if not a.skip_large:
             large(tmp, phases=a.phases)
