@@ -48,6 +48,20 @@ STRATEGIES = {
 
 #: Target wall time of one kernel chunk; Python regains control this often.
 CHUNK_SECONDS = 0.2
+#: The fewest moves of a chunk shortened to end at the time budget (about a millisecond of moves).
+MIN_BUDGET_CHUNK = 1 << 12
+
+
+def next_chunk(n: int, dt: float, record_every: int, *, elapsed: float, time_budget_s: float | None) -> int:
+    """The moves of the next kernel chunk, after one of ``n`` moves took ``dt`` seconds: aimed at
+    :data:`CHUNK_SECONDS` in whole records of ``record_every`` moves (at most 2^26 moves), and with
+    a time budget ending where the budget ends at that rate (at least :data:`MIN_BUDGET_CHUNK`
+    moves), not up to a chunk past it."""
+    want = int(n * CHUNK_SECONDS / dt)
+    chunk = max(record_every, min(1 << 26, (want // record_every) * record_every or record_every))
+    if time_budget_s is not None and elapsed < time_budget_s:
+        chunk = min(chunk, max(MIN_BUDGET_CHUNK, int((time_budget_s - elapsed) * n / dt)))
+    return chunk
 
 
 def check_strategy(strategy: str) -> str:
@@ -409,6 +423,8 @@ def run_annealer(ann: Annealer, *, initial_loss: float, callback=None, time_budg
         parts.append(History(np.array([0]), np.array([ann.current_loss]), np.array([ann.best_loss]),
                              np.array([float(ann.schedule.temperature(0, total))]), np.array([0.0])))
     chunk = max(record_every, 1 << 14)
+    if time_budget_s is not None:  # a short first chunk measures the rate before the budget can be passed
+        chunk = 1 << 14
     ann.run(0, record_every)  # loads the compiled kernel (numba's cache) outside the timed part
     t_start = time.perf_counter()
     status_name, message = "max_iterations", f"reached {total} iterations"
@@ -425,11 +441,9 @@ def run_annealer(ann: Annealer, *, initial_loss: float, callback=None, time_budg
                 status_name = "converged"
                 message = f"loss {ann.best_loss:.6g} <= tolerance {ann.tolerance:g} after {ann.iteration} iterations"
                 break
-            # aim each chunk at CHUNK_SECONDS, in whole records
-            if dt > 0:
-                want = int(n * CHUNK_SECONDS / dt)
-                chunk = max(record_every, min(1 << 26, (want // record_every) * record_every or record_every))
             elapsed = time.perf_counter() - t_start
+            if dt > 0:
+                chunk = next_chunk(n, dt, record_every, elapsed=elapsed, time_budget_s=time_budget_s)
             state = CallbackState(
                 iteration=ann.iteration, iterations=total, loss=ann.current_loss,
                 best_loss=ann.best_loss,

@@ -48,6 +48,63 @@ def test_chunking_does_not_change_the_result(target, monkeypatch):
     assert np.array_equal(a.history.iteration, b.history.iteration)
 
 
+class _MoveClock:
+    """A clock for ``ndf2hf.annealing`` that advances only while the kernel moves, at ``rate``
+    moves per second: a time budget's end is then a number of moves, the same on every machine."""
+
+    def __init__(self, monkeypatch, rate: float):
+        self.now, self.rate = 0.0, rate
+        monkeypatch.setattr(ndf2hf.annealing, "time", self)
+        run = ndf2hf.annealing.Annealer.run
+
+        def timed_run(ann, n_steps, record_every):
+            before = ann.iteration
+            out = run(ann, n_steps, record_every)
+            self.now += (ann.iteration - before) / self.rate
+            return out
+
+        monkeypatch.setattr(ndf2hf.annealing.Annealer, "run", timed_run)
+
+    def perf_counter(self) -> float:
+        return self.now
+
+
+@pytest.mark.parametrize("budget", [0.13, 1.3, 2.05])
+def test_a_time_budget_ends_where_it_is_used_up_not_a_chunk_later(target, monkeypatch, budget):
+    # 10^9 moves record every 500,000 moves, 0.5 s at this rate: chunks in whole records
+    # used to run up to 0.5 s past the budget
+    clock = _MoveClock(monkeypatch, rate=1e6)
+    r = anneal(target, strategy="basic", iterations=10**9, step_size=0.1, time_budget_s=budget, rng=0)
+    assert r.status == "time_budget"
+    assert budget * 1e6 <= r.n_iters <= budget * 1e6 + ndf2hf.annealing.MIN_BUDGET_CHUNK
+    assert r.wall_time_s == clock.now == pytest.approx(r.n_iters / 1e6, rel=1e-12)
+    assert r.history.iteration[-1] == r.n_iters  # the curve ends on the final state
+    assert np.all(np.diff(r.history.iteration) > 0)
+
+
+def test_next_chunk_aims_at_the_chunk_time_in_whole_records_and_stops_at_the_budget():
+    from ndf2hf.annealing import CHUNK_SECONDS, MIN_BUDGET_CHUNK, next_chunk
+
+    rng = np.random.default_rng(0)
+    for _ in range(2000):
+        n = int(rng.integers(1, 1 << 24))
+        dt = float(rng.uniform(1e-6, 2.0))
+        rec = int(rng.integers(1, 1 << 20))
+        free = next_chunk(n, dt, rec, elapsed=0.0, time_budget_s=None)
+        assert (free % rec == 0 or free == 1 << 26) and rec <= free <= max(rec, 1 << 26)  # whole records, or the cap
+        if free > rec:  # more than one record only where the chunk time allows it
+            assert free <= n * CHUNK_SECONDS / dt + 1e-6
+        elapsed = float(rng.uniform(0.0, 3.0))
+        budget = float(rng.uniform(0.0, 3.0))
+        timed = next_chunk(n, dt, rec, elapsed=elapsed, time_budget_s=budget)
+        assert timed <= free
+        if elapsed < budget:  # never past the budget at this rate, beyond the smallest chunk
+            assert timed <= max(MIN_BUDGET_CHUNK, (budget - elapsed) * n / dt)
+            assert timed >= min(free, MIN_BUDGET_CHUNK)
+        else:
+            assert timed == free  # used up: the loop stops before this chunk
+
+
 def test_result_fields_and_loss_is_exact(target):
     r = anneal(target, strategy="theta", iterations=5000, step_size=0.1, schedule=Geometric(1500, 0.999), rng=0)
     assert isinstance(r, ndf2hf.SynthesisResult)
