@@ -72,3 +72,11 @@ def ctrl_c_reaches_child() -> None:
     import signal
 
     signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
+def html_body_text(html: str) -> str:
+    """A report's HTML body without its embedded images' base64 payloads, which may spell any
+    short word (``http`` among them) by chance."""
+    import re
+
+    return re.sub(r"data:image/png;base64,[A-Za-z0-9+/=]+", "", html.split("<body>", 1)[1])

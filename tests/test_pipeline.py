@@ -18,7 +18,7 @@ import numpy as np
 import pytest
 
 import ndf2hf
-from pipeline_support import Store, ctrl_c_reaches_child
+from pipeline_support import Store, ctrl_c_reaches_child, html_body_text
 from pipelines.synthesize import ARTIFACTS
 
 CONTRACT_METRICS = ("best_mse", "initial_mse", "iterations_done", "wall_time_s", "iterations_per_s")
@@ -154,7 +154,8 @@ def test_report_names_every_run(shared, single, sweep):
             assert r.data.tags["command"] in html_lib.unescape(doc)
     parent = next(r for r in sweep if r.data.tags.get("ndf2hf.kind") == "sweep")
     assert parent.info.run_id not in md
-    assert "data:image/png;base64," in html and "<script" not in html and "http" not in html.split("<body>")[1]
+    assert "data:image/png;base64," in html and "<script" not in html
+    assert "http" not in html_body_text(html)  # no external link or resource
     for line in md.splitlines():
         if line.startswith("!["):
             assert (out / line.split("](", 1)[1].rstrip(")")).is_file()

@@ -6,7 +6,6 @@ from __future__ import annotations
 
 import csv
 import os
-import re
 import sys
 from pathlib import Path
 
@@ -16,7 +15,7 @@ import pytest
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 import report_store  # noqa: E402
-from pipeline_support import Store  # noqa: E402
+from pipeline_support import Store, html_body_text  # noqa: E402
 
 from pipelines import plotting, report, report_data  # noqa: E402
 
@@ -151,8 +150,7 @@ def test_documents_name_every_run_and_stay_short(mixed):
         assert r.run_id in md  # fewer than 50 runs: report.md names them all
     assert len(md.splitlines()) <= report.MD_MAX_LINES
     assert "<details>" in html and "data:image/png;base64," in html and "<script" not in html
-    body = re.sub(r"data:image/png;base64,[A-Za-z0-9+/=]+", "", html.split("<body>")[1])  # (base64 may spell it)
-    assert "http" not in body  # no external link or resource
+    assert "http" not in html_body_text(html)  # no external link or resource
     for line in md.splitlines():
         if line.startswith("!["):
             assert (mixed["out"] / line.split("](", 1)[1].rstrip(")")).is_file()
