@@ -93,23 +93,18 @@ def job_phase(tmp: Path, seeds) -> tuple[float, float]:
             float(sum(r.data.metrics.get("iterations_done", 0.0) for r in runs)))
 
 
-def _budgeted_solve(seed: int, budget: float, barrier=None, moves=None) -> int:
+def _budgeted_solve(seed: int, budget: float, barrier, moves) -> None:
     """The ``parallel-long`` jobs' solve alone (theta, 64x64 periodic, the default target: the
-    paper's 8x8 uniform heights, seed 2024), ``budget`` seconds; its moves. With ``barrier``,
-    waits there first (so that two start together) and puts the moves in ``moves``."""
+    paper's 8x8 uniform heights, seed 2024), ``budget`` seconds, started once ``barrier`` lets
+    it (so that two start together); its moves put in ``moves``."""
     import ndf2hf
     from ndf2hf.targets import HeightfieldTarget
 
     target = HeightfieldTarget(ndf2hf.surfaces.uniform_heightfield(8, rng=2024), boundary="periodic")
-    if barrier is not None:
-        ndf2hf.anneal(target, strategy="theta", resolution=64, boundary="periodic", iterations=1000,
-                      rng=seed)  # the kernels loaded before the barrier
-        barrier.wait()
-    r = ndf2hf.anneal(target, strategy="theta", resolution=64, boundary="periodic", iterations=10**9,
-                      time_budget_s=budget, rng=seed)
-    if moves is not None:
-        moves.put(r.n_iters)
-    return r.n_iters
+    kw = dict(strategy="theta", resolution=64, boundary="periodic", rng=seed)
+    ndf2hf.anneal(target, iterations=1000, **kw)  # the kernels loaded before the barrier
+    barrier.wait()
+    moves.put(ndf2hf.anneal(target, iterations=10**9, time_budget_s=budget, **kw).n_iters)
 
 
 def two_solves(rounds: int = 3, budget: float = 1.5) -> list[float]:

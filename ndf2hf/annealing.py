@@ -422,9 +422,8 @@ def run_annealer(ann: Annealer, *, initial_loss: float, callback=None, time_budg
     if ann.iteration == 0:
         parts.append(History(np.array([0]), np.array([ann.current_loss]), np.array([ann.best_loss]),
                              np.array([float(ann.schedule.temperature(0, total))]), np.array([0.0])))
-    chunk = max(record_every, 1 << 14)
-    if time_budget_s is not None:  # a short first chunk measures the rate before the budget can be passed
-        chunk = 1 << 14
+    # with a budget, a short first chunk measures the rate before the budget can be passed
+    chunk = 1 << 14 if time_budget_s is not None else max(record_every, 1 << 14)
     ann.run(0, record_every)  # loads the compiled kernel (numba's cache) outside the timed part
     t_start = time.perf_counter()
     status_name, message = "max_iterations", f"reached {total} iterations"
