@@ -72,8 +72,9 @@ class JobContext:
         preset: the ``experiment=`` preset, if any.
         hydra_dir: Hydra's ``.hydra`` folder of the job (logged under ``hydra/``), if any.
         multirun: part of a sweep: a failing job is recorded FAILED and the sweep goes on.
-        figures_aside: draw the per-run figures in a second process
-            (:mod:`pipelines.figure_drawer`) while the next job runs: a sequential sweep's.
+        figures_aside: a figure drawer (:mod:`pipelines.figure_drawer`) serves this job: a single
+            run's, a sequential sweep's, a parallel sweep's forked worker's (where the figures go:
+            :func:`figure_place`).
     """
 
     out_dir: Path
@@ -199,7 +200,7 @@ def run_job(conf: SynthesizeConfig, ctx: JobContext) -> float:
             if resume_state is not None:
                 kwargs["resume"] = {k: v for k, v in resume_state.items() if k != "iteration"}
             result, _ = solve_and_record(job, rec, monitor=monitor, progress=progress,
-                                         figures_aside=draws_aside(c, ctx), **kwargs)
+                                         figures=figure_place(c, ctx), **kwargs)
             if ctx.hydra_dir is not None and Path(ctx.hydra_dir).is_dir():
                 rec.log_files(sorted(Path(ctx.hydra_dir).iterdir()), artifact_path="hydra")
             if result.status == "interrupted":
@@ -234,20 +235,31 @@ def run_job(conf: SynthesizeConfig, ctx: JobContext) -> float:
     return float(result.loss)
 
 
-def draws_aside(conf: SynthesizeConfig, ctx: JobContext) -> bool:
-    """Whether this job's figures go to the figure drawer (:mod:`pipelines.figure_drawer`). On a
-    sequential sweep the drawer has a core of its own; beside a parallel sweep's jobs
-    (``drawer_shares_cores``) it takes CPU from the other jobs' solves, so a job whose work a time
-    budget sets (``time_budget_s``) draws its own figures: the drawer would cut the moves those
-    solves make in their budget. There the drawer is used only where it runs (a forked worker
-    connected to it)."""
+#: Where a job's per-run figures are drawn (:func:`figure_place`): in the job's own process; by
+#: the figure drawer while the job goes on (the run ends once they are in); by the figure drawer
+#: while the job waits for them.
+FIGURES_HERE, FIGURES_BESIDE, FIGURES_HANDED = "here", "beside", "handed"
+
+
+def figure_place(conf: SynthesizeConfig, ctx: JobContext) -> str:
+    """Where this job's figures are drawn (:data:`FIGURES_HERE`, ...; :mod:`pipelines.figure_drawer`).
+
+    On a sequential sweep the drawer has a core of its own: beside the job. Beside a parallel
+    sweep's jobs (``drawer_shares_cores``) a drawer drawing while its job goes on takes CPU from
+    the other jobs' solves, so a job whose work a time budget sets (``time_budget_s``) hands its
+    figures to the drawer and waits: the same CPU as drawing them itself, without the figures'
+    first-time cost in each slot (importing matplotlib, building the figures: about 0.7 s), which
+    the drawer paid while the sweep started up. There the drawer is used only where it runs (a
+    forked worker connected to it)."""
     from . import figure_drawer
 
     if not ctx.figures_aside:
-        return False
+        return FIGURES_HERE
     if not (ctx.sweep or {}).get("drawer_shares_cores"):
-        return True
-    return conf.time_budget_s is None and figure_drawer.started()
+        return FIGURES_BESIDE
+    if not figure_drawer.started():
+        return FIGURES_HERE
+    return FIGURES_BESIDE if conf.time_budget_s is None else FIGURES_HANDED
 
 
 def _relaunch(client, exp_id: str, job: Job, ctx: JobContext):
@@ -286,13 +298,14 @@ def _relaunch(client, exp_id: str, job: Job, ctx: JobContext):
 
 
 def solve_and_record(job: Job, rec, *, monitor=None, progress=None, details: dict | None = None,
-                     figures_aside: bool = False, **kwargs):
+                     figures: str = FIGURES_HERE, **kwargs):
     """Solve ``job`` and record everything a synthesis run leaves (curves, summary and evaluation
     metrics, artifacts) through the recorder ``rec``; returns ``(result, metrics)``.
 
     ``details``, if given, receives what the per-run analyses measured (:func:`analysis.analyse`).
-    ``figures_aside``: the per-run figures are drawn by :mod:`pipelines.figure_drawer` and the run
-    ends once they are recorded (:meth:`RunRecorder.finish_later`).
+    ``figures``: where the per-run figures are drawn (:func:`figure_place`): by
+    :mod:`pipelines.figure_drawer`, the run ending once they are recorded
+    (:meth:`RunRecorder.finish_later`), or waited for.
     On an exception the best heightfield and curve so far are recorded (``monitor.salvage``)."""
     import ndf2hf
 
@@ -317,11 +330,16 @@ def solve_and_record(job: Job, rec, *, monitor=None, progress=None, details: dic
     metrics = analysis.summary_metrics(result)
     # files first, then the network: should the store fail now, local_dir holds the heightfield
     draw = None
-    if figures_aside:
+    if figures == FIGURES_BESIDE:
         from . import figure_drawer
 
         def draw(requests):
             rec.finish_later(figure_drawer.shared().submit(requests))
+    elif figures == FIGURES_HANDED:
+        from . import figure_drawer
+
+        def draw(requests):
+            figure_drawer.shared().submit(requests).wait()
 
     metrics.update(analysis.write_artifacts(rec.local_dir, job, result, details, draw=draw, references=references))
     rec.log(metrics=metrics, tags={"stop_status": result.status, "stop_message": result.message},

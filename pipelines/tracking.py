@@ -689,8 +689,8 @@ def figures_aside(config: DictConfig) -> bool:
 def drawer_shares_cores(config: DictConfig) -> bool:
     """Whether a sweep's figure drawers run beside jobs on every core: the parallel launcher's
     forked workers connect to the drawers :func:`pipelines.figure_drawer.start_early` started for
-    them. Its jobs then draw aside only when no time budget sets their work
-    (:func:`pipelines.synthesize.draws_aside`)."""
+    them. Its jobs then draw aside, and wait for their figures when a time budget sets their
+    work (:func:`pipelines.synthesize.figure_place`)."""
     from . import figure_drawer
 
     target = str(OmegaConf.select(config, "hydra.launcher._target_") or "")

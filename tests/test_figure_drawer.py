@@ -327,7 +327,7 @@ def test_a_forked_worker_draws_itself_when_its_drawer_is_gone(tmp_path, monkeypa
     assert drawn_here == 2 and all(os.path.getsize(p) > 0 for p in paths)  # nothing lost but speed
 
 
-def test_a_job_draws_aside_beside_a_parallel_sweeps_jobs_only_without_a_time_budget(tmp_path, monkeypatch):
+def test_where_a_job_draws_its_figures(tmp_path, monkeypatch):
     from pipelines import figure_drawer, synthesize
     from pipelines.config import SynthesizeConfig
 
@@ -336,27 +336,35 @@ def test_a_job_draws_aside_beside_a_parallel_sweeps_jobs_only_without_a_time_bud
     shared = synthesize.JobContext(out_dir=tmp_path, multirun=True, figures_aside=True,
                                    sweep={"figures_aside": True, "drawer_shares_cores": True})
     monkeypatch.setattr(figure_drawer, "started", lambda: True)
-    assert synthesize.draws_aside(untimed, serial) and synthesize.draws_aside(timed, serial)  # a core of its own
-    assert synthesize.draws_aside(untimed, shared) and not synthesize.draws_aside(timed, shared)
+    for conf in (untimed, timed):  # a core of its own
+        assert synthesize.figure_place(conf, serial) == synthesize.FIGURES_BESIDE
+    assert synthesize.figure_place(untimed, shared) == synthesize.FIGURES_BESIDE
+    assert synthesize.figure_place(timed, shared) == synthesize.FIGURES_HANDED  # no CPU taken from timed solves
     monkeypatch.setattr(figure_drawer, "started", lambda: False)  # a loky worker: no drawer there
-    assert not synthesize.draws_aside(untimed, shared)
-    assert not synthesize.draws_aside(untimed, synthesize.JobContext(out_dir=tmp_path))
+    assert synthesize.figure_place(untimed, shared) == synthesize.FIGURES_HERE
+    assert synthesize.figure_place(timed, shared) == synthesize.FIGURES_HERE
+    assert synthesize.figure_place(untimed, synthesize.JobContext(out_dir=tmp_path)) == synthesize.FIGURES_HERE
 
 
 SWEEP_PROCESS = """
 import os, sys
-from pipelines import synthesize
+from pipelines import recorder, synthesize
 log = sys.argv.pop(1)
-_run_job = synthesize.run_job
+_run_job, _defer = synthesize.run_job, recorder._defer
+deferred = [0]
+
+def defer(rec):  # a run left to end once its figures are in
+    deferred[0] += 1
+    _defer(rec)
 
 def run_job(conf, ctx):  # after each job, in whichever process ran it: was matplotlib needed there?
     try:
         return _run_job(conf, ctx)
     finally:
         with open(log, "a") as f:
-            f.write(f"{os.getpid()} {'matplotlib' in sys.modules}\\n")
+            f.write(f"{os.getpid()} {'matplotlib' in sys.modules} {deferred[0]}\\n")
 
-synthesize.run_job = run_job
+synthesize.run_job, recorder._defer = run_job, defer
 sys.argv = ["pipelines.synthesize", *sys.argv[1:]]
 synthesize.main()
 """
@@ -364,10 +372,11 @@ synthesize.main()
 
 @pytest.mark.slow
 @pytest.mark.parametrize("budget", [None, 0.3])
-def test_a_parallel_sweeps_figures_go_to_the_drawer_unless_a_time_budget_sets_the_work(tmp_path, budget):
-    """hydra/launcher=parallel with forked workers: untimed jobs send their figures to the drawer
-    started with the command (neither slot imports matplotlib); time-budgeted ones draw their own,
-    so the drawer takes no CPU from the other slot's timed solve. Every run FINISHED with its figures."""
+def test_a_parallel_sweeps_figures_go_to_the_drawer(tmp_path, budget):
+    """hydra/launcher=parallel with forked workers: the jobs send their figures to the drawers
+    started with the command (neither slot imports matplotlib); time-budgeted ones wait for them
+    (no run is left to end later), so a drawer takes no CPU from the other slot's timed solve.
+    Every run FINISHED with its figures."""
     from pipeline_support import Store
 
     store = Store(tmp_path)
@@ -377,8 +386,10 @@ def test_a_parallel_sweeps_figures_go_to_the_drawer_unless_a_time_budget_sets_th
                        "seed=0,1,2,3", *work, *store.cli_args(), "progress=false")
     assert p.returncode == 0, p.stderr
     jobs = [line.split() for line in log.read_text().splitlines()]
-    assert len(jobs) == 4 and len({pid for pid, _ in jobs}) == 2, jobs  # the parent and its forked worker
-    assert {imported for _, imported in jobs} == {"True" if budget else "False"}, jobs
+    assert len(jobs) == 4 and len({pid for pid, _, _ in jobs}) == 2, jobs  # the parent and its forked worker
+    assert {imported for _, imported, _ in jobs} == {"False"}, jobs
+    if budget:
+        assert {n for _, _, n in jobs} == {"0"}, jobs
     runs = [r for r in store.runs() if r.data.tags.get("ndf2hf.kind") == "synthesize"]
     assert len(runs) == 4 and {r.info.status for r in runs} == {"FINISHED"}
     for r in runs:
