@@ -10,14 +10,16 @@ machine moves single runs of either by more than the change between them).
 - ``single``: one 8x8 run on an existing store, whole process (compare it with the
   import-and-open floor of ``bench_pipeline.py``);
 - ``large``: the 1024^2 GGX 0.5 projection with the default analysis, whole process;
-- ``parallel-long`` / ``parallel-short``: ``hydra/launcher=parallel`` against serial, whole
-  command, for 16 annealing jobs with a 1.5 s budget / 8 short ``paper_final`` jobs (the parallel
-  rows of ``bench_pipeline.py``): each round prints both walls and their ratio, and both job phases
-  (the first job's start to the last job's end, from the runs' own times: the sweep without the
-  start-up both launchers share) and theirs, and for the time-budgeted jobs the moves per job and
-  the ratio of moves per second (whole command; the honest speed-up where a budget, not a move
-  count, ends each job); the two run in turn first, round by round. ``parallel-long`` also measures
-  the machine's ceiling once a round (``bench_pipeline.two_solves``: two bare solves of the same
+- ``parallel-long`` / ``parallel-short`` / ``parallel-fixed``: ``hydra/launcher=parallel``
+  against serial, whole command, for 16 annealing jobs with a 1.5 s budget / 8 short
+  ``paper_final`` jobs (the parallel rows of ``bench_pipeline.py``) / 16 annealing jobs of equal
+  work (6M moves each, no budget: there the wall ratio is the throughput ratio). Each round
+  prints both walls and their ratio, and both job phases (the first job's start to the last
+  job's end, from the runs' own times: the sweep without the start-up both launchers share) and
+  theirs, and for the time-budgeted jobs the moves per job and the ratio of moves per second
+  (whole command; the honest speed-up where a budget, not a move count, ends each job); the two
+  run in turn first, round by round. ``parallel-long`` and ``parallel-fixed`` also measure the
+  machine's ceiling once a round (``bench_pipeline.two_solves``: two bare solves of the same
   kind at once against one, in moves), which the moves-per-second ratio is read against.
 
 Prints each round (wall and CPU seconds, children included, and the load average) and the
@@ -40,8 +42,8 @@ LARGE = ("target=ggx", "target.alpha=0.5", "strategy=projection", "resolution=10
 
 
 def parallel_row(what: str) -> tuple:
-    """``(overrides, budget, jobs)`` of ``parallel-long`` or ``parallel-short``."""
-    return PARALLEL_ROWS["long" if what == "parallel-long" else "short"]
+    """``(overrides, budget, jobs)`` of ``parallel-long``, ``parallel-short`` or ``parallel-fixed``."""
+    return PARALLEL_ROWS[what.split("-", 1)[1]]
 
 
 def one(what: str, rnd: int, tmp: Path, root: Path) -> tuple[float, float]:
@@ -67,7 +69,7 @@ def one(what: str, rnd: int, tmp: Path, root: Path) -> tuple[float, float]:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("what", choices=["steady", "single", "large", "parallel-long", "parallel-short"])
+    ap.add_argument("what", choices=["steady", "single", "large", "parallel-long", "parallel-short", "parallel-fixed"])
     ap.add_argument("--before", type=Path, help="the other checkout (e.g. a git worktree); without it, this checkout alone")
     ap.add_argument("--rounds", type=int, default=3)
     a = ap.parse_args()
@@ -82,7 +84,7 @@ def main() -> None:
             tmps[k].mkdir()
             synth(tmps[k], "experiment=paper_final", "seed=0", root=root)  # the store exists, kernels cached
         for rnd in range(a.rounds):
-            if a.what == "parallel-long":
+            if a.what in ("parallel-long", "parallel-fixed"):
                 ceiling += two_solves(1)
                 print(f"{a.what} round {rnd}: ceiling, two bare solves against one {ceiling[-1]:.2f}x (moves)",
                       flush=True)

@@ -39,11 +39,15 @@ PY = sys.executable
 ENV = {**os.environ, "MLFLOW_DISABLE_TELEMETRY": "true", "PYTHONPATH": str(ROOT)}
 
 
-#: The parallel launcher's rows: (overrides, budget, number of jobs).
+#: The parallel launcher's rows: (overrides, budget, number of jobs). ``fixed`` is ``long`` with
+#: equal work instead of equal time: 6M moves a job, about what a 1.5 s budget makes here
+#: (``ab_pipeline.py parallel-fixed`` only).
 PARALLEL_ROWS = {
     "long": (["strategy=theta", "resolution=64", "boundary=periodic", "iterations=1000000000",
               "analysis.masking=false", "analysis.render=off"], "time_budget_s=1.5", 16),
     "short": (["experiment=paper_final"], "time_budget_s=null", 8),
+    "fixed": (["strategy=theta", "resolution=64", "boundary=periodic", "iterations=6000000",
+               "analysis.masking=false", "analysis.render=off"], "time_budget_s=null", 16),
 }
 
 #: CPU seconds (user + system) of the last command :func:`_run` ran, its children included.
