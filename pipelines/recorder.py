@@ -265,6 +265,10 @@ _DEFERRED: list[RunRecorder] = []
 _AT_EXIT = False  # finish_deferred registered with atexit
 #: At most this many runs wait for their files; the oldest is then waited for (back-pressure).
 MAX_DEFERRED = 2
+#: Seconds between two looks at the runs waiting for their files, for a process that waits for
+#: something else meanwhile (a parallel sweep's parent for its workers' jobs, an idle worker for
+#: its next job): else a run done early stays RUNNING until that wait ends.
+POLL_S = 0.2
 
 
 def _finish_all() -> None:

@@ -9,6 +9,7 @@ from __future__ import annotations
 import os
 import signal
 import threading
+import time
 
 import pytest
 
@@ -102,3 +103,45 @@ def test_a_forked_child_never_uses_its_parents_store_connection(tmp_path):
     with engine.connect() as c:  # the parent's connection, still its own and working
         assert id(c.connection.dbapi_connection) == parent_connection
         assert c.execute(sqlalchemy.text("SELECT a FROM t")).scalars().all() == [7]
+
+
+class _LateRun:
+    """A run whose last files are written elsewhere (as a figure drawer's) and are in at ``ready_at``
+    (``time.monotonic``, one clock for every process); it ends by writing its status to ``marker``."""
+
+    def __init__(self, ready_at: float, marker: str) -> None:
+        self.ready_at, self.marker, self._later, self.run_id = ready_at, marker, self, "late"
+
+    def done(self) -> bool:
+        return time.monotonic() >= self.ready_at
+
+    def _finish_later_files(self) -> None:
+        pass
+
+    def end(self, status: str, quiet: bool = False) -> None:
+        with open(self.marker, "w") as f:
+            f.write(status)
+
+
+def _late_job(idx, overrides):
+    from pipelines import recorder
+
+    recorder._defer(_LateRun(time.monotonic() + 0.3, overrides[0]))
+    return idx
+
+
+def test_an_idle_worker_ends_its_runs_once_their_files_are_in(tmp_path):
+    """A worker's run left to end once its figures are drawn ends FINISHED as soon as they are,
+    while the worker waits for its next job (it used to wait for that job, or the sweep's end)."""
+    marker = tmp_path / "ended"
+    workers = ForkedWorkers(1, _late_job)
+    try:
+        assert workers.run(0, 7, [str(marker)]) == 7
+        deadline = time.monotonic() + 15
+        while not marker.exists() and time.monotonic() < deadline:  # no next job, no release yet
+            time.sleep(0.05)
+        assert marker.exists() and marker.read_text() == "FINISHED"
+        assert workers.run(0, 8, [str(tmp_path / "again")]) == 8  # the worker still takes jobs
+    finally:
+        workers.release()
+    assert (tmp_path / "again").read_text() == "FINISHED"  # and ends what is left as it leaves

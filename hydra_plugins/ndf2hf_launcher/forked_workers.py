@@ -161,12 +161,26 @@ def _serve(jobs, answers, run, k: int) -> int:
         figure_drawer.close_shared()
 
 
+def _next_job(jobs):
+    """The parent's next message; while none has come, the runs whose figures a drawer was
+    drawing end as soon as those are in (:func:`pipelines.recorder.finish_deferred`), not at
+    the next job. The pipe is empty between messages (the parent sends a job only once the last
+    one's answer is in), so a look at its descriptor tells whether one is there."""
+    import select
+
+    from pipelines.recorder import POLL_S, finish_deferred
+
+    while finish_deferred() and not select.select([jobs], [], [], POLL_S)[0]:
+        pass
+    return pickle.load(jobs)  # from the parent, over its own pipe
+
+
 def _serve_jobs(jobs, answers, run) -> int:
     import cloudpickle
 
     while True:
         try:
-            idx, overrides = pickle.load(jobs)  # from the parent, over its own pipe
+            idx, overrides = _next_job(jobs)
         except EOFError:
             break
         except KeyboardInterrupt:  # Ctrl-C to the group while idle

@@ -103,9 +103,6 @@ def resolve_n_jobs(n_jobs: int) -> int:
 
 #: Seconds an idle worker waits for a next job before it leaves.
 IDLE_S = 300
-#: Seconds between two looks at this process's runs whose figures a drawer is drawing, while it
-#: waits for the workers' last jobs (else a run done early stays RUNNING until they end).
-POLL_S = 0.2
 
 
 def executor(n_workers: int):
@@ -258,7 +255,7 @@ class ParallelLauncher(Launcher):
                 configure_log(self.config.hydra.hydra_logging, self.config.hydra.verbose)  # as Hydra's launchers do
                 done(i, "this process")
                 i = take()
-            from pipelines.recorder import finish_deferred
+            from pipelines.recorder import POLL_S, finish_deferred
 
             for e in slots:  # the workers' last jobs; meanwhile this process's runs end once their figures are in
                 while not e.wait(POLL_S):
