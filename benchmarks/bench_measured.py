@@ -30,6 +30,7 @@ import numpy as np
 from ndf2hf.spectral import spectral, spectrum_acl, target_psd
 from ndf2hf.statistics import autocorrelation_length, detrend, psd_log_rmse
 from ndf2hf.targets import MeasuredTarget
+from pipelines.paths import topography_dir
 
 FILES = ["di-3.di", "top-1.top", "sur-2.sur", "plu-1.plu"]
 #: Ring counts for the PSD cross-check column (the worst of them): not the metric's 30.
@@ -81,15 +82,9 @@ def limits(target, n: int) -> str:
             f"{own / lt - 1:+.1%} | {crop}")
 
 
-def _default_dir() -> Path:
-    """``$NDF2HF_TOPOGRAPHY_DIR``, else ``../shared/data/topography`` beside the checkout (as the tests)."""
-    env = os.environ.get("NDF2HF_TOPOGRAPHY_DIR")
-    return Path(env) if env else Path(__file__).resolve().parents[2] / "shared" / "data" / "topography"
-
-
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--dir", default=str(_default_dir()))
+    ap.add_argument("--dir", default=str(topography_dir()))
     ap.add_argument("--resolution", type=int, default=256)
     ap.add_argument("--iterations", type=int, default=60)
     ap.add_argument("--quantile", type=float, default=0.99)

@@ -8,9 +8,11 @@ import subprocess
 import sys
 from pathlib import Path
 
+from pipelines.paths import topography_dir
+
 ROOT = Path(__file__).resolve().parent.parent
 #: The real instrument files the tests read (the project's shared data, beside the checkout).
-TOPOGRAPHY_DIR = Path(os.environ.get("NDF2HF_TOPOGRAPHY_DIR", ROOT.parent / "shared" / "data" / "topography"))
+TOPOGRAPHY_DIR = topography_dir()
 
 
 class Store:
