@@ -126,10 +126,11 @@ _GOT_SIGTERM = threading.Event()
 
 
 def _execute(idx: int, overrides: Sequence[str], hydra_context, config, task_function) -> JobReturn:
-    """One job as the joblib plugin's ``execute_job`` runs it, without its ``Singleton.set_state``:
-    that state has no plugin registry, so setting it per job has Hydra rescan and re-import every
-    ``hydra_plugins`` module, emptying the sweeper's composition cache each time."""
-    from hydra.core.hydra_config import HydraConfig
+    """One job as the joblib plugin's ``execute_job`` runs it, without its ``Singleton.set_state``
+    (that state has no plugin registry, so setting it per job has Hydra rescan and re-import every
+    ``hydra_plugins`` module, emptying the sweeper's composition cache each time) and without its
+    ``HydraConfig.set_config`` (a masked copy of the job's config, which ``run_job`` makes again
+    first thing)."""
     from hydra.core.utils import run_job
     from omegaconf import open_dict
 
@@ -138,7 +139,6 @@ def _execute(idx: int, overrides: Sequence[str], hydra_context, config, task_fun
     with open_dict(sweep_config):
         sweep_config.hydra.job.id = f"{sweep_config.hydra.job.name}_{idx}"
         sweep_config.hydra.job.num = idx
-    HydraConfig.instance().set_config(sweep_config)
     return run_job(hydra_context=hydra_context, config=sweep_config, task_function=task_function,
                    job_dir_key="hydra.sweep.dir", job_subdir_key="hydra.sweep.subdir")
 
