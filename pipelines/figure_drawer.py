@@ -411,7 +411,7 @@ def serve(stdin=None, stdout=None, listeners=(), warm: bool = False) -> int:
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C reaches the whole group; the parent decides
     stdin = sys.stdin if stdin is None else stdin
     stdout = sys.stdout if stdout is None else stdout
-    from . import plotting  # noqa: F401 - matplotlib, before any figure request
+    from . import plotting  # matplotlib, before any figure request
     from .cli import release_gc
 
     release_gc()  # matplotlib is in (held since this process began, see __main__)
@@ -424,6 +424,7 @@ def serve(stdin=None, stdout=None, listeners=(), warm: bool = False) -> int:
         if os.fork() == 0:
             code = 0
             try:
+                plotting.after_fork()
                 for j, other in enumerate(listeners):
                     if j != k:
                         other.close()

@@ -147,9 +147,14 @@ class Backdrop:
     order, the axes' background patch and its changing artists are drawn over it in ``zorder`` as
     :meth:`matplotlib.axes.Axes.draw` orders them, then the figure's changing artists. That is a
     full draw pixel for pixel as long as no still artist lies inside an axes (ticks pointing out,
-    no grid of the still axis)."""
+    no grid of the still axis). The backdrops of the last :data:`MAX_BACKDROPS` keys are kept."""
+
+    #: Backdrops kept per figure (the scales a sweep's runs fall on; about 1.5 MB each).
+    MAX_BACKDROPS = 8
 
     def __init__(self, fig: Figure, *, still: Iterable = (), changing: Iterable = ()) -> None:
+        from collections import OrderedDict
+
         self.fig = fig
         self._still = {id(a) for a in still}
         for ax in fig.axes:
@@ -157,8 +162,8 @@ class Backdrop:
         self._changing = list(changing)
         for a in self._changing:
             a.set_animated(True)
-        self._key: Hashable | None = None
-        self._background = None
+        self._backgrounds: OrderedDict = OrderedDict()  # (dpi, key) -> the backdrop's pixels, newest last
+        self.backdrops_drawn = 0  # how often a backdrop itself was drawn (the other calls reused one)
 
     def _axes_changing(self, ax) -> list:
         out = [a for a in ax.get_children() if a is not ax.patch and id(a) not in self._still]
@@ -168,16 +173,21 @@ class Backdrop:
 
     def write(self, path: os.PathLike | str, dpi: int, key: Hashable) -> None:
         """Draw the figure and write it to ``path`` (:func:`write_png`); ``key`` names the state of
-        the still artists (a new key draws the backdrop again)."""
+        the still artists (a key not among the last :data:`MAX_BACKDROPS` draws its backdrop)."""
         fig, canvas = self.fig, self.fig.canvas
         changing = [(ax, self._axes_changing(ax)) for ax in fig.axes]
-        if self._key != (dpi, key):
-            if fig.dpi != dpi:
-                fig.set_dpi(dpi)
+        if fig.dpi != dpi:
+            fig.set_dpi(dpi)
+        k = (dpi, key)
+        if k in self._backgrounds:
+            self._backgrounds.move_to_end(k)
+        else:
             canvas.draw()  # not saving: the animated artists are left out
-            self._background = canvas.copy_from_bbox(fig.bbox)
-            self._key = (dpi, key)
-        canvas.restore_region(self._background)
+            self._backgrounds[k] = canvas.copy_from_bbox(fig.bbox)
+            while len(self._backgrounds) > self.MAX_BACKDROPS:
+                self._backgrounds.popitem(last=False)
+            self.backdrops_drawn += 1
+        canvas.restore_region(self._backgrounds[k])
         renderer = canvas.get_renderer()
         for ax, mine in changing:
             if mine:

@@ -96,13 +96,16 @@ def write_ndf_png(path: os.PathLike | str, target, measured, *, mse: float | Non
         if title:
             fig.suptitle(title, fontsize=10)
         _ndf_data(ax, axr, target, measured, mse)
-        backdrop.write(path, dpi, key=tuple(np.asarray(target.theta_edges, dtype=np.float64)))
+        backdrop.write(path, dpi, key=(tuple(np.asarray(target.theta_edges, dtype=np.float64)), ax.get_ylim(),
+                                       axr.get_ylim()))
 
 
 def _ndf_kept(layout, title: str | None):
-    """The kept NDF figure: everything but its x axes, labels and caption changes per draw."""
+    """The kept NDF figure: its axes (ticks, labels), the axis labels and the caption stay while
+    the bins and the y limits do (:func:`ndf_y_limits`); the bars, step, residuals, grid,
+    legend and spines are drawn per run."""
     fig, ax, axr, _ = layout
-    backdrop = kept_figures.Backdrop(fig, still=(ax.xaxis, axr.xaxis),
+    backdrop = kept_figures.Backdrop(fig, still=(ax.xaxis, axr.xaxis, ax.yaxis, axr.yaxis),
                                      changing=[fig.suptitle(title, fontsize=10)] if title else [])
     return fig, ax, axr, backdrop
 
@@ -116,6 +119,18 @@ def write_heightfield_3d_png(path: os.PathLike | str, h, *, reference=None, titl
         layout = kept_figures.kept(("3d", n, unit), lambda new: _heightfield_3d_layout(new, n, unit))
         frame = _heightfield_3d_data(layout, h, reference, title, reference_title, dx, exaggeration)
         layout.frame.write(path, dpi, key=frame, changing=[c for ax in layout.axes for c in ax.collections])
+
+
+def after_fork() -> None:
+    """In a process forked from one that drew figures (a figure drawer's copy for a parallel
+    sweep's worker), first thing: no font object of the parent's is used here. A FreeType font
+    reads its file through a descriptor the fork shares, offset included, so two processes
+    loading glyphs at once read each other's bytes ("FT_Load_Glyph failed ... too many hints").
+    Matplotlib empties its font cache at a fork itself; its mathtext keeps parsed labels
+    (``$\\theta_m$``) with their fonts, emptied here."""
+    from matplotlib.mathtext import MathTextParser
+
+    MathTextParser._parse_cached.cache_clear()
 
 
 # --- the per-run figures drawn from requests (pipelines.figure_requests), here or in a second process
@@ -212,17 +227,57 @@ def _ndf_layout(new_figure, two_d: bool, caption: str | None, title: str | None)
     ax = fig.add_subplot(top[0])
     axr = fig.add_subplot(top[1], sharex=ax)
     ax.set_ylabel("relative frequency (%)")
-    ax.grid(axis="y", alpha=0.3)
     ax.tick_params(labelbottom=False)
     axr.yaxis.set_major_locator(matplotlib.ticker.MaxNLocator(nbins=4, symmetric=True, prune="upper"))
     axr.set_ylabel("meas. - target\n(% points)", fontsize=8, labelpad=2)
     axr.set_xlabel(r"$\theta_m$ (deg, angle of the facet normal with +z)")
-    axr.grid(axis="y", alpha=0.3)
+    for a in (ax, axr):
+        _add_y_grid(a)
+        a.yaxis.set_major_formatter(matplotlib.ticker.FuncFormatter(_tick_label))  # no offset text
     if caption:
         fig.text(0.5, 0.08 / height, caption, ha="center", va="bottom", fontsize=7.5, style="italic", wrap=True)
     if title:
         fig.suptitle(title, fontsize=10)
     return fig, ax, axr, bottom
+
+
+#: The y grid of each NDF axes (:func:`_add_y_grid`), gone with its figure.
+_Y_GRIDS: "weakref.WeakKeyDictionary" = weakref.WeakKeyDictionary()
+
+
+def _add_y_grid(ax) -> None:
+    """A y grid as its own artist, drawn where an axis' grid is drawn (over the bars, under the
+    lines), so the y axis itself (ticks pointing out, labels) can stay in a kept figure's
+    backdrop (:class:`pipelines.kept_figures.Backdrop`) while the grid is drawn with the data."""
+    from matplotlib.collections import LineCollection
+
+    rc = matplotlib.rcParams
+    grid = LineCollection([], colors=rc["grid.color"], linewidths=rc["grid.linewidth"],
+                          linestyles=rc["grid.linestyle"], alpha=0.3, zorder=1.5, transform=ax.get_yaxis_transform())
+    ax.add_collection(grid, autolim=False)
+    _Y_GRIDS[ax] = grid
+
+
+def _tick_label(v: float, _pos=None) -> str:
+    """A y tick label of the NDF figure: 3 significant digits, a minus sign as matplotlib's own
+    labels have, and no offset text (it would lie inside the axes, over a kept backdrop)."""
+    text = f"{v + 0.0:.3g}"  # + 0.0: never "-0"
+    return text.replace("-", "\N{MINUS SIGN}") if matplotlib.rcParams["axes.unicode_minus"] else text
+
+
+def _set_y_grid(ax) -> None:
+    """The y grid at the y axis' ticks for its current limits."""
+    lo, hi = sorted(ax.get_ylim())
+    ticks = [t for t in ax.yaxis.get_majorticklocs() if lo <= t <= hi]
+    _Y_GRIDS[ax].set_segments([[(0.0, t), (1.0, t)] for t in ticks])
+
+
+def round_up(x: float) -> float:
+    """The smallest round number (a tick of ``MaxNLocator(5)`` counted from 0) at or above
+    ``x > 0``: the NDF figure's y limits, so the runs of a sweep share a few scales (their
+    figures compare at a glance, and a kept figure draws its y axes once per scale)."""
+    ticks = matplotlib.ticker.MaxNLocator(5).tick_values(0.0, x)
+    return float(ticks[ticks >= x].min())
 
 
 @dataclass
@@ -274,11 +329,28 @@ def _ndf_data(ax, axr, target, measured, mse) -> None:
             axr.axhline(0, color="black", lw=0.6)
         step_label = next(t for t in legend.get_texts() if t.get_text() == label)
         _NDF_ARTISTS[ax] = _NDFArtists(bars, step, legend, step_label, residual)
-    ax.set_ylim(0, 1.12 * max(t_pct.max(), m_pct.max(), 1e-9))
-    lim = max(float(np.abs(res).max()), 1e-6) * 1.15
+    top, lim = ndf_y_limits(t_pct, m_pct)
+    ax.set_ylim(0, top)
     axr.set_ylim(-lim, lim)
     axr.set_xlim(edges[0], edges[-1])
     axr.set_xticks(edges if edges.size <= 19 else np.linspace(edges[0], edges[-1], 10))
+    for a in (ax, axr):
+        _set_y_grid(a)
+
+
+#: The residual panel of the NDF figure spans at least this many percentage points either way:
+#: smaller residuals are drawn at their size, not magnified (a matching run looks matched).
+RESIDUAL_FLOOR_PTS = 0.1
+
+
+def ndf_y_limits(t_pct, m_pct) -> tuple[float, float]:
+    """``(top, lim)``: the NDF panel's y range ``(0, top)`` and the residual panel's ``(-lim, lim)``
+    for target and measured percentages per theta bin, round numbers (:func:`round_up`) with room
+    above the bars (12 %) and the residuals (15 %; at least :data:`RESIDUAL_FLOOR_PTS`)."""
+    t_pct, m_pct = np.asarray(t_pct, dtype=np.float64), np.asarray(m_pct, dtype=np.float64)
+    top = round_up(1.12 * max(float(t_pct.max()), float(m_pct.max()), 1e-9))
+    lim = round_up(1.15 * max(float(np.abs(m_pct - t_pct).max()), RESIDUAL_FLOOR_PTS))
+    return top, lim
 
 
 def plot_heightfield(h, *, title: str = "heightfield", dx: float = 1.0, unit: str = "") -> Figure:

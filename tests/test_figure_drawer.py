@@ -253,6 +253,56 @@ def _draw_in_a_forked_worker(d_str):
     return [str(p) for p in paths], batch.drawn_here, figure_drawer.shared().address
 
 
+def _new_scales(d, tag: str) -> list[dict]:
+    """NDF figures of surfaces ever rougher against one target: each on new y scales, so the
+    drawer draws each figure's axes (their labels, mathtext among them) anew."""
+    rng = np.random.default_rng(5)
+    target = ndf2hf.measure_ndf(rng.normal(size=(8, 8)))
+    out = []
+    for k in range(8):
+        h = 0.2 * 1.7 ** k * rng.normal(size=(8, 8))
+        out += [figure_requests.ndf_png_request(d / f"ndf_{tag}{k}.png", target, ndf2hf.measure_ndf(h), mse=k,
+                                                title="basic: target beside measured NDF"),
+                figure_requests.heightfield_3d_png_request(d / f"h3d_{tag}{k}.png", h, dx=0.5)]
+    return out
+
+
+def _draw_many_in_a_forked_worker(d_str):
+    """In a forked worker: figures on new scales through this process's drawer copy; how many
+    it had to draw itself."""
+    from pathlib import Path
+
+    from pipelines import figure_drawer
+
+    batch = figure_drawer.shared().submit(_new_scales(Path(d_str), "worker"))
+    batch.wait()
+    return batch.drawn_here
+
+
+def test_a_drawer_and_its_forked_copy_draw_at_once_without_sharing_fonts(tmp_path, monkeypatch):
+    """The drawer and its copy for a forked worker both draw figures whose axes are new to them
+    (new scales: their labels, mathtext included, drawn again), at the same time. A font object
+    kept across the fork reads its file through a descriptor both processes share, and glyphs
+    then fail to load ("FT_Load_Glyph ... too many hints"): plotting.after_fork. Every figure is
+    drawn by a drawer, none by the processes asking."""
+    from hydra_plugins.ndf2hf_launcher.forked_workers import ForkedWorkers
+    from pipelines import figure_drawer
+
+    drawer = FigureDrawer(workers=1, warm=True)
+    monkeypatch.setattr(figure_drawer, "_SHARED", drawer)
+    drawer.start()
+    workers = ForkedWorkers(1, lambda idx, overrides: _draw_many_in_a_forked_worker(overrides[0]))
+    try:
+        mine = drawer.submit(_new_scales(tmp_path, "parent"))
+        drawn_there = workers.run(0, 0, [str(tmp_path)])
+        mine.wait()
+    finally:
+        workers.release()
+        figure_drawer.close_shared()
+    assert drawn_there == 0 and mine.drawn_here == 0
+    assert len(list(tmp_path.glob("*.png"))) == 32
+
+
 def test_a_forked_worker_draws_through_its_own_copy_of_the_parents_drawer(tmp_path, monkeypatch):
     from hydra_plugins.ndf2hf_launcher.forked_workers import ForkedWorkers
     from pipelines import figure_drawer

@@ -73,6 +73,47 @@ def test_a_kept_3d_frame_is_drawn_once_per_scale_and_reused_pixel_for_pixel(tmp_
     assert frame.frames_drawn - before == 1  # the new scale's only (a's was drawn warming)
 
 
+def test_a_kept_ndf_backdrop_is_drawn_once_per_scale_and_reused_pixel_for_pixel(tmp_path):
+    """NDF figures on one y scale share the figure's backdrop (axes, tick labels, axis labels,
+    caption), drawn once; a scale seen a few runs ago reuses its backdrop too. Each is still the
+    fresh figure."""
+    from pipelines import kept_figures
+
+    rng = np.random.default_rng(3)
+    target = ndf2hf.measure_ndf(rng.normal(size=(16, 16)))
+    t = target.percent().sum(axis=1)
+    surfaces = [rng.normal(size=(16, 16)) for _ in range(40)]
+    by_scale: dict = {}
+    for h in surfaces:
+        m = ndf2hf.measure_ndf(h)
+        by_scale.setdefault(plotting.ndf_y_limits(t, m.percent().sum(axis=1)), []).append(m)
+    common = max(by_scale.values(), key=len)
+    other = next(ms for ms in by_scale.values() if ms is not common)
+    assert len(common) >= 3
+    runs = [common[0], common[1], other[0], common[2]]
+    plotting.write_ndf_png(tmp_path / "warm.png", target, common[0])  # the layout exists now
+    backdrop = kept_figures._KEPT[("ndf", plotting._ndf_caption(target, "auto"), False)][3]
+    before = backdrop.backdrops_drawn
+    for i, m in enumerate(runs):
+        plotting.save(plotting.plot_ndf(target, m, mse=float(i)), tmp_path / f"fresh{i}.png")
+        plotting.write_ndf_png(tmp_path / f"kept{i}.png", target, m, mse=float(i))
+        assert _same_pixels(tmp_path / f"fresh{i}.png", tmp_path / f"kept{i}.png"), i
+    assert backdrop.backdrops_drawn - before == 1  # the other scale's only (the common one was drawn warming)
+
+
+def test_ndf_scales_are_round_numbers_above_the_bars():
+    rng = np.random.default_rng(0)
+    for x in np.exp(rng.uniform(np.log(1e-4), np.log(1e4), 2000)):
+        r = plotting.round_up(x)
+        assert x <= r <= 1.25 * x  # a tick of MaxNLocator(5): steps of 1, 2, 2.5, 5 (x 10^k)
+    assert len({plotting.round_up(x) for x in np.linspace(31.0, 34.0, 50)}) == 2  # runs share a few scales
+    t = np.array([10.0, 30.0, 60.0])
+    top, lim = plotting.ndf_y_limits(t, t + np.array([4.0, -2.0, -2.0]))
+    assert top >= 1.12 * 60.0 and lim >= 1.15 * 4.0
+    assert plotting.ndf_y_limits(t, t)[1] >= plotting.RESIDUAL_FLOOR_PTS  # a match is not magnified
+    assert plotting.ndf_y_limits(t, t)[1] == plotting.ndf_y_limits(t, t + 1e-9)[1]
+
+
 def test_3d_scales_are_round_numbers_around_the_heights():
     lo_hi, ex = plotting.shared_scale([np.array([[-0.84, 0.6], [0.1, 0.2]])])
     assert lo_hi == (-1.0, 0.75) and ex == 1.0  # steps of 0.25 (6 bins) just outside the heights
