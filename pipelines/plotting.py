@@ -261,8 +261,7 @@ def _add_y_grid(ax) -> None:
 def _tick_label(v: float, _pos=None) -> str:
     """A y tick label of the NDF figure: 3 significant digits, a minus sign as matplotlib's own
     labels have, and no offset text (it would lie inside the axes, over a kept backdrop)."""
-    text = f"{v + 0.0:.3g}"  # + 0.0: never "-0"
-    return text.replace("-", "\N{MINUS SIGN}") if matplotlib.rcParams["axes.unicode_minus"] else text
+    return matplotlib.ticker.Formatter.fix_minus(f"{v + 0.0:.3g}")  # + 0.0: never "-0"
 
 
 def _set_y_grid(ax) -> None:
@@ -272,12 +271,20 @@ def _set_y_grid(ax) -> None:
     _Y_GRIDS[ax].set_segments([[(0.0, t), (1.0, t)] for t in ticks])
 
 
+def round_limits(lo: float, hi: float, nbins: int) -> tuple[float, float]:
+    """``(lo, hi)`` widened to round numbers: the ticks of ``MaxNLocator(nbins)`` (a locator of
+    no axis) just outside them, so that figures of similar data share a scale (the 3-D figure's
+    z limits, :func:`shared_scale`; the NDF figure's y limits, :func:`round_up`)."""
+    ticks = matplotlib.ticker.MaxNLocator(nbins).tick_values(lo, hi)
+    below, above = ticks[ticks <= lo], ticks[ticks >= hi]
+    return float(below.max()) if below.size else lo, float(above.min()) if above.size else hi
+
+
 def round_up(x: float) -> float:
     """The smallest round number (a tick of ``MaxNLocator(5)`` counted from 0) at or above
     ``x > 0``: the NDF figure's y limits, so the runs of a sweep share a few scales (their
     figures compare at a glance, and a kept figure draws its y axes once per scale)."""
-    ticks = matplotlib.ticker.MaxNLocator(5).tick_values(0.0, x)
-    return float(ticks[ticks >= x].min())
+    return round_limits(0.0, x, 5)[1]
 
 
 @dataclass
@@ -404,10 +411,7 @@ def shared_scale(fields: Sequence, *, dx: float = 1.0, exaggeration: float | Non
         hi = lo + 1.0
     lateral = max(max(c.shape) for c in crops) * dx
     ex = _nice_exaggeration(lateral, hi - lo) if exaggeration is None else float(exaggeration)  # of the heights
-    ticks = matplotlib.ticker.MaxNLocator(Z_LIMIT_NBINS).tick_values(lo, hi)  # a locator of no axis
-    below, above = ticks[ticks <= lo], ticks[ticks >= hi]
-    lo, hi = float(below.max()) if below.size else lo, float(above.min()) if above.size else hi
-    return (lo, hi), ex
+    return round_limits(lo, hi, Z_LIMIT_NBINS), ex
 
 
 def _surface_axes(ax, unit: str = "", zlabel: bool = True) -> None:

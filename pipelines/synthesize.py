@@ -330,16 +330,15 @@ def solve_and_record(job: Job, rec, *, monitor=None, progress=None, details: dic
     metrics = analysis.summary_metrics(result)
     # files first, then the network: should the store fail now, local_dir holds the heightfield
     draw = None
-    if figures == FIGURES_BESIDE:
+    if figures != FIGURES_HERE:
         from . import figure_drawer
 
         def draw(requests):
-            rec.finish_later(figure_drawer.shared().submit(requests))
-    elif figures == FIGURES_HANDED:
-        from . import figure_drawer
-
-        def draw(requests):
-            figure_drawer.shared().submit(requests).wait()
+            batch = figure_drawer.shared().submit(requests)
+            if figures == FIGURES_HANDED:
+                batch.wait()
+            else:
+                rec.finish_later(batch)
 
     metrics.update(analysis.write_artifacts(rec.local_dir, job, result, details, draw=draw, references=references))
     rec.log(metrics=metrics, tags={"stop_status": result.status, "stop_message": result.message},
