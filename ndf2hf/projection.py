@@ -49,8 +49,6 @@ import time
 from dataclasses import dataclass
 
 import numpy as np
-import scipy.fft
-import scipy.special
 
 from . import kernels
 from .annealing import normalize_rng, resolve_target
@@ -264,6 +262,8 @@ class SlicedStretchedMatcher:
         if n != self._n:
             self._n = n
             q = (np.arange(n) + 0.5) / n
+            import scipy.special  # here, not at import: an annealing run never needs it
+
             # Gaussianised: u . d ~ N(0, 1/2), whose quantiles are erfinv(2q - 1)
             self._q = scipy.special.erfinv(2.0 * q - 1.0) if self.radius_cdf is not None else np.interp(q, self.cdf, self.x)
         u = np.empty((n, 2))
@@ -414,6 +414,8 @@ def edge_targets(sx: np.ndarray, sy: np.ndarray, shape, boundary: str, dx: float
 
 def integrate(u: np.ndarray, v: np.ndarray, shape, boundary: str, mean: float = 0.0) -> np.ndarray:
     """Least-squares heightfield for edge differences ``u`` (along x) and ``v`` (along y)."""
+    import scipy.fft  # here, not at import: an annealing run never needs it
+
     ny, nx = shape
     if boundary == "periodic":
         kx = np.exp(2j * np.pi * np.fft.fftfreq(nx)) - 1.0

@@ -63,7 +63,6 @@ import time
 from dataclasses import dataclass
 
 import numpy as np
-import scipy.fft
 
 from .annealing import normalize_rng, resolve_target
 from .geometry import check_boundary, check_heightfield, facet_slopes, resolve_spacing
@@ -239,6 +238,8 @@ def _psd_tiles(h_t: np.ndarray, shape, hann: bool = False, detrend_tiles: bool =
     of the output shape (half-overlapping, each mean-removed, missing points at the mean), averaged
     (Welch's method without a window; one tile when the shapes agree). Shape ``shape``, FFT order,
     arbitrary scale, ``C[0, 0] = 0``."""
+    import scipy.fft  # here, not at import: an annealing run never needs it
+
     ny, nx = shape
     tny, tnx = h_t.shape
     ys = sorted(set(list(range(0, tny - ny + 1, max(1, ny // 2))) + [tny - ny]))
@@ -359,6 +360,8 @@ def match_rings(psd: np.ndarray, target, *, dx: float, dy: float, periodic: bool
 def spectrum_acl(psd: np.ndarray, dx: float, dy: float) -> float:
     """The periodic autocorrelation length of any tile whose ``|FFT|^2`` is ``psd`` (FFT order,
     symmetric): that of the zero-phase field ``ifft2(sqrt(psd))``."""
+    import scipy.fft  # here, not at import: an annealing run never needs it
+
     h = scipy.fft.ifft2(np.sqrt(psd), workers=max_threads()).real
     return autocorrelation_length(h, dx=dx, dy=dy, periodic=True)
 
@@ -410,6 +413,8 @@ def _grad_power(H: np.ndarray, q2: np.ndarray) -> float:
 
 def _impose_psd(h: np.ndarray, amp: np.ndarray, q2: np.ndarray, rng: np.random.Generator) -> np.ndarray:
     """``h`` with ``|FFT(h)|`` replaced by ``amp`` (scaled to keep the gradient power), phases kept."""
+    import scipy.fft  # here, not at import: an annealing run never needs it
+
     H = scipy.fft.fft2(h, workers=max_threads())
     mag = np.abs(H)
     zero = mag == 0.0
@@ -497,6 +502,8 @@ def spectral(
         and, when the output was put on the target's height lattice, ``lattice_quantum`` and
         ``lattice_moves``.
     """
+    import scipy.fft  # here, not at import: an annealing run never needs it
+
     opts = SpectralOptions(alternations=alternations, correlation_length=correlation_length, hurst=hurst,
                            ndf_steps=ndf_steps, rtol=rtol, patience=patience,
                            empirical_sectors=empirical_sectors, psd_rings=psd_rings, plain_rings=plain_rings,
