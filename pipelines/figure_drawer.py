@@ -420,8 +420,10 @@ def serve(stdin=None, stdout=None, listeners=(), warm: bool = False) -> int:
             warm_figures()
         except Exception as e:  # noqa: BLE001 - only speed depends on it
             logger.warning("could not warm the figures: %s: %s", type(e).__name__, e)
+    copies = []
     for k, listener in enumerate(listeners):  # no thread runs here: forking is safe
-        if os.fork() == 0:
+        pid = os.fork()
+        if pid == 0:
             code = 0
             try:
                 plotting.after_fork()
@@ -433,8 +435,32 @@ def serve(stdin=None, stdout=None, listeners=(), warm: bool = False) -> int:
                 code = 1
             finally:
                 os._exit(code)
+        copies.append(pid)
         listener.close()
-    _draw_lines(stdin, stdout)
+
+    def stop_copies() -> None:
+        """The copies stopped by their pids and reaped: none outlives this process."""
+        for pid in copies:
+            try:
+                os.kill(pid, signal.SIGTERM)  # their SIGTERM has its default action
+            except OSError:
+                pass
+        for pid in copies:
+            try:
+                os.waitpid(pid, 0)
+            except ChildProcessError:
+                pass
+        copies.clear()
+
+    def on_sigterm(signum, frame):  # how the parent stops this process (FigureDrawer.close)
+        stop_copies()
+        os._exit(0)
+
+    signal.signal(signal.SIGTERM, on_sigterm)  # after the forks: the copies keep the default
+    try:
+        _draw_lines(stdin, stdout)
+    finally:
+        stop_copies()
     return 0
 
 

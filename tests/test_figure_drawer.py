@@ -334,18 +334,24 @@ def test_a_forked_worker_draws_through_its_own_copy_of_the_parents_drawer(tmp_pa
         assert _same_pixels(tmp_path / f"{kind}_here.png", tmp_path / f"{kind}_parent.png")
 
 
-def test_the_workers_copy_leaves_with_the_drawer(tmp_path):
-    drawer = FigureDrawer(workers=1)
+@pytest.mark.parametrize("how", ["close", "stdin closed"])
+def test_the_workers_copies_are_gone_when_the_drawer_is(tmp_path, how):
+    """The drawer stops its copies by their pids and reaps them before it ends: none is left
+    behind (they used to notice their drawer was gone up to 0.2 s later, orphans meanwhile)."""
+    drawer = FigureDrawer(workers=2)
     drawer.start()
     drawer.submit(_requests(tmp_path, "x")).wait()  # warm and forked by now
-    copies = [int(pid) for pid in open(f"/proc/{drawer._proc.pid}/task/{drawer._proc.pid}/children").read().split()]
-    assert len(copies) == 1
+    pid = drawer._proc.pid
+    copies = [int(c) for c in open(f"/proc/{pid}/task/{pid}/children").read().split()]
+    assert len(copies) == 2
+    if how == "close":
+        drawer.close()  # SIGTERM by pid, once every figure is answered
+    else:  # the parent gone without a word: the drawer's stdin closes
+        drawer._proc.stdin.close()
+        drawer._proc.wait(timeout=10)
+    left = [c for c in copies if os.path.exists(f"/proc/{c}")]  # at once: no waiting here
+    assert left == [], [open(f"/proc/{c}/status").read().splitlines()[:3] for c in left]
     drawer.close()
-    deadline = time.monotonic() + 10
-    while time.monotonic() < deadline and os.path.exists(f"/proc/{copies[0]}"):
-        time.sleep(0.05)
-    status = open(f"/proc/{copies[0]}/status").read() if os.path.exists(f"/proc/{copies[0]}") else "gone"
-    assert status == "gone" or "zombie" in status, status
 
 
 def test_a_forked_worker_draws_itself_when_its_drawer_is_gone(tmp_path, monkeypatch):
