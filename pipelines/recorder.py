@@ -244,7 +244,7 @@ class RunRecorder:
             if self.direct:  # a copy into the run's own folder, as MLflow's local repository makes
                 self._guard(f"logging {p.name}", _copy_into, p, self.local_dir / sub if sub else self.local_dir)
             else:
-                self._guard(f"logging {p.name}", self.client.log_artifact, self.run_id, str(p), artifact_path=sub)
+                self._guard(f"logging {p.name}", tracking.log_artifacts, self.client, self.run_id, [p], artifact_path=sub)
             self._logged.add(p)
 
 

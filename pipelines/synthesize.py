@@ -34,6 +34,9 @@ if __name__ == "__main__":  # python -m pipelines.synthesize: no full collection
     from pipelines.cli import hold_gc
 
     hold_gc()  # released when the sweep or the single run's task begins
+    from pipelines import store_service
+
+    store_service.start_early(sys.argv[1:])  # MLflow imported there, on the second core, from now on
     from pipelines.warm_workers import start_early
 
     start_early(sys.argv[1:])  # a parallel sweep's workers start before this process imports the core
@@ -274,24 +277,24 @@ def _relaunch(client, exp_id: str, job: Job, ctx: JobContext):
     prev = tracking.previous_runs(client, exp_id, tracking.config_hash(run_params(c)))
     sweep_dir = (ctx.sweep or {}).get("sweep_dir")
     for r in prev:
-        if r.info.status == "FINISHED":
-            logger.info("job %s: FINISHED before with the same config (run %s): skipped", ctx.num, r.info.run_id)
+        if r["status"] == "FINISHED":
+            logger.info("job %s: FINISHED before with the same config (run %s): skipped", ctx.num, r["run_id"])
             if sweep_dir:
-                tracking.record_relaunch(sweep_dir, ctx.num, "skipped", r.info.run_id)
-            return float(r.data.metrics.get("best_mse", math.nan)), None, None
-    broken = [r for r in prev if r.info.status in ("FAILED", "KILLED")]
+                tracking.record_relaunch(sweep_dir, ctx.num, "skipped", r["run_id"])
+            return r["best_mse"], None, None
+    broken = [r for r in prev if r["status"] in ("FAILED", "KILLED")]
     if not broken:
         return None, None, None
-    rid = broken[0].info.run_id
+    rid = broken[0]["run_id"]
     try:
         state = load_resume(client, dataclasses.replace(c, resume=rid))
     except ConfigError as e:
-        logger.info("job %s: run %s %s before; running it again (%s)", ctx.num, rid, broken[0].info.status, e)
+        logger.info("job %s: run %s %s before; running it again (%s)", ctx.num, rid, broken[0]["status"], e)
         if sweep_dir:
             tracking.record_relaunch(sweep_dir, ctx.num, "rerun", rid)
         return None, None, None
     logger.info("job %s: run %s %s before: resuming its checkpoint (iteration %d)", ctx.num, rid,
-                broken[0].info.status, int(state["iteration"]))
+                broken[0]["status"], int(state["iteration"]))
     if sweep_dir:
         tracking.record_relaunch(sweep_dir, ctx.num, "resumed", rid)
     return None, state, rid

@@ -1,7 +1,9 @@
 """Everything that talks to MLflow: store setup, runs, batched curves, artifacts, sweep parents.
 
 This is the only module that imports :mod:`mlflow`, and it does so lazily (the import costs about
-2 s), so that configuration errors are reported before it.
+2 s), so that configuration errors are reported before it. A command that started the store
+service (:mod:`pipelines.store_service`) never imports it: :func:`client` gives a
+:class:`RemoteClient`, and the store operations (:func:`service_op`) are carried out there.
 
 Store: the default tracking URI is ``sqlite:///<project root>/mlflow.db``; for a sqlite store the
 artifacts of a new experiment go to ``mlruns/`` beside the database file. A brand-new sqlite file
@@ -35,7 +37,9 @@ from typing import Any, Iterable, Mapping, Sequence
 from hydra.experimental.callback import Callback
 from omegaconf import DictConfig, OmegaConf
 
-from . import sqlite_journal
+from collections import namedtuple
+
+from . import sqlite_journal, store_service
 from .paths import PROJECT_ROOT
 
 os.environ.setdefault("MLFLOW_DISABLE_TELEMETRY", "true")
@@ -67,9 +71,74 @@ def _mlflow():
     return mlflow
 
 
-def client(uri: str):
-    """An ``MlflowClient`` for ``uri``."""
+def mlflow_client(uri: str):
+    """An ``MlflowClient`` for ``uri``, in this process."""
     return _mlflow().MlflowClient(tracking_uri=uri)
+
+
+def warm_store() -> None:
+    """Import MLflow and its SQL store (the store service does, before its first request)."""
+    _mlflow()
+    import mlflow.store.tracking.sqlalchemy_store  # noqa: F401 - 0.6 s, whichever sqlite store comes
+
+
+def client(uri: str):
+    """A client for ``uri``: a :class:`RemoteClient` when the store service records for this
+    process (:mod:`pipelines.store_service`), else an ``MlflowClient``."""
+    if store_service.running() and store_service.served(uri):
+        return RemoteClient(uri)
+    return mlflow_client(uri)
+
+
+class RemoteClient:
+    """An ``MlflowClient`` for ``uri`` whose store operations (the functions of this module
+    marked :func:`service_op`) the store service carries out; any other ``MlflowClient`` method
+    is one of a client in this process, made (MLflow imported) at its first use."""
+
+    def __init__(self, uri: str):
+        self.uri = uri
+        self._real = None
+
+    def real(self):
+        """The ``MlflowClient`` of this process for the same store."""
+        if self._real is None:
+            self._real = mlflow_client(self.uri)
+        return self._real
+
+    def __getattr__(self, name: str):
+        if name.startswith("_"):
+            raise AttributeError(name)
+        return getattr(self.real(), name)
+
+
+#: The store operations the service carries out: name -> (the function, ``"client"`` or ``"uri"``).
+SERVICE_OPS: dict[str, tuple] = {}
+
+
+def service_op(first: str = "client"):
+    """Mark a store operation whose first argument is a client (``first="client"``) or a tracking
+    URI (``"uri"``), whose other arguments and result are plain values: given a
+    :class:`RemoteClient` (or a URI the store service serves), it is carried out by the service,
+    else (or should the service be unreachable) here."""
+
+    def mark(fn):
+        SERVICE_OPS[fn.__name__] = (fn, first)
+
+        @functools.wraps(fn)
+        def op(c, *args, **kwargs):
+            remote = isinstance(c, RemoteClient) if first == "client" else (
+                store_service.running() and store_service.served(c))
+            if remote:
+                done, value = store_service.call(fn.__name__, (c.uri if first == "client" else c, *args), kwargs)
+                if done:
+                    return value
+                if first == "client":
+                    c = c.real()
+            return fn(c, *args, **kwargs)
+
+        return op
+
+    return mark
 
 
 # --- processes forked from this one (the parallel launcher's workers) ----------------------------
@@ -82,8 +151,8 @@ def before_fork() -> None:
     inherited (SQLAlchemy's recipe for pools and ``os.fork``: a connection made in another
     process is dropped at checkout and a new one made). Once per process."""
     global _FORK_GUARD_PID
-    if _FORK_GUARD_PID is not None:
-        return
+    if _FORK_GUARD_PID is not None or "sqlalchemy" not in sys.modules:
+        return  # guarded already, or no pool here (a child that opens one later makes its own)
     from sqlalchemy import event, exc
     from sqlalchemy.pool import Pool
 
@@ -102,7 +171,11 @@ def before_fork() -> None:
 
 def after_fork() -> None:
     """In a forked child, first thing: HTTP sessions to a tracking server are not shared with
-    the parent either (MLflow keeps one per set of retry options, with its open sockets)."""
+    the parent either (MLflow keeps one per set of retry options, with its open sockets), nor
+    is its connection to the store service."""
+    store_service.after_fork()
+    if "mlflow.utils.request_utils" not in sys.modules:
+        return
     from mlflow.utils import request_utils
 
     cached = getattr(request_utils, "_cached_get_request_session", None)
@@ -136,6 +209,7 @@ def sqlite_path(uri: str) -> Path | None:
     return Path(path)
 
 
+@service_op("uri")
 def ensure_store(uri: str, experiment: str) -> str:
     """Create the store (a sqlite file and its tables) and the experiment if missing; return the
     experiment id. Safe to call when both exist, and when another process just created them."""
@@ -235,7 +309,7 @@ def _check_store(uri: str, experiment: str, timeout_s: float) -> str | None:
         raise ValueError(f"mlflow.tracking_uri={uri}: use a sqlite:///PATH.db file or an http(s):// server "
                          "(MLflow's file store is deprecated)")
     exp_id = ensure_store(uri, experiment)
-    loc = client(uri).get_experiment(exp_id).artifact_location
+    loc = artifact_location(uri, exp_id)
     if loc.startswith("file:") or "://" not in loc:
         from urllib.parse import unquote, urlparse
 
@@ -243,6 +317,12 @@ def _check_store(uri: str, experiment: str, timeout_s: float) -> str | None:
         _probe_writable(folder, f"the artifact folder of experiment {experiment!r},",
                         "make it writable, or choose another store or mlflow.experiment")
     return exp_id
+
+
+@service_op("uri")
+def artifact_location(uri: str, experiment_id: str) -> str:
+    """Where the experiment's runs keep their artifacts (a URI)."""
+    return mlflow_client(uri).get_experiment(experiment_id).artifact_location
 
 
 def experiment_id(uri: str, experiment: str) -> str | None:
@@ -362,15 +442,23 @@ def start_run(c, experiment_id: str, *, run_name: str, tags: Mapping[str, str],
     return create_run(c, experiment_id, run_name=run_name, tags=tags, params=params, source=source).run_id
 
 
-def create_run(c, experiment_id: str, *, run_name: str, tags: Mapping[str, str],
-               params: Mapping[str, str] | None = None, source: str = "pipelines.synthesize"):
-    """:func:`start_run`, returning the run's ``RunInfo`` (its id and artifact URI)."""
-    from mlflow.entities import Param
+#: What :func:`create_run` gives: the new run's id and artifact URI.
+RunStarted = namedtuple("RunStarted", "run_id artifact_uri")
+#: Plain items of a batch (as MLflow's ``Metric``, ``Param`` and ``RunTag``: the same fields),
+#: made into MLflow's own only where they are sent (:func:`log_items`).
+MetricItem = namedtuple("MetricItem", "key value timestamp step")
+ParamItem = namedtuple("ParamItem", "key value")
+TagItem = namedtuple("TagItem", "key value")
 
+
+@service_op()
+def create_run(c, experiment_id: str, *, run_name: str, tags: Mapping[str, str],
+               params: Mapping[str, str] | None = None, source: str = "pipelines.synthesize") -> RunStarted:
+    """:func:`start_run`, returning the run's id and artifact URI."""
     all_tags = {**_base_tags(source), **{k: str(v) for k, v in tags.items()}}
     run = c.create_run(experiment_id, run_name=run_name, tags=all_tags)
-    log_items(c, run.info.run_id, params=[Param(k, v[:6000]) for k, v in (params or {}).items()])
-    return run.info
+    log_items(c, run.info.run_id, params=[ParamItem(k, v[:6000]) for k, v in (params or {}).items()])
+    return RunStarted(run.info.run_id, run.info.artifact_uri)
 
 
 def first_line(e: BaseException) -> str:
@@ -379,22 +467,30 @@ def first_line(e: BaseException) -> str:
     return (text.splitlines() or [type(e).__name__])[0][:300]
 
 
+@service_op()
 def log_params(c, run_id: str, params: Mapping[str, str]) -> None:
-    from mlflow.entities import Param
-
-    log_items(c, run_id, params=[Param(k, str(v)[:6000]) for k, v in params.items()])
+    log_items(c, run_id, params=[ParamItem(k, str(v)[:6000]) for k, v in params.items()])
 
 
 def tag_items(tags: Mapping[str, Any]) -> list:
-    from mlflow.entities import RunTag
-
-    return [RunTag(k, str(v)[:8000]) for k, v in tags.items()]
+    return [TagItem(k, str(v)[:8000]) for k, v in tags.items()]
 
 
+@service_op()
 def set_tags(c, run_id: str, tags: Mapping[str, Any]) -> None:
     log_items(c, run_id, tags=tag_items(tags))
 
 
+def _entities(items: Sequence, kind: str) -> list:
+    """Plain items (:data:`MetricItem`, ...) as MLflow's entities; MLflow's own as they are."""
+    from mlflow import entities
+
+    cls = {"metric": entities.Metric, "param": entities.Param, "tag": entities.RunTag}[kind]
+    plain = {"metric": MetricItem, "param": ParamItem, "tag": TagItem}[kind]
+    return [cls(*i) if isinstance(i, plain) else i for i in items]
+
+
+@service_op()
 def log_items(c, run_id: str, *, metrics: Sequence = (), params: Sequence = (), tags: Sequence = ()) -> None:
     """Send metrics, params and tags in as few ``log_batch`` calls as MLflow's limits allow (at
     most 1000 metrics, 100 params and 100 tags, 1000 items in all, per call): each call is a
@@ -410,23 +506,22 @@ def log_items(c, run_id: str, *, metrics: Sequence = (), params: Sequence = (), 
         t, tags = tags[:MAX_BATCH_PARAMS], tags[MAX_BATCH_PARAMS:]
         room = MAX_BATCH_METRICS - len(p) - len(t)
         m, metrics = metrics[:room], metrics[room:]
-        c.log_batch(run_id, metrics=m, params=p, tags=t)
+        c.log_batch(run_id, metrics=_entities(m, "metric"), params=_entities(p, "param"), tags=_entities(t, "tag"))
 
 
 def metric_items(metrics: Mapping[str, float], *, step: int = 0) -> list:
-    """Summary metrics as MLflow items (non-numeric values are skipped)."""
-    from mlflow.entities import Metric
-
+    """Summary metrics as items (:data:`MetricItem`; non-numeric values are skipped)."""
     ts = int(time.time() * 1000)
     items = []
     for k, v in metrics.items():
         try:
-            items.append(Metric(k, float(v), ts, int(step)))
+            items.append(MetricItem(k, float(v), ts, int(step)))
         except (TypeError, ValueError):
             logger.debug("metric %s=%r is not a number; not logged", k, v)
     return items
 
 
+@service_op()
 def log_metrics(c, run_id: str, metrics: Mapping[str, float], *, step: int = 0) -> None:
     """Summary metrics in one batch (non-numeric values are skipped)."""
     log_items(c, run_id, metrics=metric_items(metrics, step=step))
@@ -450,13 +545,12 @@ def thin_indices(steps, max_points: int = MAX_CURVE_POINTS):
 
 def curve_items(history, *, start_ms: int | None = None, wall_time_s: float | None = None,
                 max_points: int = MAX_CURVE_POINTS, keys=("mse", "temperature", "acceptance_rate")) -> list:
-    """The curves ``keys`` of a :class:`ndf2hf.result.History` as MLflow items against step =
-    iteration, thinned to ``max_points`` records.
+    """The curves ``keys`` of a :class:`ndf2hf.result.History` as items (:data:`MetricItem`)
+    against step = iteration, thinned to ``max_points`` records.
 
     Timestamps spread the records linearly in iteration over ``[start_ms, start_ms + wall_time_s]``
     (the records carry no time of their own)."""
     import numpy as np
-    from mlflow.entities import Metric
 
     it = np.asarray(history.iteration, dtype=np.int64)
     if it.size == 0:
@@ -468,24 +562,25 @@ def curve_items(history, *, start_ms: int | None = None, wall_time_s: float | No
     items = []
     for key in keys:
         vals = np.asarray(getattr(history, key), dtype=np.float64)[idx]
-        items.extend(Metric(key, float(v), int(t), int(s)) for v, t, s in zip(vals, ts, it[idx]))
+        items.extend(MetricItem(key, float(v), int(t), int(s)) for v, t, s in zip(vals, ts, it[idx]))
     return items
 
 
+@service_op()
 def log_series(c, run_id: str, series: Mapping[str, Any], steps) -> int:
     """Log named value arrays against ``steps`` (e.g. the coarse curve of a failed run), batched."""
     import numpy as np
-    from mlflow.entities import Metric
 
     steps = np.asarray(steps, dtype=np.int64)
     idx = thin_indices(steps, MAX_CURVE_POINTS) if steps.size else np.zeros(0, dtype=np.int64)
     now = int(time.time() * 1000)
-    items = [Metric(k, float(v), now, int(s)) for k, vals in series.items()
+    items = [MetricItem(k, float(v), now, int(s)) for k, vals in series.items()
              for v, s in zip(np.asarray(vals, dtype=np.float64)[idx], steps[idx]) if np.isfinite(v)]
     log_items(c, run_id, metrics=items)
     return len(items)
 
 
+@service_op()
 def log_artifacts(c, run_id: str, paths: Iterable[os.PathLike | str], artifact_path: str | None = None) -> None:
     """Log files (at the artifact root unless ``artifact_path``); missing files are skipped."""
     for p in paths:
@@ -494,6 +589,7 @@ def log_artifacts(c, run_id: str, paths: Iterable[os.PathLike | str], artifact_p
             c.log_artifact(run_id, str(p), artifact_path=artifact_path)
 
 
+@service_op()
 def end_run(c, run_id: str, status: str = "FINISHED") -> None:
     """Set the run's final status: FINISHED, FAILED or KILLED."""
     c.set_terminated(run_id, status=status)
@@ -524,20 +620,16 @@ def finish_sweep(info: dict, *, failed: bool = False) -> str:
     if _OPEN_SWEEPS.pop(run_id, None) is None:
         return "already finished"
     c = client(info["tracking_uri"])
-    children = c.search_runs(
-        [info["experiment_id"]],
-        filter_string=f"tags.sweep_id = '{info['sweep_id']}' and tags.`{KIND_TAG}` = 'synthesize'",
-        max_results=50000,
-    )
-    failed_runs = [r for r in children if r.info.status != "FINISHED"]
+    children = sweep_children(c, info["experiment_id"], info["sweep_id"])
+    failed_runs = [r for r in children if r["status"] != "FINISHED"]
     n_failed = len(failed_runs)
     if failed_runs:
-        listing = ", ".join(f"job {r.data.tags.get('job_num', '?')} (run {r.info.run_id}, {r.info.status})"
-                            for r in sorted(failed_runs, key=lambda r: str(r.data.tags.get("job_num", ""))))
+        listing = ", ".join(f"job {r['job_num'] or '?'} (run {r['run_id']}, {r['status']})"
+                            for r in sorted(failed_runs, key=lambda r: str(r["job_num"] or "")))
         logger.error("sweep %s: %d of %d jobs did not finish: %s", info["sweep_id"], n_failed, len(children), listing)
         set_tags(c, run_id, {"failed_jobs": listing[:5000]})
-    best = [(r.data.metrics["best_mse"], r.info.run_id) for r in children
-            if r.info.status == "FINISHED" and math.isfinite(r.data.metrics.get("best_mse", math.nan))]
+    best = [(r["best_mse"], r["run_id"]) for r in children
+            if r["status"] == "FINISHED" and math.isfinite(r["best_mse"])]
     # the parent's aggregates under their own names, so sorting by best_mse sorts jobs only
     metrics = {"sweep_n_jobs": len(children), "sweep_n_failed": n_failed}
     if best:
@@ -567,6 +659,16 @@ def finish_sweep(info: dict, *, failed: bool = False) -> str:
     return status
 
 
+@service_op()
+def sweep_children(c, experiment_id: str, sweep_id: str) -> list[dict]:
+    """The job runs of sweep ``sweep_id``: each ``{"run_id", "status", "job_num", "best_mse"}``
+    (``job_num`` None when untagged, ``best_mse`` NaN when not logged)."""
+    runs = c.search_runs([experiment_id], filter_string=f"tags.sweep_id = '{sweep_id}' and tags.`{KIND_TAG}` = 'synthesize'",
+                         max_results=50000)
+    return [{"run_id": r.info.run_id, "status": r.info.status, "job_num": r.data.tags.get("job_num"),
+             "best_mse": float(r.data.metrics.get("best_mse", math.nan))} for r in runs]
+
+
 RELAUNCH_DIR = "relaunch"
 
 
@@ -588,11 +690,15 @@ def relaunch_counts(sweep_dir) -> dict[str, int]:
     return out
 
 
-def previous_runs(c, experiment_id: str, config_hash_: str):
-    """Synthesis runs of the experiment with this config hash, newest first."""
-    return c.search_runs([experiment_id], filter_string=(f"tags.config_hash = '{config_hash_}' and "
+@service_op()
+def previous_runs(c, experiment_id: str, config_hash_: str) -> list[dict]:
+    """Synthesis runs of the experiment with this config hash, newest first: each ``{"run_id",
+    "status", "best_mse"}`` (``best_mse`` NaN when not logged)."""
+    runs = c.search_runs([experiment_id], filter_string=(f"tags.config_hash = '{config_hash_}' and "
                                                          f"tags.`{KIND_TAG}` = 'synthesize'"),
                          order_by=["attributes.start_time DESC"], max_results=100)
+    return [{"run_id": r.info.run_id, "status": r.info.status, "best_mse": float(r.data.metrics.get("best_mse", math.nan))}
+            for r in runs]
 
 
 def _finish_open_sweeps_at_exit() -> None:

@@ -238,11 +238,15 @@ def warm(uri: str | None = None) -> int:
     """In a loky worker: import what a job imports, load the annealing kernels from numba's cache
     (a tiny solve), build the per-run figures' kept layouts with matplotlib's fonts loaded (drawn
     to nowhere), open the tracking store ``uri`` (an existing one, :func:`existing_store`; MLflow
-    keeps it for the jobs: about 0.7 s on sqlite that the worker's first job would spend), and
-    leave without teardown at the end."""
+    keeps it for the jobs: about 0.7 s on sqlite that the worker's first job would spend) unless
+    the command's store service (:mod:`pipelines.store_service`) records for it, and leave
+    without teardown at the end."""
     import atexit
 
-    import mlflow  # noqa: F401
+    from . import store_service
+
+    if not store_service.running():  # else the command's store service records for this worker
+        import mlflow  # noqa: F401
 
     import ndf2hf
     from ndf2hf.targets import GGXTarget
@@ -257,7 +261,7 @@ def warm(uri: str | None = None) -> int:
     m = ndf2hf.measure_ndf(r.heightfield)
     plotting.write_ndf_png(os.devnull, m, m, mse=0.0)
     plotting.write_heightfield_3d_png(os.devnull, r.heightfield)
-    if uri is not None:
+    if uri is not None and not store_service.running():  # else the store service has it open
         try:
             tracking.client(uri).search_experiments(max_results=1)
         except Exception as e:  # noqa: BLE001 - the job will say what is wrong with the store

@@ -115,7 +115,10 @@ def executor(n_workers: int):
     from pipelines.cli import hold_gc
 
     threads = str(cores_per_job(n_workers + 1))
+    from pipelines import store_service
+
     env = {k: threads for k in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")}
+    env.update(store_service.worker_env())  # they record through the command's store service, if any
     return get_reusable_executor(max_workers=n_workers, timeout=IDLE_S, env=env, initializer=hold_gc)
 
 

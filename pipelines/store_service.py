@@ -1,0 +1,304 @@
+"""The tracking store in a process of its own, so that a command's jobs never import MLflow.
+
+Importing MLflow and its SQL store costs about 1.8 s of CPU (``import mlflow`` 1.2 s, the
+SQLAlchemy store 0.6 s), and it lay on the critical path of every command: the command line's
+check opens the store, a sweep its parent run, each job its run. ``python -m
+pipelines.synthesize`` starts this service first thing (:func:`start_early`): it imports them
+on the second core while the command imports Hydra and the core and composes its jobs (about
+1.7 s), then carries out the store operations of :mod:`pipelines.tracking` marked
+:func:`~pipelines.tracking.service_op` for the command and for its parallel sweep's forked
+workers, one request at a time (the store takes one writer at a time anyway), over a Unix
+socket in a private temporary folder (mode 0700, never a network address). A job's process then
+holds a :class:`pipelines.tracking.RemoteClient` instead of an ``MlflowClient``.
+
+Requests and answers are plain values (strings, numbers, lists, dicts, numpy arrays and the
+tracking module's named tuples), pickled between this package's own processes over their own
+socket; never a user's file. An exception in the service comes back as one of the same name and
+message (:class:`RemoteStoreError`; a built-in one as itself, say the ``ValueError`` of a
+deleted experiment).
+
+Only speed depends on it: a process that cannot reach the service (it did not start, it died)
+carries out the operation itself, with MLflow imported then (one warning). Served are sqlite
+stores (the default and the common case); a tracking server's URI is used in the job's process as
+before. The service ignores Ctrl-C (the command decides when to stop), ends when the command's
+pipe closes and its last client has left, and the command waits for it, by its pid, at exit.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import pickle
+import struct
+import sys
+
+logger = logging.getLogger(__name__)
+
+#: Command-line flags after which ``pipelines.synthesize`` records nothing (Hydra's own).
+_NO_RUN_FLAGS = ("--help", "-h", "--hydra-help", "--cfg", "-c", "--info", "-i", "--shell-completion", "-sc",
+                 "--version")
+_HEADER = struct.Struct(">I")
+#: The service's socket, in the environment of the parallel launcher's loky workers
+#: (:func:`worker_env`): they record through it too.
+ENV = "NDF2HF_STORE_SERVICE"
+
+
+class RemoteStoreError(RuntimeError):
+    """An exception raised in the service (not a built-in one): its type's name and its message."""
+
+
+class _Service:
+    def __init__(self, proc, path: str):
+        self.proc, self.path = proc, path
+
+
+_SERVICE: _Service | None = _Service(None, os.environ[ENV]) if os.environ.get(ENV) else None  # None: a client only
+_CONN: tuple[int, object] | None = None  # (pid, socket) of this process's connection
+_DEAD: str | None = None  # why this process no longer uses the service
+
+
+def worker_env() -> dict[str, str]:
+    """What a worker process started from this one needs in its environment to record through
+    the service (nothing when this process does not)."""
+    return {ENV: _SERVICE.path} if running() else {}
+
+
+def _uri_from_argv(argv: list[str]) -> str | None:
+    for a in argv:
+        if a.lstrip("+~").startswith("mlflow.tracking_uri="):
+            return a.split("=", 1)[1]
+    return None
+
+
+def served(uri: str) -> bool:
+    """Whether the store at ``uri`` (resolved) is a kind this service serves: a sqlite file."""
+    return uri.startswith("sqlite:///")
+
+
+def start_early(argv: list[str]) -> None:
+    """First thing in ``python -m pipelines.synthesize``: start the service unless this command
+    line records nothing (``--help``, ``--cfg``, ...) or its store is not a sqlite file."""
+    if any(a in _NO_RUN_FLAGS or a.startswith("--cfg=") for a in argv):
+        return
+    uri = _uri_from_argv(argv)
+    if uri is not None and ("," in uri or not (uri.startswith("sqlite:") or uri.endswith(".db"))):
+        return  # a server, or a sweep over stores: recorded in the jobs' processes as before
+    try:
+        start()
+    except OSError as e:  # only speed depends on it
+        logger.debug("store service not started: %s", e)
+
+
+def start() -> None:
+    """Start the service (idempotent); it imports MLflow while this process goes on."""
+    global _SERVICE
+    if _SERVICE is not None:
+        return
+    import atexit
+    import socket
+    import subprocess
+    import tempfile
+    from pathlib import Path
+
+    path = os.path.join(tempfile.mkdtemp(prefix="ndf2hf-store-"), "socket")
+    listener = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+    try:
+        listener.bind(path)
+        listener.listen(64)
+        root = str(Path(__file__).resolve().parent.parent)
+        env = {**os.environ, "PYTHONPATH": os.pathsep.join(p for p in (root, os.environ.get("PYTHONPATH")) if p)}
+        fd = listener.fileno()
+        proc = subprocess.Popen([sys.executable, "-m", "pipelines.store_service", "--listen-fd", str(fd)],
+                                stdin=subprocess.PIPE, stdout=subprocess.DEVNULL, env=env, cwd=root, pass_fds=(fd,))
+    except OSError:
+        _remove(path)
+        raise
+    finally:
+        listener.close()  # the service's now
+    _SERVICE = _Service(proc, path)
+    atexit.register(close)  # registered first, so it runs last: after the sweep's and runs' ends
+
+
+def running() -> bool:
+    """Whether this process records through the service (it was started, and answers)."""
+    return _SERVICE is not None and _DEAD is None
+
+
+def after_fork() -> None:
+    """In a forked child: the parent's connection is not ours (a new one is made at first use)."""
+    global _CONN
+    _CONN = None
+
+
+def _connection():
+    global _CONN
+    if _CONN is not None and _CONN[0] == os.getpid():
+        return _CONN[1]
+    import socket
+
+    sock = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+    sock.connect(_SERVICE.path)
+    _CONN = (os.getpid(), sock)
+    return sock
+
+
+def _recv_exact(sock, n: int) -> bytes:
+    buf = bytearray()
+    while len(buf) < n:
+        chunk = sock.recv(n - len(buf))
+        if not chunk:
+            raise EOFError("the store service closed the connection")
+        buf += chunk
+    return bytes(buf)
+
+
+def _send(sock, obj) -> None:
+    data = pickle.dumps(obj, protocol=pickle.HIGHEST_PROTOCOL)
+    sock.sendall(_HEADER.pack(len(data)) + data)
+
+
+def _receive(sock):
+    (n,) = _HEADER.unpack(_recv_exact(sock, _HEADER.size))
+    return pickle.loads(_recv_exact(sock, n))  # our own service's answer, over our own socket
+
+
+def call(name: str, args: tuple, kwargs: dict) -> tuple[bool, object]:
+    """Carry out the store operation ``name(*args, **kwargs)`` in the service: ``(True, result)``;
+    its exception raised here; ``(False, None)`` when the service cannot be reached (then this
+    process stops using it: the caller does the operation itself)."""
+    global _DEAD
+    if not running():
+        return False, None
+    try:
+        sock = _connection()
+        _send(sock, (name, args, kwargs))
+        answer = _receive(sock)
+    except (OSError, EOFError, pickle.PickleError, struct.error) as e:
+        _DEAD = f"{type(e).__name__}: {e}"
+        logger.warning("store service unreachable (%s); recording in this process from now on", _DEAD)
+        return False, None
+    if answer[0] == "ok":
+        return True, answer[1]
+    _, type_name, message = answer
+    import builtins
+
+    exc_type = getattr(builtins, type_name, None)
+    if isinstance(exc_type, type) and issubclass(exc_type, Exception):
+        raise exc_type(message)
+    raise type(type_name, (RemoteStoreError,), {})(message)
+
+
+def close(timeout: float = 10.0) -> None:
+    """At exit: this process's connection closed, the service's pipe closed, the service waited
+    for (then stopped by its pid)."""
+    global _SERVICE, _CONN
+    if _CONN is not None and _CONN[0] == os.getpid():
+        try:
+            _CONN[1].close()
+        except OSError:
+            pass
+    _CONN = None
+    service, _SERVICE = _SERVICE, None
+    if service is None:
+        return
+    import subprocess
+
+    p = service.proc
+    if p is None:  # a worker's: the service is its command's
+        return
+    try:
+        p.stdin.close()
+    except OSError:
+        pass
+    try:
+        p.wait(timeout=timeout)
+    except subprocess.TimeoutExpired:
+        p.terminate()
+        try:
+            p.wait(timeout=5)
+        except subprocess.TimeoutExpired:
+            p.kill()
+            p.wait()
+    _remove(service.path)
+
+
+def _remove(path: str) -> None:
+    for remove, what in ((os.unlink, path), (os.rmdir, os.path.dirname(path))):
+        try:
+            remove(what)
+        except OSError:
+            pass
+
+
+# --- the service's side -----------------------------------------------------------------------------
+def serve(listener, control_fd: int) -> int:
+    """Answer each client's requests (:func:`call`) until ``control_fd`` (the command's pipe)
+    closes and no client is connected."""
+    import selectors
+    import signal
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C reaches the whole group; the command decides
+    from . import tracking
+    from .cli import release_gc
+
+    tracking.warm_store()  # MLflow and its SQL store, before the first request
+    release_gc()
+    clients: dict[str, object] = {}  # tracking URI -> MlflowClient
+    sel = selectors.DefaultSelector()
+    sel.register(listener, selectors.EVENT_READ, "accept")
+    sel.register(control_fd, selectors.EVENT_READ, "control")
+    control_open, n_conns = True, 0
+    while control_open or n_conns:
+        for key, _ in sel.select():
+            if key.data == "accept":
+                conn, _ = listener.accept()
+                conn.setblocking(True)
+                sel.register(conn, selectors.EVENT_READ, "client")
+                n_conns += 1
+            elif key.data == "control":
+                if not os.read(control_fd, 4096):  # the command has closed its end
+                    sel.unregister(control_fd)
+                    control_open = False
+            else:
+                conn = key.fileobj
+                try:
+                    request = _receive(conn)
+                except (OSError, EOFError):
+                    sel.unregister(conn)
+                    conn.close()
+                    n_conns -= 1
+                    continue
+                try:
+                    _send(conn, _answer(tracking, clients, request))
+                except OSError:  # that client is gone
+                    pass
+    return 0
+
+
+def _answer(tracking, clients: dict, request) -> tuple:
+    name, args, kwargs = request
+    try:
+        fn, first = tracking.SERVICE_OPS[name]
+        if first == "client":
+            uri, *rest = args
+            if uri not in clients:
+                clients[uri] = tracking.mlflow_client(uri)
+            result = fn(clients[uri], *rest, **kwargs)
+        else:
+            result = fn(*args, **kwargs)
+        return ("ok", result)
+    except Exception as e:  # noqa: BLE001 - every error goes back to the asking process
+        return ("error", type(e).__name__, str(e))
+
+
+if __name__ == "__main__":
+    from pipelines.cli import hold_gc
+
+    hold_gc()  # released once MLflow is in
+    logging.basicConfig(level=logging.WARNING, format="[store service] %(levelname)s %(message)s")
+    import socket as _socket
+
+    from pipelines.cli import exit_now
+
+    _listener = _socket.socket(fileno=int(sys.argv[sys.argv.index("--listen-fd") + 1]))
+    exit_now(serve(_listener, sys.stdin.fileno()))  # without the teardown of MLflow's modules (about 1 s)
