@@ -20,8 +20,10 @@ deleted experiment).
 Only speed depends on it: a process that cannot reach the service (it did not start, it died)
 carries out the operation itself, with MLflow imported then (one warning). Served are sqlite
 stores (the default and the common case); a tracking server's URI is used in the job's process as
-before. The service ignores Ctrl-C (the command decides when to stop), ends when the command's
-pipe closes and its last client has left, and the command waits for it, by its pid, at exit.
+before. The service ignores Ctrl-C and SIGTERM (sent to the whole group, they end the jobs, which
+then record their runs KILLED through it), ends when the command's pipe closes and its last
+client has left (removing its socket), and the command waits for it, by its pid, at exit (then
+SIGKILL by its pid, should it hang).
 """
 
 from __future__ import annotations
@@ -108,7 +110,7 @@ def start() -> None:
         root = str(Path(__file__).resolve().parent.parent)
         env = {**os.environ, "PYTHONPATH": os.pathsep.join(p for p in (root, os.environ.get("PYTHONPATH")) if p)}
         fd = listener.fileno()
-        proc = subprocess.Popen([sys.executable, "-m", "pipelines.store_service", "--listen-fd", str(fd)],
+        proc = subprocess.Popen([sys.executable, "-m", "pipelines.store_service", "--listen-fd", str(fd), path],
                                 stdin=subprocess.PIPE, stdout=subprocess.DEVNULL, env=env, cwd=root, pass_fds=(fd,))
     except OSError:
         _remove(path)
@@ -213,12 +215,8 @@ def close(timeout: float = 10.0) -> None:
     try:
         p.wait(timeout=timeout)
     except subprocess.TimeoutExpired:
-        p.terminate()
-        try:
-            p.wait(timeout=5)
-        except subprocess.TimeoutExpired:
-            p.kill()
-            p.wait()
+        p.kill()  # it ignores SIGTERM (see the module docstring)
+        p.wait()
     _remove(service.path)
 
 
@@ -237,7 +235,10 @@ def serve(listener, control_fd: int) -> int:
     import selectors
     import signal
 
-    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C reaches the whole group; the command decides
+    # Ctrl-C or a scheduler's SIGTERM reach the whole group: the jobs then record their runs KILLED,
+    # through this process, which leaves once they and the command have gone
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)
     from . import tracking
     from .cli import release_gc
 
@@ -300,5 +301,10 @@ if __name__ == "__main__":
 
     from pipelines.cli import exit_now
 
-    _listener = _socket.socket(fileno=int(sys.argv[sys.argv.index("--listen-fd") + 1]))
-    exit_now(serve(_listener, sys.stdin.fileno()))  # without the teardown of MLflow's modules (about 1 s)
+    _i = sys.argv.index("--listen-fd")
+    _listener = _socket.socket(fileno=int(sys.argv[_i + 1]))
+    try:
+        _code = serve(_listener, sys.stdin.fileno())
+    finally:
+        _remove(sys.argv[_i + 2])  # the socket and its folder, whoever ends first
+    exit_now(_code)  # without the teardown of MLflow's modules (about 1 s)

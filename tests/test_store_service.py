@@ -93,10 +93,11 @@ def test_a_dead_service_costs_nothing_but_speed(tmp_path, service, caplog):
     assert not isinstance(tracking.client(uri), tracking.RemoteClient)
 
 
-def test_the_service_ignores_ctrl_c_and_leaves_with_its_command(tmp_path, service):
+def test_the_service_outlives_signals_to_the_group_and_leaves_with_its_command(tmp_path, service):
     uri = f"sqlite:///{tmp_path / 'store.db'}"
     tracking.ensure_store(uri, "svc")
-    os.kill(service.proc.pid, signal.SIGINT)  # Ctrl-C reaches the whole group: the command decides
+    for sig in (signal.SIGINT, signal.SIGTERM):  # Ctrl-C, a scheduler's cancel: the jobs record KILLED through it
+        os.kill(service.proc.pid, sig)
     time.sleep(0.2)
     assert service.proc.poll() is None
     assert "mlruns" in tracking.artifact_location(uri, tracking.ensure_store(uri, "svc"))  # still answers
