@@ -56,4 +56,4 @@ hydra:
     chdir: false
   callbacks:
     tracking:               # creates the MLflow store and a parent run per sweep
-      _target_: pipelines.tracking.TrackingCallback
+      _target_: pipelines.sweep_callback.TrackingCallback

@@ -13,6 +13,9 @@ def synthesize() -> None:
     from .cli import hold_gc
 
     hold_gc()  # released when the sweep or the task begins, as for python -m pipelines.synthesize
+    from . import store_service
+
+    store_service.start_early(sys.argv[1:])  # as python -m pipelines.synthesize does
     from .warm_workers import start_early
 
     start_early(sys.argv[1:])  # as python -m pipelines.synthesize does
