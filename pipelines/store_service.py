@@ -33,6 +33,7 @@ import os
 import pickle
 import struct
 import sys
+import threading
 
 logger = logging.getLogger(__name__)
 
@@ -57,6 +58,7 @@ class _Service:
 _SERVICE: _Service | None = _Service(None, os.environ[ENV]) if os.environ.get(ENV) else None  # None: a client only
 _CONN: tuple[int, object] | None = None  # (pid, socket) of this process's connection
 _DEAD: str | None = None  # why this process no longer uses the service
+_LOCK = threading.Lock()  # one request at a time on this process's connection, whichever thread asks
 
 
 def worker_env() -> dict[str, str]:
@@ -128,8 +130,9 @@ def running() -> bool:
 
 def after_fork() -> None:
     """In a forked child: the parent's connection is not ours (a new one is made at first use)."""
-    global _CONN
+    global _CONN, _LOCK
     _CONN = None
+    _LOCK = threading.Lock()
 
 
 def _connection():
@@ -172,9 +175,10 @@ def call(name: str, args: tuple, kwargs: dict) -> tuple[bool, object]:
     if not running():
         return False, None
     try:
-        sock = _connection()
-        _send(sock, (name, args, kwargs))
-        answer = _receive(sock)
+        with _LOCK:
+            sock = _connection()
+            _send(sock, (name, args, kwargs))
+            answer = _receive(sock)
     except (OSError, EOFError, pickle.PickleError, struct.error) as e:
         _DEAD = f"{type(e).__name__}: {e}"
         logger.warning("store service unreachable (%s); recording in this process from now on", _DEAD)
