@@ -17,6 +17,9 @@ socket; never a user's file. An exception in the service comes back as one of th
 message (:class:`RemoteStoreError`; a built-in one as itself, say the ``ValueError`` of a
 deleted experiment).
 
+This module is the commands' side (start, requests, the end); the service's own process is
+:mod:`pipelines.store_server`.
+
 Only speed depends on it: a process that cannot reach the service (it did not start, it died)
 carries out the operation itself, with MLflow imported then (one warning). Served are sqlite
 stores (the default and the common case); a tracking server's URI is used in the job's process as
@@ -112,10 +115,10 @@ def start() -> None:
         root = str(Path(__file__).resolve().parent.parent)
         env = {**os.environ, "PYTHONPATH": os.pathsep.join(p for p in (root, os.environ.get("PYTHONPATH")) if p)}
         fd = listener.fileno()
-        proc = subprocess.Popen([sys.executable, "-m", "pipelines.store_service", "--listen-fd", str(fd), path],
+        proc = subprocess.Popen([sys.executable, "-m", "pipelines.store_server", "--listen-fd", str(fd), path],
                                 stdin=subprocess.PIPE, stdout=subprocess.DEVNULL, env=env, cwd=root, pass_fds=(fd,))
     except OSError:
-        _remove(path)
+        remove_socket(path)
         raise
     finally:
         listener.close()  # the service's now
@@ -157,12 +160,14 @@ def _recv_exact(sock, n: int) -> bytes:
     return bytes(buf)
 
 
-def _send(sock, obj) -> None:
+def send_message(sock, obj) -> None:
+    """``obj`` pickled, after its length (4 bytes), to our own process at the other end."""
     data = pickle.dumps(obj, protocol=pickle.HIGHEST_PROTOCOL)
     sock.sendall(_HEADER.pack(len(data)) + data)
 
 
-def _receive(sock):
+def receive_message(sock):
+    """The next message :func:`send_message` sent from the other end (our own process)."""
     (n,) = _HEADER.unpack(_recv_exact(sock, _HEADER.size))
     return pickle.loads(_recv_exact(sock, n))  # our own service's answer, over our own socket
 
@@ -177,8 +182,8 @@ def call(name: str, args: tuple, kwargs: dict) -> tuple[bool, object]:
     try:
         with _LOCK:
             sock = _connection()
-            _send(sock, (name, args, kwargs))
-            answer = _receive(sock)
+            send_message(sock, (name, args, kwargs))
+            answer = receive_message(sock)
     except (OSError, EOFError, pickle.PickleError, struct.error) as e:
         _DEAD = f"{type(e).__name__}: {e}"
         logger.warning("store service unreachable (%s); recording in this process from now on", _DEAD)
@@ -221,94 +226,13 @@ def close(timeout: float = 10.0) -> None:
     except subprocess.TimeoutExpired:
         p.kill()  # it ignores SIGTERM (see the module docstring)
         p.wait()
-    _remove(service.path)
+    remove_socket(service.path)
 
 
-def _remove(path: str) -> None:
+def remove_socket(path: str) -> None:
+    """The service's socket and its private folder, if still there."""
     for remove, what in ((os.unlink, path), (os.rmdir, os.path.dirname(path))):
         try:
             remove(what)
         except OSError:
             pass
-
-
-# --- the service's side -----------------------------------------------------------------------------
-def serve(listener, control_fd: int) -> int:
-    """Answer each client's requests (:func:`call`) until ``control_fd`` (the command's pipe)
-    closes and no client is connected."""
-    import selectors
-    import signal
-
-    # Ctrl-C or a scheduler's SIGTERM reach the whole group: the jobs then record their runs KILLED,
-    # through this process, which leaves once they and the command have gone
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
-    signal.signal(signal.SIGTERM, signal.SIG_IGN)
-    from . import tracking
-    from .cli import release_gc
-
-    tracking.warm_store()  # MLflow and its SQL store, before the first request
-    release_gc()
-    clients: dict[str, object] = {}  # tracking URI -> MlflowClient
-    sel = selectors.DefaultSelector()
-    sel.register(listener, selectors.EVENT_READ, "accept")
-    sel.register(control_fd, selectors.EVENT_READ, "control")
-    control_open, n_conns = True, 0
-    while control_open or n_conns:
-        for key, _ in sel.select():
-            if key.data == "accept":
-                conn, _ = listener.accept()
-                conn.setblocking(True)
-                sel.register(conn, selectors.EVENT_READ, "client")
-                n_conns += 1
-            elif key.data == "control":
-                if not os.read(control_fd, 4096):  # the command has closed its end
-                    sel.unregister(control_fd)
-                    control_open = False
-            else:
-                conn = key.fileobj
-                try:
-                    request = _receive(conn)
-                except (OSError, EOFError):
-                    sel.unregister(conn)
-                    conn.close()
-                    n_conns -= 1
-                    continue
-                try:
-                    _send(conn, _answer(tracking, clients, request))
-                except OSError:  # that client is gone
-                    pass
-    return 0
-
-
-def _answer(tracking, clients: dict, request) -> tuple:
-    name, args, kwargs = request
-    try:
-        fn, first = tracking.SERVICE_OPS[name]
-        if first == "client":
-            uri, *rest = args
-            if uri not in clients:
-                clients[uri] = tracking.mlflow_client(uri)
-            result = fn(clients[uri], *rest, **kwargs)
-        else:
-            result = fn(*args, **kwargs)
-        return ("ok", result)
-    except Exception as e:  # noqa: BLE001 - every error goes back to the asking process
-        return ("error", type(e).__name__, str(e))
-
-
-if __name__ == "__main__":
-    from pipelines.cli import hold_gc
-
-    hold_gc()  # released once MLflow is in
-    logging.basicConfig(level=logging.WARNING, format="[store service] %(levelname)s %(message)s")
-    import socket as _socket
-
-    from pipelines.cli import exit_now
-
-    _i = sys.argv.index("--listen-fd")
-    _listener = _socket.socket(fileno=int(sys.argv[_i + 1]))
-    try:
-        _code = serve(_listener, sys.stdin.fileno())
-    finally:
-        _remove(sys.argv[_i + 2])  # the socket and its folder, whoever ends first
-    exit_now(_code)  # without the teardown of MLflow's modules (about 1 s)
