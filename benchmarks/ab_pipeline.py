@@ -8,7 +8,7 @@ machine moves single runs of either by more than the change between them).
 - ``steady``: one more 8x8 ``experiment=paper_final`` job in a sequential sweep (a sweep of 22
   jobs minus one of 2, divided by 20);
 - ``single``: one 8x8 run on an existing store, whole process (compare it with the
-  import-and-open floor of ``bench_pipeline.py``);
+  import-and-open floor of ``bench_pipeline.py``), and when its run started (the start-up);
 - ``large``: the 1024^2 GGX 0.5 projection with the default analysis, whole process;
 - ``parallel-long`` / ``parallel-short`` / ``parallel-fixed``: ``hydra/launcher=parallel``
   against serial, whole command, for 16 annealing jobs with a 1.5 s budget / 8 short
@@ -32,6 +32,7 @@ import argparse
 import os
 import statistics
 import tempfile
+import time
 from pathlib import Path
 
 from bench_pipeline import LAST_CPU, PARALLEL_ROWS, ROOT, job_phase, synth, two_solves
@@ -63,8 +64,20 @@ def one(what: str, rnd: int, tmp: Path, root: Path) -> tuple[float, float]:
         PHASES.append(tuple(job_phase(tmp, ss) for ss in seed_lists))  # (serial, parallel): (seconds, moves)
         return walls["serial"], walls["parallel"]  # in turn first (a drifting machine favours neither)
     if what == "single":
-        return synth(tmp, "experiment=paper_final", f"seed={5000 + rnd}", root=root), LAST_CPU[0]
+        t0 = time.time()
+        wall = synth(tmp, "experiment=paper_final", f"seed={5000 + rnd}", root=root)
+        return wall, LAST_CPU[0], run_started(tmp) - t0
     return synth(tmp, *LARGE, f"seed={rnd}", root=root), LAST_CPU[0]
+
+
+def run_started(tmp: Path) -> float:
+    """When the newest run of ``tmp``'s store started (epoch seconds; read with sqlite3, so this
+    process imports no MLflow)."""
+    import sqlite3
+
+    with sqlite3.connect(tmp / "store.db") as db:
+        (ms,) = db.execute("SELECT max(start_time) FROM runs").fetchone()
+    return ms / 1e3
 
 
 def main() -> None:
@@ -104,7 +117,8 @@ def main() -> None:
                           f"job phases {js:.2f} s and {jp:.2f} s, {js / jp:.2f}x{moves}; load {os.getloadavg()[0]:.2f}",
                           flush=True)
                     continue
-                print(f"{a.what} round {rnd} {k}: wall {res[k][-1][0]:.3f} s, CPU {res[k][-1][1]:.3f} s, "
+                start = f", its run started {res[k][-1][2]:.3f} s in" if len(res[k][-1]) > 2 else ""
+                print(f"{a.what} round {rnd} {k}: wall {res[k][-1][0]:.3f} s, CPU {res[k][-1][1]:.3f} s{start}, "
                       f"load {os.getloadavg()[0]:.2f}", flush=True)
     for k in roots:
         if a.what.startswith("parallel"):
@@ -118,8 +132,10 @@ def main() -> None:
                      f"(min {min(ceiling):.2f}, max {max(ceiling):.2f})" if ceiling else ""))
             continue
         w, c = [r[0] for r in res[k]], [r[1] for r in res[k]]
+        st = [r[2] for r in res[k] if len(r) > 2]
         print(f"{a.what} {k}: wall median {statistics.median(w):.3f} s (min {min(w):.3f}, max {max(w):.3f}); "
-              f"CPU median {statistics.median(c):.3f} s")
+              f"CPU median {statistics.median(c):.3f} s"
+              + (f"; the run started {statistics.median(st):.3f} s in (min {min(st):.3f}, max {max(st):.3f})" if st else ""))
 
 
 if __name__ == "__main__":

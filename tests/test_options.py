@@ -144,7 +144,7 @@ def test_threads_per_job_follow_the_launchers_resource_key():
     from omegaconf import OmegaConf
 
     from ndf2hf import threads
-    from pipelines.tracking import threads_per_job
+    from pipelines.sweep_callback import threads_per_job
 
     def cfg(**launcher):
         return OmegaConf.create({"hydra": {"launcher": launcher}})
