@@ -21,11 +21,12 @@ from __future__ import annotations
 
 import difflib
 import sys
-from typing import Callable, Iterable
-
-from omegaconf import DictConfig, OmegaConf
+from typing import TYPE_CHECKING, Callable, Iterable
 
 from .paths import CONF_DIR
+
+if TYPE_CHECKING:  # OmegaConf is imported where it is used: a process starting up imports this module first
+    from omegaconf import DictConfig
 
 EXIT_USAGE = 2
 #: A run or sweep interrupted by Ctrl-C or SIGTERM (128 + SIGINT), its best so far recorded.
@@ -71,6 +72,8 @@ def split_argv(argv: Iterable[str]) -> tuple[bool, list[str], bool]:
 
 
 def _flat_keys(cfg, prefix: str = "") -> list[str]:
+    from omegaconf import DictConfig
+
     out = []
     if isinstance(cfg, DictConfig):
         for k in cfg.keys():
@@ -92,6 +95,8 @@ def _did_you_mean(key: str, candidates: list[str]) -> str:
 
 def _free_form(cfg: DictConfig, key: str) -> bool:
     """Whether ``key`` lies inside a free-form mapping of the schema (a ``Dict[str, Any]`` field)."""
+    from omegaconf import DictConfig, OmegaConf
+
     parts = key.split(".")
     node = cfg
     for p in parts[:-1]:
@@ -178,6 +183,7 @@ def compose_checked(config_name: str, overrides: list[str]) -> DictConfig:
     """Compose one job's config; errors as :class:`UsageError` (one line)."""
     from hydra import compose
     from hydra.core.override_parser.overrides_parser import OverridesParser
+    from omegaconf import OmegaConf
 
     parsed = OverridesParser.create().parse_overrides(overrides)
     try:

@@ -10,15 +10,9 @@ from .cli import run_and_exit
 
 
 def synthesize() -> None:
-    from .cli import hold_gc
+    from .startup import start_early
 
-    hold_gc()  # released when the sweep or the task begins, as for python -m pipelines.synthesize
-    from . import store_service
-
-    store_service.start_early(sys.argv[1:])  # as python -m pipelines.synthesize does
-    from .warm_workers import start_early
-
-    start_early(sys.argv[1:])  # as python -m pipelines.synthesize does
+    start_early(sys.argv[1:])
     from pipelines.synthesize import main  # by the package name: joblib pickles the task by reference
 
     run_and_exit(main)

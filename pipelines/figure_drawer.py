@@ -141,20 +141,21 @@ class FigureDrawer:
                 return
             self._out, self._in = self._sock.makefile("w", encoding="utf-8"), self._sock.makefile("r", encoding="utf-8")
             return
-        root = str(Path(__file__).resolve().parent.parent)
-        env = {**os.environ, "PYTHONPATH": os.pathsep.join(p for p in (root, os.environ.get("PYTHONPATH")) if p)}
+        from . import local_socket
+        from .paths import PROJECT_ROOT, child_env
+
         args = [sys.executable, "-m", "pipelines.figure_drawer", *(["--warm"] if self._warm else [])]
         listeners = []
         try:
             for _ in range(self._workers):
-                sock, path = _listener()
+                sock, path = local_socket.listen("ndf2hf-drawer-")
                 listeners.append(sock)
                 self.worker_addresses.append(path)
             fds = tuple(sock.fileno() for sock in listeners)
             if fds:
                 args += ["--listen-fds", ",".join(map(str, fds))]
             self._proc = subprocess.Popen(args, stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True, bufsize=1,
-                                          env=env, cwd=root, pass_fds=fds)
+                                          env=child_env(), cwd=PROJECT_ROOT, pass_fds=fds)
         except OSError as e:
             self._dead = f"could not start it ({e})"
             self._remove_sockets()
@@ -248,12 +249,10 @@ class FigureDrawer:
 
     def _remove_sockets(self) -> None:
         """The workers' sockets and their private folders."""
+        from . import local_socket
+
         for path in self.worker_addresses:
-            for remove, what in ((os.unlink, path), (os.rmdir, os.path.dirname(path))):
-                try:
-                    remove(what)
-                except OSError:
-                    pass
+            local_socket.remove(path)
         self.worker_addresses = []
 
 
@@ -277,22 +276,6 @@ def free_core() -> bool:
     """Whether this process may use a second core (its CPU affinity), the drawer's condition."""
     cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
     return cores >= 2
-
-
-def _listener():
-    """A listening Unix socket in a new private folder (0700): ``(socket, path)``."""
-    import socket
-    import tempfile
-
-    path = os.path.join(tempfile.mkdtemp(prefix="ndf2hf-drawer-"), "socket")
-    sock = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
-    try:
-        sock.bind(path)
-        sock.listen(16)
-    except OSError:
-        sock.close()
-        raise
-    return sock, path
 
 
 def start_early(argv: list[str], *, forked_slots: int = 0) -> None:

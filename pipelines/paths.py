@@ -13,6 +13,15 @@ PROJECT_ROOT = Path(__file__).resolve().parent.parent
 CONF_DIR = PROJECT_ROOT / "conf"
 
 
+def child_env(env=None) -> dict[str, str]:
+    """The environment of a child ``python -m pipelines.<name>`` of this checkout: ``env``
+    (default ``os.environ``) with the project root first on ``PYTHONPATH``, so the child runs
+    this checkout's code even when another one is installed (editable) in the environment."""
+    env = dict(os.environ if env is None else env)
+    env["PYTHONPATH"] = os.pathsep.join(p for p in (str(PROJECT_ROOT), env.get("PYTHONPATH")) if p)
+    return env
+
+
 def topography_dir() -> Path:
     """The folder of measured topographies for the tests and ``benchmarks/bench_measured.py``:
     ``$NDF2HF_TOPOGRAPHY_DIR``, else ``../shared/data/topography`` beside the checkout (a clone

@@ -22,7 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .paths import PROJECT_ROOT
+from .paths import PROJECT_ROOT, child_env
 from .report_data import Run, write_csv
 from .tracking import ENV_TAG
 #: Overrides of the recorded command that the re-run replaces.
@@ -101,9 +101,7 @@ def verify_one(uri: str, run: Run, work: Path, timeout: float = 1800.0) -> Check
     except ValueError as e:
         return Check(run.run_id, False, 0.0, str(e))
     t0 = time.perf_counter()
-    env = {**os.environ, "MLFLOW_DISABLE_TELEMETRY": "true"}
-    # this checkout's code, even when another one is installed (editable) in the environment
-    env["PYTHONPATH"] = os.pathsep.join([str(PROJECT_ROOT), *filter(None, [env.get("PYTHONPATH")])])
+    env = child_env({**os.environ, "MLFLOW_DISABLE_TELEMETRY": "true"})  # this checkout's code
     p = subprocess.run(argv, cwd=PROJECT_ROOT, capture_output=True, text=True, timeout=timeout, env=env,
                        check=False)
     seconds = time.perf_counter() - t0

@@ -14,7 +14,8 @@ import logging
 import os
 import sys
 
-from .store_service import receive_message, remove_socket, send_message
+from .local_socket import remove
+from .store_service import receive_message, send_message
 
 
 def serve(listener, control_fd: int) -> int:
@@ -94,5 +95,5 @@ if __name__ == "__main__":
     try:
         _code = serve(_listener, sys.stdin.fileno())
     finally:
-        remove_socket(sys.argv[_i + 2])  # the socket and its folder, whoever ends first
+        remove(sys.argv[_i + 2])  # the socket and its folder, whoever ends first
     exit_now(_code)  # without the teardown of MLflow's modules (about 1 s)

@@ -3,9 +3,9 @@
 Importing MLflow and its SQL store costs about 1.8 s of CPU (``import mlflow`` 1.2 s, the
 SQLAlchemy store 0.6 s), and it lay on the critical path of every command: the command line's
 check opens the store, a sweep its parent run, each job its run. ``python -m
-pipelines.synthesize`` starts this service first thing (:func:`start_early`): it imports them
-on the second core while the command imports Hydra and the core and composes its jobs (about
-1.7 s), then carries out the store operations of :mod:`pipelines.tracking` marked
+pipelines.synthesize`` starts this service first thing (:func:`pipelines.startup.start_early`): it
+imports them on the second core while the command imports Hydra and the core and composes its
+jobs (about 1.7 s), then carries out the store operations of :mod:`pipelines.tracking` marked
 :func:`~pipelines.tracking.service_op` for the command and for its parallel sweep's forked
 workers, one request at a time (the store takes one writer at a time anyway), over a Unix
 socket in a private temporary folder (mode 0700, never a network address). A job's process then
@@ -40,9 +40,6 @@ import threading
 
 logger = logging.getLogger(__name__)
 
-#: Command-line flags after which ``pipelines.synthesize`` records nothing (Hydra's own).
-_NO_RUN_FLAGS = ("--help", "-h", "--hydra-help", "--cfg", "-c", "--info", "-i", "--shell-completion", "-sc",
-                 "--version")
 _HEADER = struct.Struct(">I")
 #: The service's socket, in the environment of the parallel launcher's loky workers
 #: (:func:`worker_env`): they record through it too.
@@ -70,55 +67,36 @@ def worker_env() -> dict[str, str]:
     return {ENV: _SERVICE.path} if running() else {}
 
 
-def _uri_from_argv(argv: list[str]) -> str | None:
-    for a in argv:
-        if a.lstrip("+~").startswith("mlflow.tracking_uri="):
-            return a.split("=", 1)[1]
-    return None
-
-
 def served(uri: str) -> bool:
     """Whether the store at ``uri`` (resolved) is a kind this service serves: a sqlite file."""
     return uri.startswith("sqlite:///")
 
 
-def start_early(argv: list[str]) -> None:
-    """First thing in ``python -m pipelines.synthesize``: start the service unless this command
-    line records nothing (``--help``, ``--cfg``, ...) or its store is not a sqlite file."""
-    if any(a in _NO_RUN_FLAGS or a.startswith("--cfg=") for a in argv):
-        return
-    uri = _uri_from_argv(argv)
-    if uri is not None and ("," in uri or not (uri.startswith("sqlite:") or uri.endswith(".db"))):
-        return  # a server, or a sweep over stores: recorded in the jobs' processes as before
-    try:
-        start()
-    except OSError as e:  # only speed depends on it
-        logger.debug("store service not started: %s", e)
+def serves(uri: str) -> bool:
+    """Whether this process records to the store at ``uri`` through the service."""
+    return running() and served(uri)
 
 
 def start() -> None:
-    """Start the service (idempotent); it imports MLflow while this process goes on."""
+    """Start the service (idempotent; :func:`pipelines.startup.start_early` does, first thing in a
+    synthesis command); it imports MLflow while this process goes on."""
     global _SERVICE
     if _SERVICE is not None:
         return
     import atexit
-    import socket
     import subprocess
-    import tempfile
-    from pathlib import Path
 
-    path = os.path.join(tempfile.mkdtemp(prefix="ndf2hf-store-"), "socket")
-    listener = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+    from . import local_socket
+    from .paths import PROJECT_ROOT, child_env
+
+    listener, path = local_socket.listen("ndf2hf-store-", 64)
     try:
-        listener.bind(path)
-        listener.listen(64)
-        root = str(Path(__file__).resolve().parent.parent)
-        env = {**os.environ, "PYTHONPATH": os.pathsep.join(p for p in (root, os.environ.get("PYTHONPATH")) if p)}
         fd = listener.fileno()
         proc = subprocess.Popen([sys.executable, "-m", "pipelines.store_server", "--listen-fd", str(fd), path],
-                                stdin=subprocess.PIPE, stdout=subprocess.DEVNULL, env=env, cwd=root, pass_fds=(fd,))
+                                stdin=subprocess.PIPE, stdout=subprocess.DEVNULL, env=child_env(), cwd=PROJECT_ROOT,
+                                pass_fds=(fd,))
     except OSError:
-        remove_socket(path)
+        local_socket.remove(path)
         raise
     finally:
         listener.close()  # the service's now
@@ -226,13 +204,6 @@ def close(timeout: float = 10.0) -> None:
     except subprocess.TimeoutExpired:
         p.kill()  # it ignores SIGTERM (see the module docstring)
         p.wait()
-    remove_socket(service.path)
+    from . import local_socket
 
-
-def remove_socket(path: str) -> None:
-    """The service's socket and its private folder, if still there."""
-    for remove, what in ((os.unlink, path), (os.rmdir, os.path.dirname(path))):
-        try:
-            remove(what)
-        except OSError:
-            pass
+    local_socket.remove(service.path)

@@ -30,16 +30,10 @@ import math
 import sys
 import time
 
-if __name__ == "__main__":  # python -m pipelines.synthesize: no full collections while starting up
-    from pipelines.cli import hold_gc
+if __name__ == "__main__":  # python -m pipelines.synthesize: what starts before this process imports the core
+    from pipelines.startup import start_early
 
-    hold_gc()  # released when the sweep or the single run's task begins
-    from pipelines import store_service
-
-    store_service.start_early(sys.argv[1:])  # MLflow imported there, on the second core, from now on
-    from pipelines.warm_workers import start_early
-
-    start_early(sys.argv[1:])  # a parallel sweep's workers start before this process imports the core
+    start_early(sys.argv[1:])
 from dataclasses import dataclass
 from pathlib import Path
 

@@ -11,8 +11,8 @@ must be created by one process only: :class:`pipelines.sweep_callback.TrackingCa
 (and the experiment) in the parent process of a multirun before any job starts; a single run
 creates it itself.
 
-Sweeps: :class:`~pipelines.sweep_callback.TrackingCallback` opens a parent run (tag ``ndf2hf.kind=sweep``, ``sweep_id``) in
-``on_multirun_start`` and writes ``mlflow_sweep.json`` (sweep id, parent run id, store) into the
+Sweeps: :class:`~pipelines.sweep_callback.TrackingCallback` opens a parent run (tag
+``ndf2hf.kind=sweep``, ``sweep_id``) in ``on_multirun_start`` and writes ``mlflow_sweep.json`` (sweep id, parent run id, store) into the
 sweep folder; every job of the sweep reads it and tags its run ``mlflow.parentRunId`` and
 ``sweep_id``. ``on_multirun_end`` (or, when a job failed and Hydra stops early, an ``atexit`` hook)
 logs ``sweep_n_jobs``, ``sweep_n_failed`` and ``sweep_best_mse`` on the parent and ends it FINISHED or FAILED.
@@ -32,10 +32,9 @@ import shlex
 import subprocess
 import sys
 import time
+from collections import namedtuple
 from pathlib import Path
 from typing import Any, Iterable, Mapping, Sequence
-
-from collections import namedtuple
 
 from . import sqlite_journal, store_service
 from .paths import PROJECT_ROOT
@@ -83,7 +82,7 @@ def warm_store() -> None:
 def client(uri: str):
     """A client for ``uri``: a :class:`RemoteClient` when the store service records for this
     process (:mod:`pipelines.store_service`), else an ``MlflowClient``."""
-    if store_service.running() and store_service.served(uri):
+    if store_service.serves(uri):
         return RemoteClient(uri)
     return mlflow_client(uri)
 
@@ -124,8 +123,7 @@ def service_op(first: str = "client"):
 
         @functools.wraps(fn)
         def op(c, *args, **kwargs):
-            remote = isinstance(c, RemoteClient) if first == "client" else (
-                store_service.running() and store_service.served(c))
+            remote = isinstance(c, RemoteClient) if first == "client" else store_service.serves(c)
             if remote:
                 done, value = store_service.call(fn.__name__, (c.uri if first == "client" else c, *args), kwargs)
                 if done:
@@ -195,6 +193,17 @@ def resolve_tracking_uri(uri: str | None) -> str:
     if "://" not in uri and uri.endswith(".db"):
         return f"sqlite:///{Path(uri).expanduser().resolve()}"
     return uri
+
+
+def command_line_store(overrides: Iterable[str]) -> str | None:
+    """The tracking URI a command line's jobs record to (its ``mlflow.tracking_uri``, or the
+    default), resolved; None for a sweep over stores."""
+    value = override_pairs(overrides).get("mlflow.tracking_uri")
+    if value is not None and "," in value:
+        return None
+    if value is not None and value.strip().lower() in ("null", "none", "~", ""):
+        value = None
+    return resolve_tracking_uri(value)
 
 
 def sqlite_path(uri: str) -> Path | None:
@@ -660,12 +669,18 @@ def finish_sweep(info: dict, *, failed: bool = False) -> str:
 
 @service_op()
 def sweep_children(c, experiment_id: str, sweep_id: str) -> list[dict]:
-    """The job runs of sweep ``sweep_id``: each ``{"run_id", "status", "job_num", "best_mse"}``
-    (``job_num`` None when untagged, ``best_mse`` NaN when not logged)."""
+    """The job runs of sweep ``sweep_id`` (:func:`_run_summary` each)."""
     runs = c.search_runs([experiment_id], filter_string=f"tags.sweep_id = '{sweep_id}' and tags.`{KIND_TAG}` = 'synthesize'",
                          max_results=50000)
-    return [{"run_id": r.info.run_id, "status": r.info.status, "job_num": r.data.tags.get("job_num"),
-             "best_mse": float(r.data.metrics.get("best_mse", math.nan))} for r in runs]
+    return [_run_summary(r) for r in runs]
+
+
+def _run_summary(run) -> dict:
+    """What a sweep's end and a relaunch read of a job's run, as plain values (a store operation's
+    answer): ``{"run_id", "status", "job_num", "best_mse"}``, ``job_num`` None when untagged,
+    ``best_mse`` NaN when not logged."""
+    return {"run_id": run.info.run_id, "status": run.info.status, "job_num": run.data.tags.get("job_num"),
+            "best_mse": float(run.data.metrics.get("best_mse", math.nan))}
 
 
 RELAUNCH_DIR = "relaunch"
@@ -691,13 +706,11 @@ def relaunch_counts(sweep_dir) -> dict[str, int]:
 
 @service_op()
 def previous_runs(c, experiment_id: str, config_hash_: str) -> list[dict]:
-    """Synthesis runs of the experiment with this config hash, newest first: each ``{"run_id",
-    "status", "best_mse"}`` (``best_mse`` NaN when not logged)."""
+    """Synthesis runs of the experiment with this config hash, newest first (:func:`_run_summary` each)."""
     runs = c.search_runs([experiment_id], filter_string=(f"tags.config_hash = '{config_hash_}' and "
                                                          f"tags.`{KIND_TAG}` = 'synthesize'"),
                          order_by=["attributes.start_time DESC"], max_results=100)
-    return [{"run_id": r.info.run_id, "status": r.info.status, "best_mse": float(r.data.metrics.get("best_mse", math.nan))}
-            for r in runs]
+    return [_run_summary(r) for r in runs]
 
 
 def _finish_open_sweeps_at_exit() -> None:

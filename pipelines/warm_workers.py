@@ -212,15 +212,10 @@ def existing_store(overrides: list[str]) -> str | None:
     may be creating right now, another kind of store, a sweep over stores)."""
     import sqlite3
 
-    from .tracking import override_pairs, resolve_tracking_uri, sqlite_path
+    from .tracking import command_line_store, sqlite_path
 
-    value = override_pairs(overrides).get("mlflow.tracking_uri")
-    if value is not None and "," in value:
-        return None  # a sweep over stores
-    if value is not None and value.strip().lower() in ("null", "none", "~", ""):
-        value = None
-    uri = resolve_tracking_uri(value)
-    path = sqlite_path(uri)
+    uri = command_line_store(overrides)
+    path = sqlite_path(uri) if uri is not None else None
     if path is None or not path.is_file():
         return None
     try:

@@ -108,9 +108,10 @@ def test_the_service_outlives_signals_to_the_group_and_leaves_with_its_command(t
 
 SWEEP_PROCESS = """
 import os, sys
-from pipelines import store_service, synthesize
+from pipelines.startup import start_early
 log = sys.argv.pop(1)
-store_service.start_early(sys.argv[1:])  # as python -m pipelines.synthesize does first thing
+start_early(sys.argv[1:])  # as python -m pipelines.synthesize does first thing
+from pipelines import synthesize
 _run_job = synthesize.run_job
 
 def run_job(conf, ctx):  # after each job, in whichever process ran it: was MLflow imported there?
