@@ -12,6 +12,19 @@ import time
 from pathlib import Path
 
 
+#: When this process's running solve should end (``time.monotonic()``), as its last callback
+#: reckoned it; None before the first callback of a job's solve.
+_SOLVE_ENDS: float | None = None
+
+
+def solve_ends_at() -> float | None:
+    """When this process's running solve should end (``time.monotonic()``): its moves so far,
+    extrapolated to its iterations, or its time budget if that comes first. None before its first
+    callback. The parallel launcher asks this: a long solve in the parent leaves a core free for
+    a worker (:mod:`hydra_plugins.ndf2hf_launcher.idle_cores`)."""
+    return _SOLVE_ENDS
+
+
 class Monitor:
     """The core's ``callback(state)`` for a run: progress, periodic checkpoints, a coarse curve.
 
@@ -19,16 +32,22 @@ class Monitor:
     heightfield and a checkpoint can still be logged.
     """
 
-    def __init__(self, progress, recorder, every_s: float | None, fail_at: int | None = None):
+    def __init__(self, progress, recorder, every_s: float | None, fail_at: int | None = None,
+                 time_budget_s: float | None = None):
+        global _SOLVE_ENDS
         self.progress, self.recorder = progress, recorder
         self.every_s, self.fail_at = every_s, fail_at
+        self.time_budget_s = time_budget_s
+        _SOLVE_ENDS = None
         self.last_state = None
         self.curve: list[tuple[int, float, float]] = []
         self._last_ckpt = time.monotonic()
         self.n_checkpoints = 0
 
     def __call__(self, state):
+        global _SOLVE_ENDS
         self.last_state = state
+        _SOLVE_ENDS = _expected_end(state, self.time_budget_s)
         self.curve.append((int(state.iteration), float(state.loss), float(state.best_loss)))
         if self.progress is not None:
             self.progress(state)
@@ -67,6 +86,17 @@ class Monitor:
             np.savetxt(self.recorder.path("history.csv"), np.column_stack([it, cur, best]), delimiter=",",
                        header="iteration,mse,best_mse", comments="", fmt=["%d", "%.17g", "%.17g"])
             self.recorder.log_series({"mse": cur, "best_mse_so_far": best}, it)
+
+
+def _expected_end(state, time_budget_s: float | None) -> float | None:
+    """When the solve of ``state`` should end (``time.monotonic()``), or None if it cannot tell."""
+    now = time.monotonic()
+    left = []
+    if state.iteration > 0 and state.elapsed_s > 0:
+        left.append(state.elapsed_s * max(0, state.iterations - state.iteration) / state.iteration)
+    if time_budget_s is not None:
+        left.append(max(0.0, time_budget_s - state.elapsed_s))
+    return now + min(left) if left else None
 
 
 class Progress:

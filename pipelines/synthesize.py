@@ -186,7 +186,7 @@ def run_job(conf: SynthesizeConfig, ctx: JobContext) -> float:
     logger.info("MLflow run %s (experiment %s, %s)", rec.run_id, c.mlflow.experiment, uri)
     label = f"[job {ctx.num}]" if ctx.num is not None else f"[{job.strategy}]"
     progress = Progress(label) if c.progress else None
-    monitor = Monitor(progress, rec, c.checkpoint_every_s, c.debug.fail_at_iteration)
+    monitor = Monitor(progress, rec, c.checkpoint_every_s, c.debug.fail_at_iteration, c.time_budget_s)
     old_term = _install_sigterm()
     try:
         with rec:

@@ -78,12 +78,14 @@ def _parallel_options(overrides: list[str]) -> tuple[str, int] | None:
 
     if launcher_choice(overrides) != _PARALLEL:
         return None
-    from hydra_plugins.ndf2hf_launcher.parallel_launcher import ParallelLauncherConf, check_start, resolve_n_jobs
+    from hydra_plugins.ndf2hf_launcher.parallel_launcher import (ParallelLauncherConf, check_join, check_start,
+                                                                 resolve_n_jobs)
 
     args = _launcher_values(overrides, ParallelLauncherConf, _PARALLEL)
     if args is None:
         return None
     n = resolve_n_jobs(args["n_jobs"])
+    check_join(args["join"])
     return check_start(args["start"]), n
 
 

@@ -172,7 +172,7 @@ def test_interrupted_parallel_sweep_ends_every_job_killed_and_leaves_no_process(
     "Between jobs": the parent's job (the first) is short and done, it waits for the worker's."""
     between = how.endswith("between jobs")
     sweep = ["iterations=1000,2000000000", "seed=0"] if between else ["iterations=2000000000", "seed=0,1,2,3"]
-    args = [sys.executable, "-m", "pipelines.synthesize", "-m", "hydra/launcher=parallel", f"hydra.launcher.start={start}", *LONG[:-1],
+    args = [sys.executable, "-m", "pipelines.synthesize", "-m", "hydra/launcher=parallel", f"hydra.launcher.start={start}", "hydra.launcher.join=start", *LONG[:-1],
             *sweep, *store.cli_args(), "progress=false", "checkpoint_every_s=0.5"]
     proc = subprocess.Popen(args, cwd=store.tmp, env=store.env(), stdout=subprocess.PIPE,
                             stderr=subprocess.STDOUT, text=True, preexec_fn=ctrl_c_reaches_child,

@@ -438,7 +438,7 @@ def test_a_parallel_sweeps_figures_go_to_the_drawer(tmp_path, budget):
     store = Store(tmp_path)
     log = tmp_path / "jobs.txt"
     work = ["iterations=1000000000", f"time_budget_s={budget}"] if budget else ["iterations=300"]
-    p = store.run_code(SWEEP_PROCESS, str(log), "-m", "hydra/launcher=parallel", "hydra.launcher.verbose=1",
+    p = store.run_code(SWEEP_PROCESS, str(log), "-m", "hydra/launcher=parallel", "hydra.launcher.verbose=1", "hydra.launcher.join=start",
                        "seed=0,1,2,3", *work, *store.cli_args(), "progress=false")
     assert p.returncode == 0, p.stderr
     jobs = [line.split() for line in log.read_text().splitlines()]

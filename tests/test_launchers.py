@@ -41,8 +41,9 @@ def _split(runs):
     return parents, children
 
 
-def _check_complete_sweep(store: Store, n: int, launcher: str):
-    """One FINISHED parent with ``n`` FINISHED children, each with every contract artifact."""
+def _check_complete_sweep(store: Store, n: int, launcher: str, iterations: int | None = 300):
+    """One FINISHED parent with ``n`` FINISHED children, each with every contract artifact and
+    ``iterations`` moves (None: a time budget's, at least one)."""
     parents, children = _split(store.runs())
     assert len(parents) == 1 and len(children) == n
     parent = parents[0]
@@ -55,17 +56,18 @@ def _check_complete_sweep(store: Store, n: int, launcher: str):
         assert r.info.end_time <= parent.info.end_time  # the parent ends after its jobs (figures drawn aside too)
         assert r.data.tags["mlflow.parentRunId"] == parent.info.run_id
         assert r.data.tags["sweep_id"] == parent.data.tags["sweep_id"]
-        assert r.data.metrics["iterations_done"] == 300
+        done = int(r.data.metrics["iterations_done"])
+        assert done == iterations if iterations is not None else done >= 1
         names = {Path(a.path).name for a in c.list_artifacts(r.info.run_id)}
         assert set(ARTIFACTS) <= names, set(ARTIFACTS) - names
         assert {"config.yaml", "hydra.yaml", "overrides.yaml"} <= {
             Path(a.path).name for a in c.list_artifacts(r.info.run_id, "hydra")}
         # the UI's curve is thinned (first and last kept); the full record is history.csv
         curve = c.get_metric_history(r.info.run_id, "mse")
-        assert len(curve) <= tracking.MAX_CURVE_POINTS and {m.step for m in curve} >= {0, 300}
+        assert len(curve) <= tracking.MAX_CURVE_POINTS and {m.step for m in curve} >= {0, done}
         hist = np.loadtxt(c.download_artifacts(r.info.run_id, "history.csv", str(store.tmp / "h" / r.info.run_id)),
                           delimiter=",", skiprows=1)
-        assert hist.shape[0] == 301 and hist[-1, 0] == 300
+        assert hist[-1, 0] == done and (iterations is None or hist.shape[0] == iterations + 1)
     assert sorted(r.data.params["seed"] for r in children) == [str(k) for k in range(n)]
     h = np.load(c.download_artifacts(children[0].info.run_id, "heightfield.npy", str(store.tmp / "dl")))
     assert h.dtype == np.float64 and h.shape == (8, 8)
@@ -121,7 +123,7 @@ def test_ray_preset_composes_when_the_extra_is_installed():
 @pytest.mark.slow
 @pytest.mark.parametrize("start", ["fork", "spawn"])
 def test_parallel_sweep_on_fresh_store(store, start):
-    p = store.synthesize("hydra/launcher=parallel", "hydra.launcher.verbose=1", f"hydra.launcher.start={start}",
+    p = store.synthesize("hydra/launcher=parallel", "hydra.launcher.verbose=1", f"hydra.launcher.start={start}", "hydra.launcher.join=start",
                          "seed=0,1,2,3", "iterations=300", multirun=True)
     assert p.returncode == 0, p.stderr
     log = p.stderr + p.stdout
@@ -135,6 +137,32 @@ def test_parallel_sweep_on_fresh_store(store, start):
     open_runs = np.cumsum([d for _, d in events])
     assert open_runs.max() >= 2, [(r.info.start_time, r.info.end_time) for r in children]
     assert sum(" done in " in line for line in log.splitlines()) == 4, log
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("budget", [None, 0.5])
+def test_parallel_sweeps_workers_join_when_it_pays_and_the_sweep_says_who_ran_what(store, budget):
+    """join=idle, the default. Time-budgeted jobs of 0.5 s leave a core free that long, so the
+    worker takes jobs at once, and both slots run some. Short jobs let it in only if the machine
+    has a core to spare, which depends on the load of the machine running the tests. Either way
+    every job runs once and is recorded in full, and the sweep's last line says who ran how many."""
+    import re
+
+    work = ["iterations=1000000000", f"time_budget_s={budget}"] if budget else ["iterations=300"]
+    p = store.synthesize("hydra/launcher=parallel", "hydra.launcher.verbose=1", "seed=0,1,2,3", *work, multirun=True)
+    assert p.returncode == 0, p.stderr
+    log = p.stderr + p.stdout
+    (said,) = re.findall(r"Parallel launcher: (\d+) jobs? in this process, (\d+) in 1 worker(.*)", log)
+    in_parent, in_worker = int(said[0]), int(said[1])
+    assert in_parent + in_worker == 4 and in_parent >= 1, said
+    assert sum(" done in a worker" in line for line in log.splitlines()) == in_worker, log
+    if budget:
+        assert in_worker >= 1 and said[2] == "", said  # no gate: the worker took its first job at once
+    elif in_worker == 0:
+        assert "no worker joined" in said[2], said
+    else:
+        assert re.match(r"; joined \d+\.\d s in \(\d\.\d\d cores idle\)", said[2]), said
+    _check_complete_sweep(store, 4, "ParallelLauncher", iterations=None if budget else 300)
 
 
 @pytest.mark.slow
@@ -274,7 +302,8 @@ def test_the_figure_drawer_gets_a_copy_per_forked_worker(argv, slots):
 
 @pytest.mark.parametrize("option,says", [("n_jobs=0", "n_jobs must be a positive number of jobs or -1"),
                                          ("n_jobs=two", "hydra.launcher.n_jobs"),
-                                         ("start=thread", "hydra.launcher.start must be one of ['fork', 'spawn']")])
+                                         ("start=thread", "hydra.launcher.start must be one of ['fork', 'spawn']"),
+                                         ("join=later", "hydra.launcher.join must be one of ['idle', 'start']")])
 def test_parallel_n_jobs_out_of_range_is_refused_before_work_starts(store, option, says):
     p = store.synthesize("hydra/launcher=parallel", f"hydra.launcher.{option}", "seed=0,1", multirun=True)
     assert p.returncode == 2, p.stderr

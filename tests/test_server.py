@@ -88,7 +88,7 @@ def test_sweep_logs_to_tracking_server_and_report_reads_it(server, tmp_path, mon
     env = server_env(store.env())
     common = [f"mlflow.tracking_uri={url}", f"mlflow.experiment=shared-{launcher}"]
     p = subprocess.run([sys.executable, "-m", "pipelines.synthesize", "-m", "seed=0,1", "iterations=300",
-                        f"hydra/launcher={launcher}", "progress=false", *common, f"hydra.sweep.dir={tmp_path / 'multi'}"],
+                        f"hydra/launcher={launcher}", *(["hydra.launcher.join=start"] if launcher == "parallel" else []), "progress=false", *common, f"hydra.sweep.dir={tmp_path / 'multi'}"],
                        cwd=tmp_path, env=env, capture_output=True, text=True, timeout=180)
     assert p.returncode == 0, p.stderr
 

@@ -128,6 +128,10 @@ run_and_exit(synthesize.main)
 """
 
 
+#: the parallel launcher's worker takes jobs at once (else only once the machine has a core to spare)
+JOIN_AT_ONCE = {"basic": [], "parallel": ["hydra.launcher.join=start"]}
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("launcher", ["basic", "parallel"])
 def test_a_sweeps_jobs_never_import_mlflow_and_record_everything(tmp_path, launcher):
@@ -137,7 +141,7 @@ def test_a_sweeps_jobs_never_import_mlflow_and_record_everything(tmp_path, launc
 
     store = Store(tmp_path)
     log = tmp_path / "jobs.txt"
-    p = store.run_code(SWEEP_PROCESS, str(log), "-m", f"hydra/launcher={launcher}", "seed=0,1,2,3",
+    p = store.run_code(SWEEP_PROCESS, str(log), "-m", f"hydra/launcher={launcher}", *JOIN_AT_ONCE[launcher], "seed=0,1,2,3",
                        "iterations=300", *store.cli_args(), "progress=false")
     assert p.returncode == 0, p.stderr
     jobs = [line.split() for line in log.read_text().splitlines()]

@@ -25,8 +25,14 @@ be recorded (up to :data:`RECORD_S`; then a SIGTERM, by pid) and ends the worker
 interrupt goes on to Hydra and the sweep's end. A SIGTERM to the parent alone, during a job or
 between jobs, is passed on to the workers at once and ends their jobs the same way.
 
+A worker takes jobs only once the machine has a core to spare (``join=idle``, the default;
+:mod:`hydra_plugins.ndf2hf_launcher.idle_cores`). A serial sweep of short jobs keeps both cores of
+this machine busy already, its figures drawn beside it. There a worker's own start (its first job,
+its drawer's first figures) is all it would add. The sweep's last line says who ran how many jobs.
+
 Options (:class:`ParallelLauncherConf`): ``n_jobs`` (concurrent jobs, the parent's included; -1 =
-every core), ``verbose`` (> 0: a line as each job ends) and ``start`` (``fork`` or ``spawn``).
+every core), ``verbose`` (> 0: a line as each job ends), ``start`` (``fork`` or ``spawn``) and
+``join`` (``idle`` or ``start``).
 """
 
 # No ``from __future__ import annotations`` here: Hydra's plugin scan imports this module without
@@ -47,6 +53,7 @@ from hydra.core.utils import JobReturn, configure_log, filter_overrides, setup_g
 from hydra.plugins.launcher import Launcher
 
 from hydra_plugins.ndf2hf_launcher.cores import cores_per_job
+from hydra_plugins.ndf2hf_launcher.idle_cores import IDLE_CORES, JoinGate
 
 log = logging.getLogger(__name__)
 
@@ -69,6 +76,9 @@ class ParallelLauncherConf:
     #: warm at once) or ``spawn`` (fresh loky workers, which import the pipeline when the command
     #: starts, beside this process's start-up)
     start: str = "fork"
+    #: when the workers take jobs: ``idle`` (once the machine has a core to spare: a serial sweep
+    #: of short jobs keeps two busy already, its figures drawn beside it) or ``start`` (at once)
+    join: str = "idle"
 
 
 ConfigStore.instance().store(group="hydra/launcher", name="parallel_schema", node=ParallelLauncherConf,
@@ -88,6 +98,17 @@ def check_start(start: str) -> str:
     if start not in STARTS:
         raise LauncherOptionError(f"hydra.launcher.start must be one of {list(STARTS)}, got {start!r}")
     return start
+
+
+#: The values of ``hydra.launcher.join`` (:mod:`hydra_plugins.ndf2hf_launcher.idle_cores`).
+JOINS = ("idle", "start")
+
+
+def check_join(join: str) -> str:
+    """``join`` if it is one of :data:`JOINS`, else :class:`LauncherOptionError`."""
+    if join not in JOINS:
+        raise LauncherOptionError(f"hydra.launcher.join must be one of {list(JOINS)}, got {join!r}")
+    return join
 
 
 def resolve_n_jobs(n_jobs: int) -> int:
@@ -170,10 +191,11 @@ _on_sigterm.ndf2hf_chain = True  # a job's own SIGTERM handler calls it first (p
 class ParallelLauncher(Launcher):
     """``n_jobs`` concurrent jobs: one in this process, the others in warm workers (forked or loky's)."""
 
-    def __init__(self, *, n_jobs: int = 2, verbose: int = 0, start: str = "fork") -> None:
+    def __init__(self, *, n_jobs: int = 2, verbose: int = 0, start: str = "fork", join: str = "idle") -> None:
         self.n_jobs = resolve_n_jobs(n_jobs)
         self.verbose = int(verbose)
         self.start = check_start(start)
+        self.join = check_join(join)
         self.config = None
         self.task_function = None
         self.hydra_context = None
@@ -215,13 +237,43 @@ class ParallelLauncher(Launcher):
         results: list[JobReturn | None] = [None] * len(jobs)
         errors: list[BaseException] = []
         pending = iter(range(len(jobs)))
+        left = len(jobs)
+        ran = [0] * (n_workers + 1)  # jobs run by this process, then by each worker
+        budget = _time_budget(self.config, jobs[0]) if jobs else None
+        # a job that says it runs a while (time_budget_s) leaves a core idle that long: no need to look
+        gate = JoinGate() if self.join == "idle" and (budget is None or budget < LONG_JOB_S) else None
+        parent_job = {"start": None, "first_end": None, "seconds": 0.0, "n": 0}  # this process's jobs so far
+
+        def worth(start: float, now: float, idle: float) -> bool:
+            """Whether a worker should join, the machine having had ``idle`` cores idle from
+            ``start`` to ``now``. The first job's figures go to the drawer as it ends, so while it
+            runs its load tells nothing, unless its solve will go on a while or the job has run
+            long already. After it, a worker joins when the idle CPU it can expect to use, over
+            the jobs left at this process's pace, is more than its start costs."""
+            from pipelines.progress import solve_ends_at
+
+            first_end, began = parent_job["first_end"], parent_job["start"]
+            if first_end is None:
+                ends = solve_ends_at()
+                return began is not None and ((ends is not None and ends - now >= LONG_JOB_S) or now - began >= LONG_RUN_S)
+            with lock:
+                n_left = left
+            return start >= first_end and idle * n_left * parent_job["seconds"] / parent_job["n"] >= START_CPU_S
         lock = threading.Lock()
         stop = threading.Event()
         t0 = time.monotonic()
 
         def take() -> int | None:
+            nonlocal left
             with lock:
-                return None if stop.is_set() else next(pending, None)
+                if stop.is_set() or left == 0:
+                    return None
+                left -= 1
+                return next(pending)
+
+        def nothing_left() -> bool:
+            with lock:
+                return stop.is_set() or left == 0
 
         def done(i: int, where: str) -> None:
             if self.verbose > 0:
@@ -231,6 +283,8 @@ class ParallelLauncher(Launcher):
 
         def worker_slot(k: int, finished: threading.Event) -> None:
             try:
+                if gate is not None and not gate.wait(nothing_left, worth):
+                    return
                 while (i := take()) is not None:
                     try:
                         results[i] = pool.run(k, initial_job_idx + i, jobs[i])
@@ -238,6 +292,7 @@ class ParallelLauncher(Launcher):
                         errors.append(e)
                         stop.set()
                         return
+                    ran[k + 1] += 1
                     done(i, "a worker")
             finally:
                 finished.set()
@@ -254,8 +309,14 @@ class ParallelLauncher(Launcher):
             for t in threads:
                 t.start()
             while i is not None:
+                parent_job["start"] = time.monotonic()
                 results[i] = _execute(initial_job_idx + i, jobs[i], *common)
+                parent_job["seconds"] += time.monotonic() - parent_job["start"]
+                parent_job["n"] += 1
+                if parent_job["first_end"] is None:
+                    parent_job["first_end"] = time.monotonic()
                 configure_log(self.config.hydra.hydra_logging, self.config.hydra.verbose)  # as Hydra's launchers do
+                ran[0] += 1
                 done(i, "this process")
                 i = take()
             from pipelines.recorder import POLL_S, finish_deferred
@@ -278,8 +339,47 @@ class ParallelLauncher(Launcher):
                 signal.signal(signal.SIGTERM, old_term)
         if errors:
             raise errors[0]
+        if n_workers:
+            log.info("Parallel launcher: %s", _who_ran(ran, gate))
         assert all(isinstance(r, JobReturn) for r in results)
         return results
+
+
+#: Seconds of solve left that make this process's first job a long one: the machine's load during
+#: it then says how the sweep goes on. A sweep whose ``time_budget_s`` is at least this long has
+#: its workers join at once.
+LONG_JOB_S = 0.3
+#: Seconds after which this process's first job counts as long, whatever its solve says.
+LONG_RUN_S = 1.0
+#: CPU seconds a worker costs before it earns anything: its copy-on-write pages, its first job's
+#: kernels and imports, its figure drawer's first figures (measured here: 0.6-1.0 CPU-s more for
+#: 8 short jobs in parallel than in series).
+START_CPU_S = 0.5
+
+
+def _time_budget(config, overrides: Sequence[str]) -> float | None:
+    """The ``time_budget_s`` of the sweep's first job (its own override, else the sweep's config),
+    or None when it has none or it cannot be read."""
+    value = next((o.split("=", 1)[1] for o in overrides if o.split("=", 1)[0].lstrip("+~") == "time_budget_s"), None)
+    if value is None:
+        value = config.get("time_budget_s") if hasattr(config, "get") else None
+    try:
+        return None if value is None or str(value).lower() in ("null", "none") else float(value)
+    except (TypeError, ValueError):
+        return None
+
+
+def _who_ran(ran: list[int], gate) -> str:
+    """One line: the jobs this process and its workers ran, and when and why the workers joined."""
+    said = f"{ran[0]} job{'' if ran[0] == 1 else 's'} in this process, {sum(ran[1:])} in {len(ran) - 1} worker{'' if len(ran) == 2 else 's'}"
+    if gate is None:
+        return said
+    joins = [f"{t:.1f} s in ({idle:.2f} cores idle)" if idle is not None else f"{t:.1f} s in" for t, idle in gate.joins]
+    if joins:
+        return f"{said}; joined {', '.join(joins)}"
+    idle = f"{gate.last_idle:.2f} cores idle at the last look; " if gate.last_idle is not None else ""
+    return (f"{said}: no worker joined, the machine never had a core to spare for long enough to pay "
+            f"for a worker's start ({idle}hydra.launcher.join=start takes jobs at once)")
 
 
 def _end_workers(pool, slots: list[threading.Event], *, sigterm: bool) -> None:

@@ -1,0 +1,105 @@
+"""When a parallel sweep's workers start taking jobs: once this machine has a core to spare.
+
+A serial sweep of short jobs keeps two cores busy already: the job runs in the parent and its
+figures are drawn beside it, in the figure drawer. A worker then gains nothing, and it still
+costs CPU before its first job ends: its copy-on-write pages, and its own drawer's first figures.
+That is about 0.3-0.5 CPU-s here, so 8 short jobs ran slower in parallel than in series. Long
+single-threaded jobs leave a core idle, and a worker there nearly halves the sweep.
+
+So with ``hydra.launcher.join=idle`` (the default) a worker waits until the machine has had at
+least :data:`IDLE_CORES` cores idle over the last :data:`WINDOW_S`. It looks at the CPU times of
+the whole machine (``/proc/stat``), so other programs' load counts too. Once it has joined it takes
+jobs to the end of the sweep. The next worker waits for a new window, which starts after the
+join, when the worker's own load shows. ``join=start`` makes the workers take jobs at once. That
+is also the behaviour wherever ``/proc/stat`` cannot be read.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from collections import deque
+from collections.abc import Callable
+
+#: Idle cores, averaged over :data:`WINDOW_S`, at which a worker joins.
+IDLE_CORES = 0.5
+#: Seconds of CPU times a worker's join is judged on.
+WINDOW_S = 0.1
+#: Seconds between two readings of the CPU times.
+POLL_S = 0.025
+PROC_STAT = "/proc/stat"
+
+
+def read_cpu_times(path: str = PROC_STAT) -> tuple[float, float, int] | None:
+    """``(idle, total, cpus)``: the machine's idle and total CPU time in ticks, summed over its CPUs
+    (idle includes I/O wait), and the number of CPUs. None where ``path`` cannot be read (not Linux)."""
+    try:
+        with open(path) as f:
+            lines = f.read().splitlines()
+        fields = [float(v) for v in lines[0].split()[1:9]]  # user nice system idle iowait irq softirq steal
+        cpus = sum(1 for line in lines[1:] if line.startswith("cpu"))
+    except (OSError, ValueError, IndexError):
+        return None
+    if len(fields) < 5 or cpus < 1:
+        return None
+    return fields[3] + fields[4], sum(fields), cpus
+
+
+class JoinGate:
+    """Where a parallel sweep's workers wait until the machine has a core to spare.
+
+    :meth:`wait` blocks one worker slot at a time. It returns True once the idle cores, averaged
+    over the last ``window_s``, reach ``idle_cores``. It returns False once ``give_up()`` is true,
+    for example when no job is left or the sweep was interrupted. ``read``, ``clock`` and ``sleep``
+    are for tests."""
+
+    def __init__(self, *, idle_cores: float = IDLE_CORES, window_s: float = WINDOW_S, poll_s: float = POLL_S,
+                 read: Callable[[], tuple[float, float, int] | None] = read_cpu_times,
+                 clock: Callable[[], float] = time.monotonic, sleep: Callable[[float], object] = time.sleep) -> None:
+        self.idle_cores = float(idle_cores)
+        self.window_s = float(window_s)
+        self.poll_s = float(poll_s)
+        self._read, self._clock, self._sleep = read, clock, sleep
+        self._lock = threading.Lock()
+        self._t0 = clock()
+        #: ``(seconds since the gate was made, idle cores over the window)`` of each join, in order
+        self.joins: list[tuple[float, float | None]] = []
+        #: the idle cores of the last full window seen, or None before one
+        self.last_idle: float | None = None
+
+    @property
+    def available(self) -> bool:
+        """Whether this machine's CPU times can be read (else :meth:`wait` opens at once)."""
+        return self._read() is not None
+
+    def wait(self, give_up: Callable[[], bool],
+             judge: Callable[[float, float, float], bool] = lambda start, now, idle: True) -> bool:
+        """Block until a worker should join (True) or ``give_up()`` is true (False). A window from
+        ``start`` to ``now`` (this gate's clock) with ``idle`` cores idle over it lets a worker
+        join only if ``judge(start, now, idle)`` too: the caller may know that the window shows
+        nothing of the sweep's steady state yet, or that too little of the sweep is left."""
+        with self._lock:
+            first = self._read()
+            if first is None:  # nothing to judge by: join at once, as with join=start
+                if give_up():
+                    return False
+                self.joins.append((self._clock() - self._t0, None))
+                return True
+            samples = deque([(self._clock(), first)])
+            while not give_up():
+                self._sleep(self.poll_s)
+                now, reading = self._clock(), self._read()
+                if reading is None:
+                    continue
+                samples.append((now, reading))
+                while len(samples) > 2 and now - samples[1][0] >= self.window_s:
+                    samples.popleft()  # keep the window at least window_s long
+                t_start, (idle0, total0, _) = samples[0]
+                idle1, total1, cpus = reading
+                if now - t_start < self.window_s or total1 <= total0:
+                    continue
+                self.last_idle = (idle1 - idle0) / (total1 - total0) * cpus
+                if self.last_idle >= self.idle_cores and judge(t_start, now, self.last_idle):
+                    self.joins.append((now - self._t0, self.last_idle))
+                    return True
+            return False
