@@ -292,7 +292,7 @@ def start_early(argv: list[str], *, forked_slots: int = 0) -> None:
         return
     if launcher == "basic":
         shared(warm=True).start()
-    elif multirun and launcher == "parallel" and forked_slots > 1:
+    elif multirun and launcher == "parallel" and forked_slots >= 1:  # (1: every job in this process)
         shared(warm=True, workers=forked_slots - 1).start()
 
 

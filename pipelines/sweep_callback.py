@@ -90,12 +90,25 @@ def n_sweep_jobs(config: DictConfig) -> int | None:
 
 def figures_aside(config: DictConfig) -> bool:
     """Whether a sweep's jobs draw their figures in a second process (:mod:`pipelines.figure_drawer`):
-    on Hydra's basic launcher (jobs one after another) with a second core free for it, or on the
-    parallel launcher when the drawer listens for its forked workers (:func:`drawer_shares_cores`)."""
+    jobs one after another (Hydra's basic launcher, or the parallel one with ``n_jobs=1``) with a
+    second core free for it, or on the parallel launcher when the drawer listens for its forked
+    workers (:func:`drawer_shares_cores`)."""
     from .figure_drawer import free_core
 
     target = str(OmegaConf.select(config, "hydra.launcher._target_") or "")
-    return (target.endswith("BasicLauncher") and free_core()) or drawer_shares_cores(config)
+    one_at_a_time = target.endswith("BasicLauncher") or (
+        target.endswith(".ParallelLauncher") and _parallel_n_jobs(config) == 1)
+    return (one_at_a_time and free_core()) or drawer_shares_cores(config)
+
+
+def _parallel_n_jobs(config: DictConfig) -> int | None:
+    """The parallel launcher's concurrent jobs (``n_jobs``, -1 resolved), or None if out of range."""
+    from hydra_plugins.ndf2hf_launcher.parallel_launcher import LauncherOptionError, resolve_n_jobs
+
+    try:
+        return resolve_n_jobs(int(OmegaConf.select(config, "hydra.launcher.n_jobs") or 2))
+    except (LauncherOptionError, TypeError, ValueError):
+        return None
 
 
 def drawer_shares_cores(config: DictConfig) -> bool:

@@ -102,13 +102,15 @@ def parallel_workers(overrides: list[str]) -> int | None:
 
 
 def forked_slots(overrides: list[str]) -> int:
-    """The concurrent jobs of a ``parallel`` sweep whose workers are forked (``start=fork``), or
-    0 when this command line's sweep has no forked workers (another launcher, ``spawn``, one job
-    at a time, options that cannot be known here)."""
+    """The concurrent jobs of a ``parallel`` sweep that run in this process and workers forked
+    from it: ``n_jobs`` with ``start=fork``, 1 for ``n_jobs=1`` (every job in this process, as on
+    the basic launcher, whatever ``start`` says), and 0 when this command line's sweep runs no job
+    here (another launcher, ``spawn`` workers, options that cannot be known here)."""
     options = _parallel_options(overrides)
-    if options is None or options[0] != "fork":
+    if options is None:
         return 0
-    return options[1] if options[1] > 1 else 0
+    start, n = options
+    return 1 if n == 1 else (n if start == "fork" else 0)
 
 
 def forked_sweep_slots(argv: list[str]) -> int:

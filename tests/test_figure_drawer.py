@@ -451,3 +451,25 @@ def test_a_parallel_sweeps_figures_go_to_the_drawer(tmp_path, budget):
     for r in runs:
         names = {a.path for a in store.client().list_artifacts(r.info.run_id)}
         assert {"ndf.png", "heightfield_3d.png", "heightfield.npy", "history.csv"} <= names, names
+
+
+@pytest.mark.slow
+def test_a_parallel_sweep_of_one_job_at_a_time_draws_aside_as_a_serial_one(tmp_path):
+    """hydra/launcher=parallel with n_jobs=1 runs every job in the parent process, as the basic
+    launcher does, and its figures go to a drawer as a serial sweep's do (it drew them in the
+    parent, importing matplotlib, and its jobs took twice as long)."""
+    from pipeline_support import Store
+
+    store = Store(tmp_path)
+    log = tmp_path / "jobs.txt"
+    p = store.run_code(SWEEP_PROCESS, str(log), "-m", "hydra/launcher=parallel", "hydra.launcher.n_jobs=1",
+                       "seed=0,1,2", "iterations=300", *store.cli_args(), "progress=false")
+    assert p.returncode == 0, p.stderr
+    jobs = [line.split() for line in log.read_text().splitlines()]
+    assert len(jobs) == 3 and len({pid for pid, _, _ in jobs}) == 1, jobs
+    assert {imported for _, imported, _ in jobs} == {"False"}, jobs  # drawn aside
+    runs = [r for r in store.runs() if r.data.tags.get("ndf2hf.kind") == "synthesize"]
+    assert len(runs) == 3 and {r.info.status for r in runs} == {"FINISHED"}
+    for r in runs:
+        names = {a.path for a in store.client().list_artifacts(r.info.run_id)}
+        assert {"ndf.png", "heightfield_3d.png"} <= names, names

@@ -287,7 +287,8 @@ def test_warm_up_starts_the_parallel_launchers_workers(overrides, n_workers):
 
 @pytest.mark.parametrize("argv,slots", [(["-m", "hydra/launcher=parallel"], 2),
                                         (["-m", "hydra/launcher=parallel", "hydra.launcher.n_jobs=3"], 3),
-                                        (["-m", "hydra/launcher=parallel", "hydra.launcher.n_jobs=1"], 0),
+                                        (["-m", "hydra/launcher=parallel", "hydra.launcher.n_jobs=1"], 1),  # the parent alone
+                                        (["-m", "hydra/launcher=parallel", "hydra.launcher.n_jobs=1", SPAWN], 1),
                                         (["-m", "hydra/launcher=parallel", SPAWN], 0),
                                         (["-m", "hydra/launcher=parallel", "hydra.launcher.n_jobs=2,3"], 0),
                                         (["hydra/launcher=parallel"], 0),  # not a sweep
