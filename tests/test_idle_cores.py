@@ -8,7 +8,7 @@ running the tests does not matter.
 
 import pytest
 
-from hydra_plugins.ndf2hf_launcher.idle_cores import JoinGate, read_cpu_times
+from hydra_plugins.ndf2hf_launcher.idle_cores import LONG_JOB_S, LONG_RUN_S, START_CPU_S, JoinGate, ParentPace, read_cpu_times
 from hydra_plugins.ndf2hf_launcher.parallel_launcher import _time_budget, _who_ran
 
 
@@ -114,3 +114,21 @@ def test_the_sweeps_last_line_says_who_ran_what_and_why():
     line = _who_ran([8, 0], busy)
     assert line.startswith("8 jobs in this process, 0 in 1 worker: no worker joined") and "0.12 cores idle" in line
     assert "join=start" in line
+
+
+def test_a_worker_joins_beside_a_long_job_and_after_short_ones_only_if_enough_is_left():
+    pace = ParentPace()
+    assert not pace.worth(0.0, 0.1, 1.0, n_left=7, solve_ends=None)  # nothing run yet
+    pace.job_started(0.0)
+    # the first job: its load says nothing of the sweep, unless it is a long one
+    assert not pace.worth(0.0, 0.1, 1.0, n_left=7, solve_ends=0.102)  # its solve nearly done
+    assert pace.worth(0.0, 0.1, 1.0, n_left=7, solve_ends=0.1 + LONG_JOB_S)  # a long solve ahead
+    assert pace.worth(LONG_RUN_S - 0.1, LONG_RUN_S, 1.0, n_left=7, solve_ends=None)  # run long already
+    pace.job_ended(0.2)  # a short first job: 0.2 s
+    assert not pace.worth(0.15, 0.25, 1.0, n_left=7, solve_ends=None)  # a window begun before its end
+    # after it: 7 jobs left at 0.2 s each, so 1.4 s of the parent's pace
+    assert pace.worth(0.2, 0.3, START_CPU_S / 1.4 + 0.01, n_left=7, solve_ends=None)
+    assert not pace.worth(0.2, 0.3, START_CPU_S / 1.4 - 0.01, n_left=7, solve_ends=None)
+    assert not pace.worth(0.2, 0.3, 1.0, n_left=1, solve_ends=None)  # one short job left: not worth a start
+    pace.job_started(0.3)  # a long job later in the sweep (a mixed one): a worker joins beside it
+    assert pace.worth(0.4, 0.5, 1.0, n_left=1, solve_ends=0.5 + 2 * LONG_JOB_S)

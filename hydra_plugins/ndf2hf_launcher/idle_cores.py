@@ -28,6 +28,15 @@ WINDOW_S = 0.1
 #: Seconds between two readings of the CPU times.
 POLL_S = 0.025
 PROC_STAT = "/proc/stat"
+#: Seconds of solve left that make the parent's running job a long one: a worker may join while
+#: it runs. A sweep whose ``time_budget_s`` is at least this long has its workers join at once.
+LONG_JOB_S = 0.3
+#: Seconds after which the parent's running job counts as long, whatever its solve says.
+LONG_RUN_S = 1.0
+#: CPU seconds a worker costs before it earns anything: its copy-on-write pages, its first job's
+#: kernels and imports, its figure drawer's first figures (measured here: 0.6-1.0 CPU-s more for
+#: 8 short jobs in parallel than in series).
+START_CPU_S = 0.5
 
 
 def read_cpu_times(path: str = PROC_STAT) -> tuple[float, float, int] | None:
@@ -103,3 +112,40 @@ class JoinGate:
                     self.joins.append((now - self._t0, self.last_idle))
                     return True
             return False
+
+
+class ParentPace:
+    """The parent process's jobs so far, and whether a worker's join pays (:meth:`worth`, the
+    launcher's judgement for :meth:`JoinGate.wait`). Times are ``time.monotonic()`` seconds."""
+
+    def __init__(self) -> None:
+        self.started: float | None = None  # when the running (or last) job began
+        self.first_end: float | None = None
+        self.seconds = 0.0  # of the jobs done
+        self.n_done = 0
+
+    def job_started(self, t: float) -> None:
+        self.started = t
+
+    def job_ended(self, t: float) -> None:
+        self.seconds += t - self.started
+        self.n_done += 1
+        if self.first_end is None:
+            self.first_end = t
+
+    def worth(self, start: float, now: float, idle: float, *, n_left: int, solve_ends: float | None) -> bool:
+        """Whether a worker should join, the machine having had ``idle`` cores idle from ``start``
+        to ``now``, with ``n_left`` jobs not yet taken and the parent's running solve due to end
+        at ``solve_ends`` (None: not known).
+
+        It should while the parent's job is a long one: its solve has :data:`LONG_JOB_S` or more
+        left, or the job has run :data:`LONG_RUN_S`. Otherwise the first job's load tells nothing,
+        because its figures go to the drawer only as it ends. After it, a worker joins when the
+        idle CPU it can expect to use, over the jobs left at the parent's pace, is more than its
+        start costs (:data:`START_CPU_S`)."""
+        if self.started is not None and ((solve_ends is not None and solve_ends - now >= LONG_JOB_S)
+                                         or now - self.started >= LONG_RUN_S):
+            return True
+        if self.first_end is None or start < self.first_end:
+            return False
+        return idle * n_left * self.seconds / self.n_done >= START_CPU_S

@@ -53,7 +53,7 @@ from hydra.core.utils import JobReturn, configure_log, filter_overrides, setup_g
 from hydra.plugins.launcher import Launcher
 
 from hydra_plugins.ndf2hf_launcher.cores import cores_per_job
-from hydra_plugins.ndf2hf_launcher.idle_cores import IDLE_CORES, JoinGate
+from hydra_plugins.ndf2hf_launcher.idle_cores import LONG_JOB_S, JoinGate, ParentPace
 
 log = logging.getLogger(__name__)
 
@@ -242,26 +242,17 @@ class ParallelLauncher(Launcher):
         budget = _time_budget(self.config, jobs[0]) if jobs else None
         # a job that says it runs a while (time_budget_s) leaves a core idle that long: no need to look
         gate = JoinGate() if self.join == "idle" and (budget is None or budget < LONG_JOB_S) else None
-        parent_job = {"start": None, "first_end": None, "seconds": 0.0, "n": 0}  # this process's jobs so far
-
-        def worth(start: float, now: float, idle: float) -> bool:
-            """Whether a worker should join, the machine having had ``idle`` cores idle from
-            ``start`` to ``now``. The first job's figures go to the drawer as it ends, so while it
-            runs its load tells nothing, unless its solve will go on a while or the job has run
-            long already. After it, a worker joins when the idle CPU it can expect to use, over
-            the jobs left at this process's pace, is more than its start costs."""
-            from pipelines.progress import solve_ends_at
-
-            first_end, began = parent_job["first_end"], parent_job["start"]
-            if first_end is None:
-                ends = solve_ends_at()
-                return began is not None and ((ends is not None and ends - now >= LONG_JOB_S) or now - began >= LONG_RUN_S)
-            with lock:
-                n_left = left
-            return start >= first_end and idle * n_left * parent_job["seconds"] / parent_job["n"] >= START_CPU_S
+        pace = ParentPace()  # this process's jobs so far: when a worker's join pays
         lock = threading.Lock()
         stop = threading.Event()
         t0 = time.monotonic()
+
+        def worth(start: float, now: float, idle: float) -> bool:
+            from pipelines.progress import solve_ends_at
+
+            with lock:
+                n_left = left
+            return pace.worth(start, now, idle, n_left=n_left, solve_ends=solve_ends_at())
 
         def take() -> int | None:
             nonlocal left
@@ -309,12 +300,9 @@ class ParallelLauncher(Launcher):
             for t in threads:
                 t.start()
             while i is not None:
-                parent_job["start"] = time.monotonic()
+                pace.job_started(time.monotonic())
                 results[i] = _execute(initial_job_idx + i, jobs[i], *common)
-                parent_job["seconds"] += time.monotonic() - parent_job["start"]
-                parent_job["n"] += 1
-                if parent_job["first_end"] is None:
-                    parent_job["first_end"] = time.monotonic()
+                pace.job_ended(time.monotonic())
                 configure_log(self.config.hydra.hydra_logging, self.config.hydra.verbose)  # as Hydra's launchers do
                 ran[0] += 1
                 done(i, "this process")
@@ -343,18 +331,6 @@ class ParallelLauncher(Launcher):
             log.info("Parallel launcher: %s", _who_ran(ran, gate))
         assert all(isinstance(r, JobReturn) for r in results)
         return results
-
-
-#: Seconds of solve left that make this process's first job a long one: the machine's load during
-#: it then says how the sweep goes on. A sweep whose ``time_budget_s`` is at least this long has
-#: its workers join at once.
-LONG_JOB_S = 0.3
-#: Seconds after which this process's first job counts as long, whatever its solve says.
-LONG_RUN_S = 1.0
-#: CPU seconds a worker costs before it earns anything: its copy-on-write pages, its first job's
-#: kernels and imports, its figure drawer's first figures (measured here: 0.6-1.0 CPU-s more for
-#: 8 short jobs in parallel than in series).
-START_CPU_S = 0.5
 
 
 def _time_budget(config, overrides: Sequence[str]) -> float | None:
