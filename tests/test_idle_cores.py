@@ -118,17 +118,25 @@ def test_the_sweeps_last_line_says_who_ran_what_and_why():
 
 def test_a_worker_joins_beside_a_long_job_and_after_short_ones_only_if_enough_is_left():
     pace = ParentPace()
-    assert not pace.worth(0.0, 0.1, 1.0, n_left=7, solve_ends=None)  # nothing run yet
+    assert not pace.long_job(0.1, solve_ends=None) and not pace.worth(0.0, 0.1, 1.0, n_left=7)  # nothing run yet
     pace.job_started(0.0)
     # the first job: its load says nothing of the sweep, unless it is a long one
-    assert not pace.worth(0.0, 0.1, 1.0, n_left=7, solve_ends=0.102)  # its solve nearly done
-    assert pace.worth(0.0, 0.1, 1.0, n_left=7, solve_ends=0.1 + LONG_JOB_S)  # a long solve ahead
-    assert pace.worth(LONG_RUN_S - 0.1, LONG_RUN_S, 1.0, n_left=7, solve_ends=None)  # run long already
+    assert not pace.long_job(0.1, solve_ends=0.102) and not pace.worth(0.0, 0.1, 1.0, n_left=7)  # its solve nearly done
+    assert pace.long_job(0.1, solve_ends=0.1 + LONG_JOB_S)  # a long solve ahead
+    assert pace.long_job(LONG_RUN_S, solve_ends=None)  # run long already
     pace.job_ended(0.2)  # a short first job: 0.2 s
-    assert not pace.worth(0.15, 0.25, 1.0, n_left=7, solve_ends=None)  # a window begun before its end
+    assert not pace.worth(0.15, 0.25, 1.0, n_left=7)  # a window begun before its end
     # after it: 7 jobs left at 0.2 s each, so 1.4 s of the parent's pace
-    assert pace.worth(0.2, 0.3, START_CPU_S / 1.4 + 0.01, n_left=7, solve_ends=None)
-    assert not pace.worth(0.2, 0.3, START_CPU_S / 1.4 - 0.01, n_left=7, solve_ends=None)
-    assert not pace.worth(0.2, 0.3, 1.0, n_left=1, solve_ends=None)  # one short job left: not worth a start
+    assert pace.worth(0.2, 0.3, START_CPU_S / 1.4 + 0.01, n_left=7)
+    assert not pace.worth(0.2, 0.3, START_CPU_S / 1.4 - 0.01, n_left=7)
+    assert not pace.worth(0.2, 0.3, 1.0, n_left=1)  # one short job left: not worth a start
     pace.job_started(0.3)  # a long job later in the sweep (a mixed one): a worker joins beside it
-    assert pace.worth(0.4, 0.5, 1.0, n_left=1, solve_ends=0.5 + 2 * LONG_JOB_S)
+    assert pace.long_job(0.5, solve_ends=0.5 + 2 * LONG_JOB_S)
+
+
+def test_a_worker_joins_at_once_beside_a_long_job_whatever_the_window():
+    m = FakeMachine(0.0)  # the other core busy too (say, the drawer still starting)
+    gate = m.gate(window_s=0.1, poll_s=0.025)
+    assert gate.wait(lambda: False, at_once=lambda now: now >= 0.05)
+    assert gate.joins == [(pytest.approx(0.05), None)]
+    assert "joined 0.1 s in (beside a long job)" in _who_ran([4, 4], gate)

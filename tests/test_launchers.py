@@ -161,7 +161,7 @@ def test_parallel_sweeps_workers_join_when_it_pays_and_the_sweep_says_who_ran_wh
     elif in_worker == 0:
         assert "no worker joined" in said[2], said
     else:
-        assert re.match(r"; joined \d+\.\d s in \(\d\.\d\d cores idle\)", said[2]), said
+        assert re.match(r"; joined \d+\.\d s in \((\d\.\d\d cores idle|beside a long job)\)", said[2]), said
     _check_complete_sweep(store, 4, "ParallelLauncher", iterations=None if budget else 300)
 
 

@@ -82,11 +82,14 @@ class JoinGate:
         return self._read() is not None
 
     def wait(self, give_up: Callable[[], bool],
-             judge: Callable[[float, float, float], bool] = lambda start, now, idle: True) -> bool:
+             judge: Callable[[float, float, float], bool] = lambda start, now, idle: True,
+             at_once: Callable[[float], bool] = lambda now: False) -> bool:
         """Block until a worker should join (True) or ``give_up()`` is true (False). A window from
         ``start`` to ``now`` (this gate's clock) with ``idle`` cores idle over it lets a worker
         join only if ``judge(start, now, idle)`` too: the caller may know that the window shows
-        nothing of the sweep's steady state yet, or that too little of the sweep is left."""
+        nothing of the sweep's steady state yet, or that too little of the sweep is left.
+        ``at_once(now)`` true lets it join without a window (the caller knows a core will be free
+        a while: the parent runs a long job)."""
         with self._lock:
             first = self._read()
             if first is None:  # nothing to judge by: join at once, as with join=start
@@ -98,6 +101,9 @@ class JoinGate:
             while not give_up():
                 self._sleep(self.poll_s)
                 now, reading = self._clock(), self._read()
+                if at_once(now):
+                    self.joins.append((now - self._t0, None))
+                    return True
                 if reading is None:
                     continue
                 samples.append((now, reading))
@@ -115,8 +121,9 @@ class JoinGate:
 
 
 class ParentPace:
-    """The parent process's jobs so far, and whether a worker's join pays (:meth:`worth`, the
-    launcher's judgement for :meth:`JoinGate.wait`). Times are ``time.monotonic()`` seconds."""
+    """The parent process's jobs so far, and whether a worker's join pays: :meth:`long_job` and
+    :meth:`worth`, the launcher's ``at_once`` and ``judge`` for :meth:`JoinGate.wait`. Times are
+    ``time.monotonic()`` seconds."""
 
     def __init__(self) -> None:
         self.started: float | None = None  # when the running (or last) job began
@@ -133,19 +140,19 @@ class ParentPace:
         if self.first_end is None:
             self.first_end = t
 
-    def worth(self, start: float, now: float, idle: float, *, n_left: int, solve_ends: float | None) -> bool:
-        """Whether a worker should join, the machine having had ``idle`` cores idle from ``start``
-        to ``now``, with ``n_left`` jobs not yet taken and the parent's running solve due to end
-        at ``solve_ends`` (None: not known).
+    def long_job(self, now: float, *, solve_ends: float | None) -> bool:
+        """Whether the parent runs a long job at ``now``, its running solve due to end at
+        ``solve_ends`` (None: not known): that solve has :data:`LONG_JOB_S` or more left, or the
+        job has run :data:`LONG_RUN_S`. A worker then joins at once: a core is free that long."""
+        return self.started is not None and ((solve_ends is not None and solve_ends - now >= LONG_JOB_S)
+                                             or now - self.started >= LONG_RUN_S)
 
-        It should while the parent's job is a long one: its solve has :data:`LONG_JOB_S` or more
-        left, or the job has run :data:`LONG_RUN_S`. Otherwise the first job's load tells nothing,
+    def worth(self, start: float, now: float, idle: float, *, n_left: int) -> bool:
+        """Whether a worker should join, the machine having had ``idle`` cores idle from ``start``
+        to ``now``, with ``n_left`` jobs not yet taken. The first job's load tells nothing,
         because its figures go to the drawer only as it ends. After it, a worker joins when the
         idle CPU it can expect to use, over the jobs left at the parent's pace, is more than its
         start costs (:data:`START_CPU_S`)."""
-        if self.started is not None and ((solve_ends is not None and solve_ends - now >= LONG_JOB_S)
-                                         or now - self.started >= LONG_RUN_S):
-            return True
         if self.first_end is None or start < self.first_end:
             return False
         return idle * n_left * self.seconds / self.n_done >= START_CPU_S

@@ -248,11 +248,14 @@ class ParallelLauncher(Launcher):
         t0 = time.monotonic()
 
         def worth(start: float, now: float, idle: float) -> bool:
-            from pipelines.progress import solve_ends_at
-
             with lock:
                 n_left = left
-            return pace.worth(start, now, idle, n_left=n_left, solve_ends=solve_ends_at())
+            return pace.worth(start, now, idle, n_left=n_left)
+
+        def long_job(now: float) -> bool:
+            from pipelines.progress import solve_ends_at
+
+            return pace.long_job(now, solve_ends=solve_ends_at())
 
         def take() -> int | None:
             nonlocal left
@@ -274,7 +277,7 @@ class ParallelLauncher(Launcher):
 
         def worker_slot(k: int, finished: threading.Event) -> None:
             try:
-                if gate is not None and not gate.wait(nothing_left, worth):
+                if gate is not None and not gate.wait(nothing_left, worth, long_job):
                     return
                 while (i := take()) is not None:
                     try:
@@ -350,7 +353,8 @@ def _who_ran(ran: list[int], gate) -> str:
     said = f"{ran[0]} job{'' if ran[0] == 1 else 's'} in this process, {sum(ran[1:])} in {len(ran) - 1} worker{'' if len(ran) == 2 else 's'}"
     if gate is None:
         return said
-    joins = [f"{t:.1f} s in ({idle:.2f} cores idle)" if idle is not None else f"{t:.1f} s in" for t, idle in gate.joins]
+    joins = [f"{t:.1f} s in ({idle:.2f} cores idle)" if idle is not None else f"{t:.1f} s in (beside a long job)"
+             for t, idle in gate.joins]
     if joins:
         return f"{said}; joined {', '.join(joins)}"
     idle = f"{gate.last_idle:.2f} cores idle at the last look; " if gate.last_idle is not None else ""
