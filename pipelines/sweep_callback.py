@@ -102,11 +102,13 @@ def figures_aside(config: DictConfig) -> bool:
 
 
 def _parallel_n_jobs(config: DictConfig) -> int | None:
-    """The parallel launcher's concurrent jobs (``n_jobs``, -1 resolved), or None if out of range."""
+    """The parallel launcher's concurrent jobs (``n_jobs``, -1 resolved), or None if not set or
+    out of range."""
     from hydra_plugins.ndf2hf_launcher.parallel_launcher import LauncherOptionError, resolve_n_jobs
 
+    n_jobs = OmegaConf.select(config, "hydra.launcher.n_jobs")
     try:
-        return resolve_n_jobs(int(OmegaConf.select(config, "hydra.launcher.n_jobs") or 2))
+        return None if n_jobs is None else resolve_n_jobs(int(n_jobs))
     except (LauncherOptionError, TypeError, ValueError):
         return None
 

@@ -100,10 +100,11 @@ class JoinGate:
             samples = deque([(self._clock(), first)])
             while not give_up():
                 self._sleep(self.poll_s)
-                now, reading = self._clock(), self._read()
+                now = self._clock()
                 if at_once(now):
                     self.joins.append((now - self._t0, None))
                     return True
+                reading = self._read()
                 if reading is None:
                     continue
                 samples.append((now, reading))

@@ -236,8 +236,7 @@ class ParallelLauncher(Launcher):
         pool = self._workers(n_workers, common) if n_workers else None
         results: list[JobReturn | None] = [None] * len(jobs)
         errors: list[BaseException] = []
-        pending = iter(range(len(jobs)))
-        left = len(jobs)
+        taken = 0  # jobs handed out so far, in order
         ran = [0] * (n_workers + 1)  # jobs run by this process, then by each worker
         budget = _time_budget(self.config, jobs[0]) if jobs else None
         # a job that says it runs a while (time_budget_s) leaves a core idle that long: no need to look
@@ -249,7 +248,7 @@ class ParallelLauncher(Launcher):
 
         def worth(start: float, now: float, idle: float) -> bool:
             with lock:
-                n_left = left
+                n_left = len(jobs) - taken
             return pace.worth(start, now, idle, n_left=n_left)
 
         def long_job(now: float) -> bool:
@@ -258,16 +257,16 @@ class ParallelLauncher(Launcher):
             return pace.long_job(now, solve_ends=solve_ends_at())
 
         def take() -> int | None:
-            nonlocal left
+            nonlocal taken
             with lock:
-                if stop.is_set() or left == 0:
+                if stop.is_set() or taken == len(jobs):
                     return None
-                left -= 1
-                return next(pending)
+                taken += 1
+                return taken - 1
 
         def nothing_left() -> bool:
             with lock:
-                return stop.is_set() or left == 0
+                return stop.is_set() or taken == len(jobs)
 
         def done(i: int, where: str) -> None:
             if self.verbose > 0:
